@@ -1,0 +1,2 @@
+//! Placeholder until the estimator benchmarks land.
+fn main() {}

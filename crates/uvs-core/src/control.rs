@@ -1,0 +1,215 @@
+//! The image-based control law.
+//!
+//! Δp = sat(Ĵ⁺ (K·e + feed-forward)), e = ĝ − f̂, where the feed-forward is the predicted target
+//! image motion over the next tick and Ĵ⁺ is a damped pseudo-inverse: (ĴᵀĴ + μ²I)⁻¹Ĵᵀ with μ = 0
+//! while Ĵ's smallest singular value σ_min is above `sigma_floor`, and μ² = sigma_floor² − σ_min²
+//! below it, so no direction is amplified by more than 1/sigma_floor. `sat` clamps ‖Δp‖ to
+//! `max_step_mm`. Anything non-finite yields a zero command.
+
+use crate::delay::{Estimate, Phase};
+use nalgebra::{SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+
+/// Controller gains and limits (the `[controller]` config section).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Proportional gain K on the image error, per tick (0 < K ≤ 1).
+    pub gain: f64,
+    /// Largest commanded step, mm per tick.
+    pub max_step_mm: f64,
+    /// Singular values of Ĵ below this (px/mm) are damped.
+    pub sigma_floor: f64,
+    /// Add the predicted target motion as feed-forward.
+    pub feed_forward: bool,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            gain: 0.3,
+            max_step_mm: 80.0,
+            sigma_floor: 0.02,
+            feed_forward: true,
+        }
+    }
+}
+
+/// Smallest eigenvalue of a symmetric N×N matrix (cyclic Jacobi rotations).
+pub fn min_symmetric_eigenvalue<const N: usize>(a: &SMatrix<f64, N, N>) -> f64 {
+    let mut a = *a;
+    let scale = a.norm().max(f64::MIN_POSITIVE);
+    for _ in 0..64 {
+        let mut off = 0.0;
+        for p in 0..N {
+            for q in (p + 1)..N {
+                off += a[(p, q)] * a[(p, q)];
+            }
+        }
+        if off.sqrt() <= 1e-15 * scale {
+            break;
+        }
+        for p in 0..N {
+            for q in (p + 1)..N {
+                let apq = a[(p, q)];
+                if apq == 0.0 {
+                    continue;
+                }
+                let theta = (a[(q, q)] - a[(p, p)]) / (2.0 * apq);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for r in 0..N {
+                    let (arp, arq) = (a[(r, p)], a[(r, q)]);
+                    a[(r, p)] = c * arp - s * arq;
+                    a[(r, q)] = s * arp + c * arq;
+                }
+                for r in 0..N {
+                    let (apr, aqr) = (a[(p, r)], a[(q, r)]);
+                    a[(p, r)] = c * apr - s * aqr;
+                    a[(q, r)] = s * apr + c * aqr;
+                }
+            }
+        }
+    }
+    (0..N).map(|i| a[(i, i)]).fold(f64::INFINITY, f64::min)
+}
+
+/// Damped pseudo-inverse applied to a vector: (ĴᵀĴ + μ²I)⁻¹Ĵᵀ v (see the module docs).
+pub fn damped_solve<const M: usize, const N: usize>(
+    j: &SMatrix<f64, M, N>,
+    v: &SVector<f64, M>,
+    sigma_floor: f64,
+) -> Option<SVector<f64, N>> {
+    let jtj = j.transpose() * j;
+    let sigma_min_sq = min_symmetric_eigenvalue(&jtj).max(0.0);
+    let floor_sq = sigma_floor * sigma_floor;
+    let mu_sq = if sigma_min_sq >= floor_sq {
+        0.0
+    } else {
+        floor_sq - sigma_min_sq
+    };
+    let a = jtj + SMatrix::<f64, N, N>::identity() * mu_sq;
+    let x = a.cholesky()?.solve(&(j.transpose() * v));
+    crate::all_finite(&x).then_some(x)
+}
+
+/// Clamps a vector's norm to `max`.
+pub fn saturate<const N: usize>(v: SVector<f64, N>, max: f64) -> SVector<f64, N> {
+    let n = v.norm();
+    if n > max && n > 0.0 { v * (max / n) } else { v }
+}
+
+/// The image-based controller.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImageController {
+    config: ControllerConfig,
+}
+
+impl ImageController {
+    /// A controller with the given gains.
+    pub fn new(config: ControllerConfig) -> Self {
+        Self { config }
+    }
+
+    /// The gains.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.config
+    }
+
+    /// The motion command Δp (mm) for an estimate.
+    pub fn command<const M: usize, const N: usize>(&self, est: &Estimate<M, N>) -> SVector<f64, N> {
+        let c = &self.config;
+        let dp = match est.phase {
+            Phase::Explore(dp) => dp,
+            Phase::Hold => SVector::zeros(),
+            Phase::Servo => {
+                let mut v = (est.target - est.robot) * c.gain;
+                if c.feed_forward {
+                    v += est.target_motion;
+                }
+                damped_solve(&est.jacobian, &v, c.sigma_floor).unwrap_or_else(SVector::zeros)
+            }
+        };
+        let dp = saturate(dp, c.max_step_mm);
+        if crate::all_finite(&dp) {
+            dp
+        } else {
+            SVector::zeros()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix2, Matrix3, Vector2};
+    use proptest::prelude::*;
+
+    fn estimate(j: Matrix2<f64>, robot: Vector2<f64>, target: Vector2<f64>) -> Estimate<2, 2> {
+        Estimate {
+            tick: 0,
+            frame_seq: Some(0),
+            phase: Phase::Servo,
+            jacobian: j,
+            base_jacobian: j,
+            robot,
+            target,
+            target_motion: Vector2::zeros(),
+        }
+    }
+
+    #[test]
+    fn well_conditioned_jacobian_gives_the_exact_inverse() {
+        let j = Matrix2::new(0.5, 0.1, -0.05, -0.4);
+        let ctl = ImageController::new(ControllerConfig {
+            gain: 0.5,
+            ..Default::default()
+        });
+        let e = estimate(j, Vector2::new(100.0, 100.0), Vector2::new(110.0, 96.0));
+        let dp = ctl.command(&e);
+        assert!((j * dp - Vector2::new(5.0, -2.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn singular_jacobian_gives_finite_bounded_commands() {
+        let ctl = ImageController::new(ControllerConfig::default());
+        for j in [
+            Matrix2::zeros(),
+            Matrix2::new(1.0, 2.0, 2.0, 4.0),
+            Matrix2::new(1e-300, 0.0, 0.0, 1e-300),
+        ] {
+            let dp = ctl.command(&estimate(j, Vector2::zeros(), Vector2::new(50.0, -20.0)));
+            assert!(dp.iter().all(|x| x.is_finite()));
+            assert!(dp.norm() <= 80.0 + 1e-9);
+        }
+        let nan = estimate(
+            Matrix2::identity(),
+            Vector2::new(f64::NAN, 0.0),
+            Vector2::zeros(),
+        );
+        assert_eq!(ctl.command(&nan), Vector2::zeros());
+    }
+
+    #[test]
+    fn jacobi_finds_the_smallest_eigenvalue() {
+        let a = Matrix3::new(4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 1.0);
+        let expected = a.symmetric_eigenvalues().min();
+        assert!((min_symmetric_eigenvalue(&a) - expected).abs() < 1e-12);
+    }
+
+    proptest! {
+        #[test]
+        fn commands_are_always_finite_and_saturated(
+            j in prop::array::uniform4(-1e3f64..1e3),
+            e in prop::array::uniform2(-1e6f64..1e6),
+        ) {
+            let ctl = ImageController::new(ControllerConfig::default());
+            let est = estimate(Matrix2::from_row_slice(&j), Vector2::zeros(), Vector2::from(e));
+            let dp = ctl.command(&est);
+            prop_assert!(dp.iter().all(|x| x.is_finite()));
+            prop_assert!(dp.norm() <= 80.0 + 1e-9);
+        }
+    }
+}

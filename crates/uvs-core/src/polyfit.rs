@@ -1,0 +1,319 @@
+//! Weighted least-squares polynomial fits, solved stably (paper eq. 9–12).
+//!
+//! The paper writes the normal equations (12) for j(p) = a₀ + a₁p + … + a_v p^v with weights β_i
+//! (eq. 10–11). Normal equations square the condition number, and raw powers of p in mm are badly
+//! scaled, so here the abscissa is centred and scaled to s = (p − c)/h ∈ [−1, 1] and the weighted
+//! Vandermonde system √β·V a = √β·j is solved by Householder QR. When the window's spread of p
+//! cannot determine a degree-v fit (spread below `min_spread`, too few points, or a near-zero
+//! diagonal of R), the degree is lowered until it can; degree 0 is the weighted mean.
+//!
+//! Everything lives on the stack: at most [`MAX_WINDOW`] points and degree [`MAX_DEGREE`].
+
+use nalgebra::{SMatrix, SVector};
+use thiserror::Error;
+
+/// Largest number of points in one fit.
+pub const MAX_WINDOW: usize = 16;
+/// Largest polynomial degree.
+pub const MAX_DEGREE: usize = 3;
+const COLS: usize = MAX_DEGREE + 1;
+/// Relative size of R's diagonal below which a column counts as undetermined.
+const RANK_TOL: f64 = 1e-6;
+
+/// Why a fit could not be set up.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum FitError {
+    /// More points than [`MAX_WINDOW`] or mismatched lengths.
+    #[error(
+        "fit window has {points} points and {weights} weights (at most {MAX_WINDOW}, equal counts)"
+    )]
+    BadWindow {
+        /// Number of abscissae given.
+        points: usize,
+        /// Number of weights given.
+        weights: usize,
+    },
+    /// Degree above [`MAX_DEGREE`].
+    #[error("polynomial degree {0} is above the maximum {MAX_DEGREE}")]
+    DegreeTooHigh(usize),
+}
+
+/// The factorized design of one fit: abscissae, weights and the degree they can determine.
+/// Several ordinates can be fitted against one design.
+#[derive(Debug, Clone)]
+pub struct PolyDesign {
+    qr: nalgebra::linalg::QR<f64, nalgebra::Const<MAX_WINDOW>, nalgebra::Const<COLS>>,
+    sqrt_w: [f64; MAX_WINDOW],
+    len: usize,
+    centre: f64,
+    scale: f64,
+    degree: usize,
+}
+
+/// A fitted polynomial j(p) = Σ a_q s^q, s = (p − centre)/scale.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PolyFit {
+    centre: f64,
+    scale: f64,
+    degree: usize,
+    coeffs: [f64; COLS],
+}
+
+impl PolyDesign {
+    /// Sets up a fit of degree at most `degree` over abscissae `xs` with weights `ws` (β_i ∈ (0, 1];
+    /// non-finite or non-positive weights drop the point). The degree actually used is lowered when
+    /// the spread of `xs` (max − min over the weighted points) is below `min_spread`, or when the
+    /// points cannot determine it.
+    pub fn new(xs: &[f64], ws: &[f64], degree: usize, min_spread: f64) -> Result<Self, FitError> {
+        if xs.len() > MAX_WINDOW || xs.len() != ws.len() {
+            return Err(FitError::BadWindow {
+                points: xs.len(),
+                weights: ws.len(),
+            });
+        }
+        if degree > MAX_DEGREE {
+            return Err(FitError::DegreeTooHigh(degree));
+        }
+        let mut sqrt_w = [0.0; MAX_WINDOW];
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let mut used = 0usize;
+        for (i, (&x, &w)) in xs.iter().zip(ws).enumerate() {
+            if x.is_finite() && w.is_finite() && w > 0.0 {
+                sqrt_w[i] = w.sqrt();
+                lo = lo.min(x);
+                hi = hi.max(x);
+                used += 1;
+            }
+        }
+        let (centre, scale) = if used == 0 {
+            (0.0, 1.0)
+        } else {
+            let half = 0.5 * (hi - lo);
+            (0.5 * (hi + lo), if half > 0.0 { half } else { 1.0 })
+        };
+        let mut max_degree = degree.min(used.saturating_sub(1));
+        if !(hi - lo >= min_spread) {
+            max_degree = 0;
+        }
+        let mut a = SMatrix::<f64, MAX_WINDOW, COLS>::zeros();
+        for (i, &x) in xs.iter().enumerate() {
+            if sqrt_w[i] > 0.0 {
+                let s = (x - centre) / scale;
+                let mut pow = sqrt_w[i];
+                for q in 0..COLS {
+                    a[(i, q)] = pow;
+                    pow *= s;
+                }
+            }
+        }
+        let qr = a.qr();
+        // Largest degree whose R diagonal is clearly non-zero at every column up to it.
+        let r = qr.r();
+        let r00 = r[(0, 0)].abs();
+        let mut fit_degree = 0;
+        for q in 1..=max_degree {
+            if r[(q, q)].abs() > RANK_TOL * r00.max(f64::MIN_POSITIVE) {
+                fit_degree = q;
+            } else {
+                break;
+            }
+        }
+        Ok(Self {
+            qr,
+            sqrt_w,
+            len: xs.len(),
+            centre,
+            scale,
+            degree: if used == 0 { 0 } else { fit_degree },
+        })
+    }
+
+    /// The degree this design determines (≤ the requested one).
+    pub fn degree(&self) -> usize {
+        self.degree
+    }
+
+    /// Fits ordinates `ys` (one per abscissa). Points with non-finite ordinates must not occur:
+    /// they make the result non-finite, which the caller checks with [`PolyFit::is_finite`].
+    pub fn fit(&self, ys: &[f64]) -> PolyFit {
+        let mut b = SVector::<f64, MAX_WINDOW>::zeros();
+        for (i, &y) in ys.iter().take(self.len).enumerate() {
+            if self.sqrt_w[i] > 0.0 {
+                b[i] = self.sqrt_w[i] * y;
+            }
+        }
+        let mut coeffs = [0.0; COLS];
+        if self.sqrt_w.iter().all(|&w| w == 0.0) {
+            return PolyFit {
+                centre: self.centre,
+                scale: self.scale,
+                degree: 0,
+                coeffs,
+            };
+        }
+        self.qr.q_tr_mul(&mut b);
+        let r = self.qr.r();
+        // Back substitution on the leading (degree+1)×(degree+1) block of R.
+        for q in (0..=self.degree).rev() {
+            let mut acc = b[q];
+            for c in (q + 1)..=self.degree {
+                acc -= r[(q, c)] * coeffs[c];
+            }
+            coeffs[q] = acc / r[(q, q)];
+        }
+        PolyFit {
+            centre: self.centre,
+            scale: self.scale,
+            degree: self.degree,
+            coeffs,
+        }
+    }
+}
+
+impl PolyFit {
+    /// A constant polynomial.
+    pub fn constant(value: f64) -> Self {
+        let mut coeffs = [0.0; COLS];
+        coeffs[0] = value;
+        Self {
+            centre: 0.0,
+            scale: 1.0,
+            degree: 0,
+            coeffs,
+        }
+    }
+
+    /// The degree of the fit.
+    pub fn degree(&self) -> usize {
+        self.degree
+    }
+
+    /// The centre c and half-spread h of the window (s = (x − c)/h).
+    pub fn centre_scale(&self) -> (f64, f64) {
+        (self.centre, self.scale)
+    }
+
+    /// The value at `x` (eq. 9).
+    pub fn eval(&self, x: f64) -> f64 {
+        let s = (x - self.centre) / self.scale;
+        let mut acc = 0.0;
+        for q in (0..=self.degree).rev() {
+            acc = acc * s + self.coeffs[q];
+        }
+        acc
+    }
+
+    /// The derivative d/dx at `x`.
+    pub fn derivative(&self, x: f64) -> f64 {
+        let s = (x - self.centre) / self.scale;
+        let mut acc = 0.0;
+        for q in (1..=self.degree).rev() {
+            acc = acc * s + q as f64 * self.coeffs[q];
+        }
+        acc / self.scale
+    }
+
+    /// True when every coefficient is finite.
+    pub fn is_finite(&self) -> bool {
+        self.coeffs.iter().all(|c| c.is_finite())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn recovers_a_known_quadratic() {
+        let xs = [100.0, 112.0, 131.0, 140.0, 158.0, 171.0];
+        let f = |x: f64| 0.3 - 0.002 * x + 1.5e-5 * x * x;
+        let ys: Vec<f64> = xs.iter().map(|&x| f(x)).collect();
+        let design = PolyDesign::new(&xs, &[1.0; 6], 2, 1.0).unwrap();
+        assert_eq!(design.degree(), 2);
+        let fit = design.fit(&ys);
+        for x in [90.0, 120.0, 185.0, 200.0] {
+            assert!((fit.eval(x) - f(x)).abs() < 1e-12, "x = {x}");
+            assert!((fit.derivative(x) - (-0.002 + 3e-5 * x)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn weights_select_the_trusted_points() {
+        // Two clusters with different constants; zero-weight points are ignored entirely.
+        let xs = [0.0, 1.0, 2.0, 3.0];
+        let ys = [5.0, 5.0, 100.0, 100.0];
+        let fit = PolyDesign::new(&xs, &[1.0, 1.0, 0.0, 0.0], 0, 0.0)
+            .unwrap()
+            .fit(&ys);
+        assert!((fit.eval(10.0) - 5.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn degenerate_window_falls_back_to_the_mean() {
+        // The robot did not move: every abscissa equal.
+        let xs = [42.0; 6];
+        let ys = [1.0, 2.0, 3.0, 1.0, 2.0, 3.0];
+        let design = PolyDesign::new(&xs, &[1.0; 6], 2, 1.0).unwrap();
+        assert_eq!(design.degree(), 0);
+        let fit = design.fit(&ys);
+        assert!((fit.eval(42.0) - 2.0).abs() < 1e-12);
+        assert!((fit.eval(1e4) - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn small_spread_or_few_points_lower_the_degree() {
+        let design = PolyDesign::new(&[0.0, 0.1, 0.2], &[1.0; 3], 2, 5.0).unwrap();
+        assert_eq!(design.degree(), 0);
+        // Two distinct abscissae can only determine a line.
+        let design = PolyDesign::new(&[0.0, 0.0, 10.0, 10.0], &[1.0; 4], 2, 1.0).unwrap();
+        assert_eq!(design.degree(), 1);
+        let fit = design.fit(&[1.0, 1.0, 3.0, 3.0]);
+        assert!((fit.eval(5.0) - 2.0).abs() < 1e-12);
+        let design = PolyDesign::new(&[], &[], 2, 1.0).unwrap();
+        assert_eq!(design.fit(&[]).eval(3.0), 0.0);
+    }
+
+    #[test]
+    fn bad_windows_are_errors() {
+        assert!(PolyDesign::new(&[0.0; 17], &[1.0; 17], 1, 0.0).is_err());
+        assert!(PolyDesign::new(&[0.0; 3], &[1.0; 2], 1, 0.0).is_err());
+        assert!(PolyDesign::new(&[0.0; 3], &[1.0; 3], 4, 0.0).is_err());
+    }
+
+    proptest! {
+        #[test]
+        fn recovers_any_polynomial_of_its_degree(
+            a in prop::array::uniform4(-10.0f64..10.0),
+            x0 in -1e4f64..1e4,
+            step in 1.0f64..50.0,
+            n in 5usize..=MAX_WINDOW,
+            degree in 0usize..=MAX_DEGREE,
+        ) {
+            let f = |x: f64| {
+                let s = (x - x0) / 100.0;
+                (0..=degree).rev().fold(0.0, |acc, q| acc * s + a[q])
+            };
+            let xs: Vec<f64> = (0..n).map(|i| x0 + step * i as f64 + (i * i) as f64 * 0.1).collect();
+            let ys: Vec<f64> = xs.iter().map(|&x| f(x)).collect();
+            let design = PolyDesign::new(&xs, &vec![1.0; n], degree, 1e-3).unwrap();
+            prop_assert_eq!(design.degree(), degree);
+            let fit = design.fit(&ys);
+            let scale = 1.0 + a.iter().map(|c| c.abs()).sum::<f64>();
+            for &x in &xs {
+                prop_assert!((fit.eval(x) - f(x)).abs() <= 1e-8 * scale);
+            }
+        }
+
+        #[test]
+        fn fits_are_finite_on_any_finite_window(
+            xs in prop::collection::vec(-1e6f64..1e6, 0..=MAX_WINDOW),
+            degree in 0usize..=MAX_DEGREE,
+        ) {
+            let ys: Vec<f64> = xs.iter().map(|x| x.sin()).collect();
+            let fit = PolyDesign::new(&xs, &vec![1.0; xs.len()], degree, 1e-6).unwrap().fit(&ys);
+            prop_assert!(fit.is_finite());
+            prop_assert!(fit.eval(0.0).is_finite());
+        }
+    }
+}
