@@ -75,8 +75,12 @@ impl Distortion {
             if radial.abs() < 1e-12 {
                 break;
             }
-            x = (xd - dx) / radial;
-            y = (yd - dy) / radial;
+            let (nx, ny) = ((xd - dx) / radial, (yd - dy) / radial);
+            let change = (nx - x).abs() + (ny - y).abs();
+            (x, y) = (nx, ny);
+            if change < 1e-15 {
+                break;
+            }
         }
         Vec2::new(x, y)
     }

@@ -1,0 +1,215 @@
+//! Robot plants: what a motion command does to the robot.
+//!
+//! The estimator and controller work in the robot's position p (mm on the plane); a command is a
+//! desired displacement Δp for the next tick. A holonomic robot makes it exactly; a unicycle
+//! turns toward it within its turn-rate limit and drives forward or backward within its speed
+//! limit, as the paper's Pioneer 2DX would under a point-tracking law.
+
+use serde::{Deserialize, Serialize};
+use uvs_core::Vec2;
+
+/// The robot's pose on the plane.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Pose2 {
+    /// Position, mm.
+    pub position: Vec2,
+    /// Heading, rad (0 along +x, counter-clockwise).
+    pub heading: f64,
+}
+
+/// A robot that executes displacement commands. A real driver implements the same trait.
+pub trait Plant {
+    /// The current true pose.
+    fn pose(&self) -> Pose2;
+    /// Executes the command Δp (mm) over one tick and returns the new pose.
+    fn apply(&mut self, dp: &Vec2) -> Pose2;
+}
+
+/// Which plant to simulate (the `[robot]` config section's `plant` key).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum PlantSpec {
+    /// A point that moves exactly as commanded.
+    Holonomic,
+    /// A differential-drive robot.
+    Unicycle {
+        /// Largest forward speed, mm per tick.
+        max_speed_mm: f64,
+        /// Largest turn per tick, degrees.
+        max_turn_deg: f64,
+        /// Initial heading, degrees.
+        heading_deg: f64,
+    },
+}
+
+impl PlantSpec {
+    /// Builds the plant at `start`.
+    pub fn build(&self, start: Vec2) -> AnyPlant {
+        match *self {
+            PlantSpec::Holonomic => AnyPlant::Holonomic(HolonomicPlant::new(start)),
+            PlantSpec::Unicycle {
+                max_speed_mm,
+                max_turn_deg,
+                heading_deg,
+            } => AnyPlant::Unicycle(UnicyclePlant::new(
+                Pose2 {
+                    position: start,
+                    heading: heading_deg.to_radians(),
+                },
+                max_speed_mm,
+                max_turn_deg.to_radians(),
+            )),
+        }
+    }
+}
+
+/// A point robot: p ← p + Δp.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HolonomicPlant {
+    pose: Pose2,
+}
+
+impl HolonomicPlant {
+    /// A point robot at `start`.
+    pub fn new(start: Vec2) -> Self {
+        Self {
+            pose: Pose2 {
+                position: start,
+                heading: 0.0,
+            },
+        }
+    }
+}
+
+impl Plant for HolonomicPlant {
+    fn pose(&self) -> Pose2 {
+        self.pose
+    }
+
+    fn apply(&mut self, dp: &Vec2) -> Pose2 {
+        if dp.iter().all(|v| v.is_finite()) {
+            self.pose.position += dp;
+        }
+        self.pose
+    }
+}
+
+/// A unicycle (differential drive) with speed and turn-rate limits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UnicyclePlant {
+    pose: Pose2,
+    max_speed: f64,
+    max_turn: f64,
+}
+
+fn wrap(angle: f64) -> f64 {
+    let a = (angle + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU);
+    a - std::f64::consts::PI
+}
+
+impl UnicyclePlant {
+    /// A unicycle at `pose` with the largest speed (mm/tick) and turn (rad/tick).
+    pub fn new(pose: Pose2, max_speed: f64, max_turn: f64) -> Self {
+        Self {
+            pose,
+            max_speed,
+            max_turn,
+        }
+    }
+}
+
+impl Plant for UnicyclePlant {
+    fn pose(&self) -> Pose2 {
+        self.pose
+    }
+
+    fn apply(&mut self, dp: &Vec2) -> Pose2 {
+        let dist = dp.norm();
+        if !dist.is_finite() || dist < 1e-9 {
+            return self.pose;
+        }
+        let want = dp.y.atan2(dp.x);
+        // Drive forward or backward, whichever needs less turning.
+        let fwd = wrap(want - self.pose.heading);
+        let back = wrap(want + std::f64::consts::PI - self.pose.heading);
+        let (err, dir) = if fwd.abs() <= back.abs() {
+            (fwd, 1.0)
+        } else {
+            (back, -1.0)
+        };
+        let turn = err.clamp(-self.max_turn, self.max_turn);
+        let mid = self.pose.heading + 0.5 * turn;
+        let along = (dist * (err - turn).cos()).clamp(0.0, self.max_speed);
+        self.pose.position += Vec2::new(mid.cos(), mid.sin()) * (dir * along);
+        self.pose.heading = wrap(self.pose.heading + turn);
+        self.pose
+    }
+}
+
+/// Any simulated plant, dispatched statically.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AnyPlant {
+    /// See [`HolonomicPlant`].
+    Holonomic(HolonomicPlant),
+    /// See [`UnicyclePlant`].
+    Unicycle(UnicyclePlant),
+}
+
+impl Plant for AnyPlant {
+    fn pose(&self) -> Pose2 {
+        match self {
+            AnyPlant::Holonomic(p) => p.pose(),
+            AnyPlant::Unicycle(p) => p.pose(),
+        }
+    }
+
+    fn apply(&mut self, dp: &Vec2) -> Pose2 {
+        match self {
+            AnyPlant::Holonomic(p) => p.apply(dp),
+            AnyPlant::Unicycle(p) => p.apply(dp),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn holonomic_moves_exactly() {
+        let mut p = HolonomicPlant::new(Vec2::new(1.0, 2.0));
+        p.apply(&Vec2::new(3.0, -4.0));
+        assert_eq!(p.pose().position, Vec2::new(4.0, -2.0));
+        p.apply(&Vec2::new(f64::NAN, 0.0));
+        assert_eq!(p.pose().position, Vec2::new(4.0, -2.0));
+    }
+
+    #[test]
+    fn unicycle_respects_its_limits() {
+        let mut u = UnicyclePlant::new(Pose2::default(), 20.0, 30f64.to_radians());
+        // Straight ahead, beyond the speed limit.
+        u.apply(&Vec2::new(50.0, 0.0));
+        assert!((u.pose().position - Vec2::new(20.0, 0.0)).norm() < 1e-12);
+        // Sideways: it can only turn this tick, and barely moves.
+        let before = u.pose();
+        u.apply(&Vec2::new(0.0, 10.0));
+        assert!((u.pose().heading - 30f64.to_radians()).abs() < 1e-12);
+        assert!((u.pose().position - before.position).norm() < 10.0);
+        // Behind: it reverses instead of turning around.
+        let mut u = UnicyclePlant::new(Pose2::default(), 20.0, 0.1);
+        u.apply(&Vec2::new(-10.0, 0.0));
+        assert!((u.pose().position - Vec2::new(-10.0, 0.0)).norm() < 1e-12);
+        assert_eq!(u.pose().heading, 0.0);
+    }
+
+    #[test]
+    fn unicycle_reaches_a_point_beside_it() {
+        let mut u = UnicyclePlant::new(Pose2::default(), 30.0, 20f64.to_radians());
+        let goal = Vec2::new(0.0, 100.0);
+        for _ in 0..40 {
+            let dp = (goal - u.pose().position) * 0.5;
+            u.apply(&dp);
+        }
+        assert!((u.pose().position - goal).norm() < 1.0, "{:?}", u.pose());
+    }
+}
