@@ -1,0 +1,154 @@
+//! The extractor's centroids on noise-free renders sit within 0.05 px of the true projection of
+//! each marker's centre, across the workspace, with and without lens distortion; an off-image
+//! marker is reported as not found.
+
+use uvs_core::Vec2;
+use uvs_core::camera::{Camera, Distortion, Intrinsics, Pose};
+use uvs_core::image::{FrameGeometry, PixelFormat};
+use uvs_features::{ExtractorConfig, FeatureExtractor, MarkerSpec, NotFound, Polarity};
+use uvs_sim::render::{MarkerStyle, RenderConfig, SceneRenderer};
+
+fn camera(k1: f64) -> Camera {
+    Camera::new(
+        Intrinsics {
+            fx: 640.0,
+            fy: 640.0,
+            cx: 320.0,
+            cy: 240.0,
+        },
+        Distortion {
+            k1,
+            ..Default::default()
+        },
+        Pose {
+            position: [0.0, -700.0, 1500.0],
+            look_at: [0.0, 500.0, 0.0],
+        },
+    )
+    .unwrap()
+}
+
+fn render_config(format: PixelFormat, noise: f64) -> RenderConfig {
+    let (robot_ch, target_ch, target_amp, bg) = match format {
+        PixelFormat::Rgb8 => (0, 1, 180, [40, 40, 40]),
+        PixelFormat::Mono8 => (0, 0, -100, [128, 128, 128]),
+    };
+    RenderConfig {
+        background: bg,
+        noise_sigma: noise,
+        supersample: 8,
+        robot: MarkerStyle {
+            diameter_mm: 30.0,
+            channel: robot_ch,
+            amplitude: if format == PixelFormat::Mono8 { 100 } else { 180 },
+        },
+        target: MarkerStyle {
+            diameter_mm: 30.0,
+            channel: target_ch,
+            amplitude: target_amp,
+        },
+    }
+}
+
+fn extractor(format: PixelFormat) -> FeatureExtractor {
+    let target = match format {
+        PixelFormat::Rgb8 => MarkerSpec {
+            channel: 1,
+            polarity: Polarity::Bright,
+        },
+        PixelFormat::Mono8 => MarkerSpec {
+            channel: 0,
+            polarity: Polarity::Dark,
+        },
+    };
+    FeatureExtractor::new(ExtractorConfig {
+        target,
+        ..Default::default()
+    })
+}
+
+fn worst_error(k1: f64, format: PixelFormat) -> f64 {
+    let cam = camera(k1);
+    let g = FrameGeometry::packed(640, 480, format);
+    let mut renderer = SceneRenderer::new(cam.clone(), g, render_config(format, 0.0), 0);
+    let mut ex = extractor(format);
+    let mut frame = vec![0u8; g.byte_len().unwrap()];
+    let mut worst: f64 = 0.0;
+    for &(rx, ry) in &[(0.0, 0.0), (-250.0, 300.0), (230.0, 950.0), (37.3, 611.9), (-120.4, 820.6)] {
+        let robot = Vec2::new(rx, ry);
+        let target = Vec2::new(-rx * 0.5 + 60.0, 480.0 + 0.3 * ry);
+        renderer.render(&robot, &target, &mut frame).unwrap();
+        let d = ex.extract(&g, &frame).unwrap();
+        for (pos, det) in [(robot, d.robot), (target, d.target)] {
+            let truth = cam.project_plane(&pos).unwrap();
+            let det = det.unwrap_or_else(|e| panic!("{pos} not found: {e:?}"));
+            worst = worst.max((det.centroid - truth).norm());
+        }
+    }
+    worst
+}
+
+#[test]
+fn centroids_match_the_true_projection_without_distortion() {
+    let e = worst_error(0.0, PixelFormat::Rgb8);
+    assert!(e < 0.05, "worst centroid error {e} px");
+}
+
+#[test]
+fn centroids_match_the_true_projection_with_distortion() {
+    let e = worst_error(-0.2, PixelFormat::Rgb8);
+    assert!(e < 0.05, "worst centroid error {e} px");
+}
+
+#[test]
+fn mono_frames_with_bright_robot_and_dark_target_work_too() {
+    let e = worst_error(0.0, PixelFormat::Mono8);
+    assert!(e < 0.05, "worst centroid error {e} px");
+}
+
+#[test]
+fn noisy_renders_stay_sub_pixel() {
+    let cam = camera(0.0);
+    let g = FrameGeometry::packed(640, 480, PixelFormat::Rgb8);
+    let mut renderer = SceneRenderer::new(cam.clone(), g, render_config(PixelFormat::Rgb8, 3.0), 5);
+    let mut ex = extractor(PixelFormat::Rgb8);
+    let mut frame = vec![0u8; g.byte_len().unwrap()];
+    let robot = Vec2::new(40.0, 500.0);
+    let mut errs = Vec::new();
+    for _ in 0..20 {
+        renderer.render(&robot, &Vec2::new(-100.0, 700.0), &mut frame).unwrap();
+        let d = ex.extract(&g, &frame).unwrap().robot.unwrap();
+        errs.push((d.centroid - cam.project_plane(&robot).unwrap()).norm());
+    }
+    let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
+    assert!(rms < 0.3, "rms centroid error with σ = 3 levels of noise: {rms} px");
+}
+
+#[test]
+fn off_image_and_tiny_markers_are_not_found() {
+    let cam = camera(0.0);
+    let g = FrameGeometry::packed(640, 480, PixelFormat::Rgb8);
+    let mut cfg = render_config(PixelFormat::Rgb8, 0.0);
+    let mut renderer = SceneRenderer::new(cam.clone(), g, cfg, 0);
+    let mut ex = extractor(PixelFormat::Rgb8);
+    let mut frame = vec![0u8; g.byte_len().unwrap()];
+    // Far outside the field of view.
+    renderer
+        .render(&Vec2::new(5000.0, 0.0), &Vec2::new(0.0, 500.0), &mut frame)
+        .unwrap();
+    let d = ex.extract(&g, &frame).unwrap();
+    assert_eq!(d.robot, Err(NotFound::NoBlob));
+    assert!(d.target.is_ok());
+    // Half out of the image: cut at the border.
+    let edge = cam.back_project(&Vec2::new(0.0, 240.0), 0.0).unwrap();
+    renderer.render(&edge, &Vec2::new(0.0, 500.0), &mut frame).unwrap();
+    assert_eq!(ex.extract(&g, &frame).unwrap().robot, Err(NotFound::AtBorder));
+    // Too small to trust.
+    cfg.robot.diameter_mm = 4.0;
+    let mut renderer = SceneRenderer::new(cam, g, cfg, 0);
+    renderer
+        .render(&Vec2::new(0.0, 500.0), &Vec2::new(100.0, 500.0), &mut frame)
+        .unwrap();
+    let d = ex.extract(&g, &frame).unwrap();
+    assert!(matches!(d.robot, Err(NotFound::TooSmall | NotFound::NoBlob)), "{:?}", d.robot);
+}
