@@ -147,6 +147,11 @@ pub struct FitConfig {
     pub min_spread_mm: f64,
     /// Evaluate at most this many window half-spreads from the window's centre; beyond, hold.
     pub max_extrapolation: f64,
+    /// Anchor the fit at the newest estimate: Ĵ(p) = Ĵ_newest + ĵ(p) − ĵ(p_newest), so the fit
+    /// supplies only the change of J since the newest aligned estimate (ours; the paper
+    /// evaluates ĵ(p) directly, `false`).
+    #[serde(default)]
+    pub anchored: bool,
 }
 
 impl Default for FitConfig {
@@ -157,6 +162,7 @@ impl Default for FitConfig {
             weight_decay: 1.0,
             min_spread_mm: 5.0,
             max_extrapolation: 2.5,
+            anchored: false,
         }
     }
 }
@@ -490,9 +496,16 @@ impl<const M: usize, const N: usize> JacobianFit<M, N> {
     pub fn eval(&self, p: &SVector<f64, N>) -> Option<SMatrix<f64, M, N>> {
         let fits = self.fits.as_ref()?;
         let limit = self.config.max_extrapolation;
+        let at = |fit: &PolyFit, x: f64| fit.eval(fit.clamp_abscissa(x, limit));
+        let newest = self.len.checked_sub(1)?;
+        let (p_new, j_new) = (&self.positions[newest], &self.jacobians[newest]);
         let j = SMatrix::from_fn(|m, n| {
             let fit = &fits[n][m];
-            fit.eval(fit.clamp_abscissa(p[n], limit))
+            if self.config.anchored {
+                j_new[(m, n)] + at(fit, p[n]) - at(fit, p_new[n])
+            } else {
+                at(fit, p[n])
+            }
         });
         crate::all_finite(&j).then_some(j)
     }

@@ -117,7 +117,7 @@ impl<const M: usize, const N: usize> RlsEstimator<M, N> {
             p0,
             lambda,
             min_step,
-            p_cap: 10.0,
+            p_cap: 1.0,
         }
     }
 

@@ -44,7 +44,9 @@ pub struct FrameGeometry {
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 pub enum FrameError {
     /// Width or height is zero, or the size overflows.
-    #[error("frame geometry {width}x{height} stride {stride} is invalid (need width, height ≥ 1 and stride ≥ width × channels)")]
+    #[error(
+        "frame geometry {width}x{height} stride {stride} is invalid (need width, height ≥ 1 and stride ≥ width × channels)"
+    )]
     BadGeometry {
         /// Width in pixels.
         width: u32,
@@ -114,12 +116,15 @@ mod tests {
         let g = FrameGeometry::packed(640, 480, PixelFormat::Rgb8);
         assert_eq!(g.byte_len().unwrap(), 640 * 480 * 3);
         assert!(g.check(640 * 480 * 3).is_ok());
-        assert!(matches!(g.check(10), Err(FrameError::LengthMismatch { .. })));
-        let bad = FrameGeometry {
-            stride: 100,
-            ..g
-        };
-        assert!(matches!(bad.byte_len(), Err(FrameError::BadGeometry { .. })));
+        assert!(matches!(
+            g.check(10),
+            Err(FrameError::LengthMismatch { .. })
+        ));
+        let bad = FrameGeometry { stride: 100, ..g };
+        assert!(matches!(
+            bad.byte_len(),
+            Err(FrameError::BadGeometry { .. })
+        ));
         let zero = FrameGeometry::packed(0, 480, PixelFormat::Mono8);
         assert!(zero.byte_len().is_err());
         let huge = FrameGeometry {

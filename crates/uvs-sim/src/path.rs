@@ -148,7 +148,10 @@ mod tests {
             clockwise: false,
         });
         assert!((path.position(0) - Vec2::new(0.0, 480.0)).norm() < 1e-9);
-        assert!((path.position(100) - path.position(0)).norm() < 1e-9, "closes after 100 steps");
+        assert!(
+            (path.position(100) - path.position(0)).norm() < 1e-9,
+            "closes after 100 steps"
+        );
         for k in 0..100 {
             let chord = (path.position(k + 1) - path.position(k)).norm();
             assert!((chord - 15.0).abs() < 0.01, "chord {chord}");

@@ -131,7 +131,12 @@ impl SceneRenderer {
 
     /// Renders the robot and target markers (plane positions, mm) into `out`, which must be
     /// exactly one frame of this renderer's geometry.
-    pub fn render(&mut self, robot: &Vec2, target: &Vec2, out: &mut [u8]) -> Result<(), FrameError> {
+    pub fn render(
+        &mut self,
+        robot: &Vec2,
+        target: &Vec2,
+        out: &mut [u8],
+    ) -> Result<(), FrameError> {
         self.geometry.check(out.len())?;
         self.fill_background(out);
         let (target_style, robot_style) = (self.config.target, self.config.robot);
@@ -167,7 +172,9 @@ impl SceneRenderer {
     fn draw_disk(&self, centre: &Vec2, style: &MarkerStyle, out: &mut [u8]) {
         let g = self.geometry;
         let ch = g.format.channels();
-        if style.channel >= ch || !(style.diameter_mm > 0.0) || !centre.iter().all(|v| v.is_finite())
+        if style.channel >= ch
+            || !(style.diameter_mm > 0.0)
+            || !centre.iter().all(|v| v.is_finite())
         {
             return;
         }
@@ -199,11 +206,7 @@ impl SceneRenderer {
                 let Some(q) = self.camera.back_project(&pixel, 0.0) else {
                     continue;
                 };
-                let Some(inv) = self
-                    .camera
-                    .plane_jacobian(&q)
-                    .and_then(|j| j.try_inverse())
-                else {
+                let Some(inv) = self.camera.plane_jacobian(&q).and_then(|j| j.try_inverse()) else {
                     continue;
                 };
                 let foot = [(0.5, 0.5), (0.5, -0.5)]
@@ -294,7 +297,8 @@ mod tests {
         let mut r = SceneRenderer::new(camera(), g, config(0.0), 1);
         let mut buf = vec![0u8; g.byte_len().unwrap()];
         let robot = Vec2::new(0.0, 480.0);
-        r.render(&robot, &Vec2::new(200.0, 700.0), &mut buf).unwrap();
+        r.render(&robot, &Vec2::new(200.0, 700.0), &mut buf)
+            .unwrap();
         let px = camera().project_plane(&robot).unwrap();
         let i = (px.y.round() as usize * 640 + px.x.round() as usize) * 3;
         assert_eq!(&buf[i..i + 3], &[220, 40, 40]);

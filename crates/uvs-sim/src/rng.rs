@@ -80,7 +80,10 @@ mod tests {
         };
         assert_eq!(buf, again);
         assert_eq!(buf, [137, 88, 222, 138, 6, 207, 151, 92]);
-        assert_eq!(SimRng::new(42, Stream::PixelNoise).normal(), 0.619082468652957);
+        assert_eq!(
+            SimRng::new(42, Stream::PixelNoise).normal(),
+            0.619082468652957
+        );
         let u = SimRng::new(1, Stream::Latency).uniform();
         assert!((0.0..1.0).contains(&u));
     }

@@ -222,7 +222,9 @@ impl FeatureExtractor {
             Polarity::Dark => -1.0,
         };
         let (w, h, stride) = (g.width as usize, g.height as usize, g.stride as usize);
-        let signal = |x: usize, y: usize| sign * (frame[y * stride + x * ch + spec.channel] as f64 - bg.level);
+        let signal = |x: usize, y: usize| {
+            sign * (frame[y * stride + x * ch + spec.channel] as f64 - bg.level)
+        };
         let threshold = self
             .config
             .min_threshold

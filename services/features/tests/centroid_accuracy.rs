@@ -40,7 +40,11 @@ fn render_config(format: PixelFormat, noise: f64) -> RenderConfig {
         robot: MarkerStyle {
             diameter_mm: 30.0,
             channel: robot_ch,
-            amplitude: if format == PixelFormat::Mono8 { 100 } else { 180 },
+            amplitude: if format == PixelFormat::Mono8 {
+                100
+            } else {
+                180
+            },
         },
         target: MarkerStyle {
             diameter_mm: 30.0,
@@ -74,7 +78,13 @@ fn worst_error(k1: f64, format: PixelFormat) -> f64 {
     let mut ex = extractor(format);
     let mut frame = vec![0u8; g.byte_len().unwrap()];
     let mut worst: f64 = 0.0;
-    for &(rx, ry) in &[(0.0, 0.0), (-250.0, 300.0), (230.0, 950.0), (37.3, 611.9), (-120.4, 820.6)] {
+    for &(rx, ry) in &[
+        (0.0, 0.0),
+        (-250.0, 300.0),
+        (230.0, 950.0),
+        (37.3, 611.9),
+        (-120.4, 820.6),
+    ] {
         let robot = Vec2::new(rx, ry);
         let target = Vec2::new(-rx * 0.5 + 60.0, 480.0 + 0.3 * ry);
         renderer.render(&robot, &target, &mut frame).unwrap();
@@ -116,12 +126,17 @@ fn noisy_renders_stay_sub_pixel() {
     let robot = Vec2::new(40.0, 500.0);
     let mut errs = Vec::new();
     for _ in 0..20 {
-        renderer.render(&robot, &Vec2::new(-100.0, 700.0), &mut frame).unwrap();
+        renderer
+            .render(&robot, &Vec2::new(-100.0, 700.0), &mut frame)
+            .unwrap();
         let d = ex.extract(&g, &frame).unwrap().robot.unwrap();
         errs.push((d.centroid - cam.project_plane(&robot).unwrap()).norm());
     }
     let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
-    assert!(rms < 0.3, "rms centroid error with σ = 3 levels of noise: {rms} px");
+    assert!(
+        rms < 0.3,
+        "rms centroid error with σ = 3 levels of noise: {rms} px"
+    );
 }
 
 #[test]
@@ -141,8 +156,13 @@ fn off_image_and_tiny_markers_are_not_found() {
     assert!(d.target.is_ok());
     // Half out of the image: cut at the border.
     let edge = cam.back_project(&Vec2::new(0.0, 240.0), 0.0).unwrap();
-    renderer.render(&edge, &Vec2::new(0.0, 500.0), &mut frame).unwrap();
-    assert_eq!(ex.extract(&g, &frame).unwrap().robot, Err(NotFound::AtBorder));
+    renderer
+        .render(&edge, &Vec2::new(0.0, 500.0), &mut frame)
+        .unwrap();
+    assert_eq!(
+        ex.extract(&g, &frame).unwrap().robot,
+        Err(NotFound::AtBorder)
+    );
     // Too small to trust.
     cfg.robot.diameter_mm = 4.0;
     let mut renderer = SceneRenderer::new(cam, g, cfg, 0);
@@ -150,5 +170,9 @@ fn off_image_and_tiny_markers_are_not_found() {
         .render(&Vec2::new(0.0, 500.0), &Vec2::new(100.0, 500.0), &mut frame)
         .unwrap();
     let d = ex.extract(&g, &frame).unwrap();
-    assert!(matches!(d.robot, Err(NotFound::TooSmall | NotFound::NoBlob)), "{:?}", d.robot);
+    assert!(
+        matches!(d.robot, Err(NotFound::TooSmall | NotFound::NoBlob)),
+        "{:?}",
+        d.robot
+    );
 }

@@ -1,0 +1,65 @@
+//! Rendering a 640×480 frame with noise (mono8 and rgb8) into a preallocated buffer.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+use uvs_core::Vec2;
+use uvs_core::camera::{Camera, Distortion, Intrinsics, Pose};
+use uvs_core::image::{FrameGeometry, PixelFormat};
+use uvs_sim::render::{MarkerStyle, RenderConfig, SceneRenderer};
+
+fn camera() -> Camera {
+    Camera::new(
+        Intrinsics {
+            fx: 1100.0,
+            fy: 1100.0,
+            cx: 320.0,
+            cy: 240.0,
+        },
+        Distortion {
+            k1: -0.2,
+            ..Default::default()
+        },
+        Pose {
+            position: [200.0, -500.0, 2500.0],
+            look_at: [0.0, 470.0, 0.0],
+        },
+    )
+    .expect("valid camera")
+}
+
+fn bench(c: &mut Criterion) {
+    for format in [PixelFormat::Mono8, PixelFormat::Rgb8] {
+        let g = FrameGeometry::packed(640, 480, format);
+        let target_channel = if format == PixelFormat::Rgb8 { 1 } else { 0 };
+        let config = RenderConfig {
+            background: [40, 40, 40],
+            noise_sigma: 2.0,
+            supersample: 8,
+            robot: MarkerStyle {
+                diameter_mm: 30.0,
+                channel: 0,
+                amplitude: 180,
+            },
+            target: MarkerStyle {
+                diameter_mm: 30.0,
+                channel: target_channel,
+                amplitude: 120,
+            },
+        };
+        let mut r = SceneRenderer::new(camera(), g, config, 1);
+        let mut frame = vec![0u8; g.byte_len().expect("valid geometry")];
+        let mut k = 0.0f64;
+        c.bench_function(&format!("render 640x480 {format:?} with noise"), |b| {
+            b.iter(|| {
+                k += 1.0;
+                let robot = Vec2::new(100.0 * (k * 0.01).sin(), 500.0);
+                r.render(&robot, &Vec2::new(0.0, 700.0), &mut frame)
+                    .expect("frame fits");
+                black_box(frame[1000])
+            })
+        });
+    }
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,5 @@
+//! The `uvs` command's library: the in-process lock-step simulator, the delay sweep and the files
+//! they write. `main.rs` is only the command line.
+
+pub mod lockstep;
+pub mod output;

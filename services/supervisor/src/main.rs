@@ -1,0 +1,268 @@
+//! `uvs`: uncalibrated visual servoing with a delayed network camera.
+//!
+//! * `uvs sim CONFIG`: runs a scenario's methods over its seeds in one process (lock-step) and
+//!   writes steps.csv, summary.json, trajectory.svg and error.svg;
+//! * `uvs sweep CONFIG --delays 0..=6`: the same over a grid of delays, writes sweep.json,
+//!   sweep.csv and sweep.svg.
+
+use anyhow::Result;
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use uvs_config::{ConfigError, Scenario};
+use uvs_core::delay::Method;
+use uvs_supervisor::lockstep::{SimError, run_batch};
+use uvs_supervisor::output::{SweepRow, method_summaries, write_sim, write_sweep};
+
+#[derive(Parser)]
+#[command(
+    name = "uvs",
+    version,
+    about = "Uncalibrated visual servoing with a delayed network camera"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario in one process (lock-step) and write steps.csv, summary.json and figures.
+    Sim(SimArgs),
+    /// Run a scenario over a grid of delays and write sweep.json, sweep.csv and sweep.svg.
+    Sweep(SweepArgs),
+}
+
+#[derive(Args)]
+struct Common {
+    /// The scenario TOML file.
+    config: PathBuf,
+    /// Base estimator: broyden, rls or kalman (sets estimator.kind).
+    #[arg(long)]
+    estimator: Option<String>,
+    /// Number of seeds (sets run.seeds).
+    #[arg(long)]
+    seeds: Option<u64>,
+    /// Override a config key, e.g. --set controller.gain=0.5 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Worker threads (default: available cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+#[derive(Args)]
+struct SimArgs {
+    #[command(flatten)]
+    common: Common,
+    /// Methods to run (repeatable; default: the config's run.methods).
+    #[arg(long = "method", value_name = "M")]
+    methods: Vec<Method>,
+    /// Camera delay h in ticks (sets run.delay_ticks).
+    #[arg(long, allow_negative_numbers = true)]
+    delay: Option<i64>,
+    /// Output directory (default: runs/<config name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct SweepArgs {
+    #[command(flatten)]
+    common: Common,
+    /// Delays to sweep, as A..=B, A..B or a comma list.
+    #[arg(long, default_value = "0..=6")]
+    delays: String,
+    /// Methods (repeatable or comma-separated; default: the config's run.methods).
+    #[arg(long = "methods", value_name = "M", value_delimiter = ',')]
+    methods: Vec<Method>,
+    /// Output directory (default: runs/<config name>-sweep).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// A user error that exits with status 2.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct UsageError(String);
+
+fn overrides(common: &Common, methods: &[Method], delay: Option<i64>) -> Vec<String> {
+    let mut o = Vec::new();
+    if let Some(e) = &common.estimator {
+        o.push(format!("estimator.kind={e:?}"));
+    }
+    if let Some(n) = common.seeds {
+        o.push(format!("run.seeds={n}"));
+    }
+    if let Some(h) = delay {
+        o.push(format!("run.delay_ticks={h}"));
+    }
+    if !methods.is_empty() {
+        let list: Vec<String> = methods.iter().map(|m| format!("{:?}", m.name())).collect();
+        o.push(format!("run.methods=[{}]", list.join(",")));
+    }
+    o.extend(common.set.iter().cloned());
+    o
+}
+
+fn load(common: &Common, methods: &[Method], delay: Option<i64>) -> Result<Scenario> {
+    Scenario::load(&common.config, &overrides(common, methods, delay))
+        .map_err(|e| UsageError(e.to_string()).into())
+}
+
+fn threads(common: &Common) -> usize {
+    common
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+fn default_out(config: &Path, suffix: &str) -> PathBuf {
+    let stem = config
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "run".into());
+    PathBuf::from("runs").join(format!("{stem}{suffix}"))
+}
+
+fn sim_error(e: SimError) -> anyhow::Error {
+    match e {
+        SimError::Config(c) => UsageError(c.to_string()).into(),
+        SimError::Compensator(c) => UsageError(c.to_string()).into(),
+    }
+}
+
+fn sim(args: SimArgs) -> Result<()> {
+    let scenario = load(&args.common, &args.methods, args.delay)?;
+    let methods = scenario.run.methods.clone();
+    let records =
+        run_batch(&scenario, &methods, true, threads(&args.common), &|| {}).map_err(sim_error)?;
+    let out = args
+        .out
+        .unwrap_or_else(|| default_out(&args.common.config, ""));
+    let table = write_sim(&out, &scenario, &methods, &records)?;
+    print!("{table}");
+    println!(
+        "wrote {}/{{steps.csv,summary.json,trajectory.svg,error.svg}}",
+        out.display()
+    );
+    Ok(())
+}
+
+fn parse_delays(spec: &str) -> Result<Vec<i64>> {
+    let bad = || {
+        UsageError(format!(
+            "--delays {spec}: expected A..=B, A..B or a comma list of ticks ≥ 0"
+        ))
+    };
+    let spec = spec.trim();
+    let list: Vec<i64> = if let Some((a, b)) = spec.split_once("..=") {
+        let (a, b): (i64, i64) = (
+            a.trim().parse().map_err(|_| bad())?,
+            b.trim().parse().map_err(|_| bad())?,
+        );
+        (a..=b).collect()
+    } else if let Some((a, b)) = spec.split_once("..") {
+        let (a, b): (i64, i64) = (
+            a.trim().parse().map_err(|_| bad())?,
+            b.trim().parse().map_err(|_| bad())?,
+        );
+        (a..b).collect()
+    } else {
+        spec.split(',')
+            .map(|s| s.trim().parse().map_err(|_| bad()))
+            .collect::<Result<_, _>>()?
+    };
+    if list.is_empty() || list.iter().any(|&d| d < 0) {
+        return Err(bad().into());
+    }
+    Ok(list)
+}
+
+fn sweep(args: SweepArgs) -> Result<()> {
+    let delays = parse_delays(&args.delays)?;
+    let base = load(&args.common, &args.methods, None)?;
+    let methods = base.run.methods.clone();
+    // Every delay must be valid for this scenario before any work starts.
+    let scenarios: Vec<Scenario> = delays
+        .iter()
+        .map(|&h| load(&args.common, &args.methods, Some(h)))
+        .collect::<Result<_>>()?;
+    let total = (scenarios.len() * methods.len()) as u64 * base.run.seeds;
+    let bar = ProgressBar::new(total).with_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {elapsed} elapsed, eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let started = std::time::Instant::now();
+    let mut rows = Vec::new();
+    for scenario in &scenarios {
+        let records = run_batch(scenario, &methods, false, threads(&args.common), &|| {
+            bar.inc(1)
+        })
+        .map_err(sim_error)?;
+        for (method, summary) in method_summaries(&methods, &records) {
+            rows.push(SweepRow {
+                delay: scenario.delay(),
+                method,
+                summary,
+            });
+        }
+    }
+    bar.finish_and_clear();
+    let out = args
+        .out
+        .unwrap_or_else(|| default_out(&args.common.config, "-sweep"));
+    write_sweep(&out, &base, &rows)?;
+    println!(
+        "{:>5} {:<12} {:>10} {:>10} {:>9}",
+        "delay", "method", "steady_mm", "J_relerr", "diverged"
+    );
+    for r in &rows {
+        println!(
+            "{:>5} {:<12} {:>10} {:>10} {:>6}/{}",
+            r.delay,
+            r.method,
+            uvs_report::cell(r.summary.steady_rms_mm, 2),
+            uvs_report::cell(r.summary.jacobian_rel_err_median, 4),
+            r.summary.diverged_runs,
+            r.summary.runs
+        );
+    }
+    println!(
+        "{} runs in {:.2} s; wrote {}/{{sweep.json,sweep.csv,sweep.svg}}",
+        total,
+        started.elapsed().as_secs_f64(),
+        out.display()
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Sim(a) => sim(a),
+        Command::Sweep(a) => sweep(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            if let Some(u) = e.downcast_ref::<UsageError>() {
+                eprintln!("error: {u}");
+                ExitCode::from(2)
+            } else if let Some(c) = e.downcast_ref::<ConfigError>() {
+                eprintln!("error: {c}");
+                ExitCode::from(2)
+            } else {
+                eprintln!("error: {e:#}");
+                ExitCode::from(1)
+            }
+        }
+    }
+}

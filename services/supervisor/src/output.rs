@@ -1,0 +1,220 @@
+//! What `uvs sim` and `uvs sweep` write.
+
+use crate::lockstep::RunRecord;
+use anyhow::{Context, Result};
+use serde::Serialize;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+use uvs_config::Scenario;
+use uvs_core::delay::Method;
+use uvs_core::metrics::median;
+use uvs_report::plot::{series_svg, trajectory_svg};
+use uvs_report::{MethodSummary, summarize_runs, summary_table, write_steps_csv};
+
+/// Per-method summaries of a batch, in method order.
+pub fn method_summaries(methods: &[Method], records: &[RunRecord]) -> Vec<(String, MethodSummary)> {
+    methods
+        .iter()
+        .map(|&m| {
+            let runs: Vec<_> = records
+                .iter()
+                .filter(|r| r.method == m)
+                .map(|r| r.summary)
+                .collect();
+            (m.name().to_owned(), summarize_runs(&runs))
+        })
+        .collect()
+}
+
+#[derive(Serialize)]
+struct SummaryFile<'a> {
+    config: &'a Scenario,
+    delay_ticks: usize,
+    seeds: u64,
+    methods: serde_json::Map<String, serde_json::Value>,
+}
+
+/// Writes `steps.csv`, `summary.json`, `trajectory.svg` and `error.svg` into `dir` and returns
+/// the summary table.
+pub fn write_sim(
+    dir: &Path,
+    scenario: &Scenario,
+    methods: &[Method],
+    records: &[RunRecord],
+) -> Result<String> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let csv = dir.join("steps.csv");
+    let mut out = BufWriter::new(
+        File::create(&csv).with_context(|| format!("cannot create {}", csv.display()))?,
+    );
+    write_steps_csv(&mut out, records.iter().flat_map(|r| r.rows.iter()))?;
+    out.flush()?;
+    let summaries = method_summaries(methods, records);
+    let file = SummaryFile {
+        config: scenario,
+        delay_ticks: scenario.delay(),
+        seeds: scenario.run.seeds,
+        methods: summaries
+            .iter()
+            .map(|(m, s)| Ok((m.clone(), serde_json::to_value(s)?)))
+            .collect::<Result<_, serde_json::Error>>()?,
+    };
+    let json = dir.join("summary.json");
+    std::fs::write(&json, serde_json::to_string_pretty(&file)? + "\n")
+        .with_context(|| format!("cannot write {}", json.display()))?;
+    // Figures: the first seed's paths, and the per-step median error over seeds.
+    let first_seed = scenario.run.seed;
+    let path = scenario.target_path();
+    let target: Vec<[f64; 2]> = (0..scenario.run.steps)
+        .map(|k| {
+            let p = path.position(k);
+            [p.x, p.y]
+        })
+        .collect();
+    let robots: Vec<(String, Vec<[f64; 2]>)> = methods
+        .iter()
+        .filter_map(|&m| {
+            records
+                .iter()
+                .find(|r| r.method == m && r.seed == first_seed)
+                .map(|r| {
+                    (
+                        m.name().to_owned(),
+                        r.rows.iter().map(|row| row.robot).collect(),
+                    )
+                })
+        })
+        .collect();
+    trajectory_svg(
+        &dir.join("trajectory.svg"),
+        &format!(
+            "Robot paths on the target ring, h = {} (seed {first_seed})",
+            scenario.delay()
+        ),
+        &target,
+        &robots,
+    )?;
+    let steps: Vec<f64> = (0..scenario.run.steps).map(|k| k as f64).collect();
+    let errors: Vec<(String, Vec<Option<f64>>)> = methods
+        .iter()
+        .map(|&m| {
+            let runs: Vec<&RunRecord> = records.iter().filter(|r| r.method == m).collect();
+            let per_step = (0..scenario.run.steps as usize)
+                .map(|k| {
+                    let mut v: Vec<f64> = runs
+                        .iter()
+                        .filter_map(|r| r.errors.get(k))
+                        .map(|e| {
+                            if e.workspace_mm.is_nan() {
+                                f64::INFINITY
+                            } else {
+                                e.workspace_mm
+                            }
+                        })
+                        .collect();
+                    Some(median(&mut v))
+                })
+                .collect();
+            (m.name().to_owned(), per_step)
+        })
+        .collect();
+    series_svg(
+        &dir.join("error.svg"),
+        &format!(
+            "Tracking error, median over {} seeds, h = {}",
+            scenario.run.seeds,
+            scenario.delay()
+        ),
+        "step",
+        "workspace error (mm)",
+        &steps,
+        &errors,
+    )?;
+    Ok(summary_table(
+        scenario.delay(),
+        scenario.run.seeds,
+        &summaries,
+    ))
+}
+
+/// One row of `sweep.json` / `sweep.csv`.
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepRow {
+    /// Delay h, ticks.
+    pub delay: usize,
+    /// Method.
+    pub method: String,
+    /// The method's figures at this delay.
+    #[serde(flatten)]
+    pub summary: MethodSummary,
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map(|v| v.to_string()).unwrap_or_default()
+}
+
+/// Writes `sweep.json`, `sweep.csv` and `sweep.svg` into `dir`.
+pub fn write_sweep(dir: &Path, scenario: &Scenario, rows: &[SweepRow]) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let json = serde_json::json!({ "config": scenario, "seeds": scenario.run.seeds, "rows": rows });
+    std::fs::write(
+        dir.join("sweep.json"),
+        serde_json::to_string_pretty(&json)? + "\n",
+    )?;
+    let mut csv = String::from(
+        "delay,method,steady_rms_mm,steady_rms_px,reach_step,peak_after_reach_mm,settle_step,jacobian_rel_err_median,diverged_runs,runs\n",
+    );
+    for r in rows {
+        let s = &r.summary;
+        csv += &format!(
+            "{},{},{},{},{},{},{},{},{},{}\n",
+            r.delay,
+            r.method,
+            opt(s.steady_rms_mm),
+            opt(s.steady_rms_px),
+            opt(s.reach_step),
+            opt(s.peak_after_reach_mm),
+            opt(s.settle_step),
+            opt(s.jacobian_rel_err_median),
+            s.diverged_runs,
+            s.runs
+        );
+    }
+    std::fs::write(dir.join("sweep.csv"), csv)?;
+    let mut delays: Vec<usize> = rows.iter().map(|r| r.delay).collect();
+    delays.dedup();
+    let mut methods: Vec<String> = Vec::new();
+    for r in rows {
+        if !methods.contains(&r.method) {
+            methods.push(r.method.clone());
+        }
+    }
+    let series: Vec<(String, Vec<Option<f64>>)> = methods
+        .iter()
+        .map(|m| {
+            let ys = delays
+                .iter()
+                .map(|&d| {
+                    rows.iter()
+                        .find(|r| r.delay == d && &r.method == m)
+                        .and_then(|r| r.summary.steady_rms_mm)
+                })
+                .collect();
+            (m.clone(), ys)
+        })
+        .collect();
+    let xs: Vec<f64> = delays.iter().map(|&d| d as f64).collect();
+    series_svg(
+        &dir.join("sweep.svg"),
+        &format!(
+            "Steady-state error against delay, median over {} seeds",
+            scenario.run.seeds
+        ),
+        "delay h (ticks)",
+        "steady RMS workspace error (mm)",
+        &xs,
+        &series,
+    )?;
+    Ok(())
+}
