@@ -181,18 +181,30 @@ pub struct EstimatorSection {
     pub kind: String,
     /// Updates with ‖Δp‖ below this are skipped, mm.
     pub min_step_mm: f64,
-    /// Exploratory moves for the initial Ĵ, mm (the columns are the moves); or use `guess`.
-    #[serde(default)]
-    pub explore_mm: Option<f64>,
-    /// A given initial Ĵ (rows, px/mm) instead of exploring.
-    #[serde(default)]
-    pub guess: Option<[[f64; 2]; 2]>,
+    /// Where the initial Ĵ comes from.
+    pub init: InitSection,
     /// Broyden's step α ∈ (0, 1].
     pub broyden: BroydenSection,
     /// RLS: forgetting factor λ ∈ (0, 1] and P₀.
     pub rls: RlsSection,
     /// Kalman: q, r, P₀.
     pub kalman: KalmanSection,
+}
+
+/// `estimator.init`: exploratory moves or a given guess.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum InitSection {
+    /// Two orthogonal exploratory moves (along x, then y) of `step_mm` each; Ĵ₀ = ΔF·ΔP⁻¹.
+    Explore {
+        /// Size of each move, mm.
+        step_mm: f64,
+    },
+    /// A given initial Ĵ, rows in px/mm.
+    Guess {
+        /// [[j11, j12], [j21, j22]].
+        jacobian: [[f64; 2]; 2],
+    },
 }
 
 /// `[estimator.broyden]`.
@@ -562,19 +574,22 @@ impl Scenario {
                 "a finite number ≥ 0",
             ));
         }
-        match (e.explore_mm, e.guess) {
-            (Some(_), Some(_)) | (None, None) => {
+        match e.init {
+            InitSection::Explore { step_mm } if !(step_mm > 0.0 && step_mm.is_finite()) => {
                 return Err(range(
-                    "estimator.explore_mm",
-                    format!("{:?}", e.explore_mm),
-                    "exactly one of estimator.explore_mm (> 0 mm) and estimator.guess",
+                    "estimator.init.step_mm",
+                    step_mm,
+                    "a finite number > 0",
                 ));
             }
-            (Some(x), None) if !(x > 0.0 && x.is_finite()) => {
-                return Err(range("estimator.explore_mm", x, "a finite number > 0"));
-            }
-            (None, Some(g)) if !g.iter().flatten().all(|v| v.is_finite()) => {
-                return Err(range("estimator.guess", format!("{g:?}"), "finite px/mm"));
+            InitSection::Guess { jacobian }
+                if !jacobian.iter().flatten().all(|v| v.is_finite()) =>
+            {
+                return Err(range(
+                    "estimator.init.jacobian",
+                    format!("{jacobian:?}"),
+                    "finite px/mm",
+                ));
             }
             _ => {}
         }
@@ -729,13 +744,12 @@ impl Scenario {
     /// The compensator configuration for `method`.
     pub fn compensator(&self, method: Method) -> Result<CompensatorConfig<2, 2>, ConfigError> {
         let e = &self.estimator;
-        let init = match (e.guess, e.explore_mm) {
-            (Some(g), _) => {
+        let init = match e.init {
+            InitSection::Guess { jacobian: g } => {
                 InitialJacobian::Guess(Matrix2::new(g[0][0], g[0][1], g[1][0], g[1][1]))
             }
-            (None, Some(step)) => InitialJacobian::Explore(Matrix2::identity() * step),
-            (None, None) => {
-                return Err(range("estimator.explore_mm", "none", "explore_mm or guess"));
+            InitSection::Explore { step_mm } => {
+                InitialJacobian::Explore(Matrix2::identity() * step_mm)
             }
         };
         Ok(CompensatorConfig {

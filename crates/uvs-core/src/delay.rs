@@ -329,6 +329,9 @@ pub struct TargetPredictor<const M: usize> {
     points: [SVector<f64, M>; MAX_WINDOW],
     len: usize,
     fits: Option<[PolyFit; M]>,
+    /// The design of the last fit and the frame offsets it was made for: frames usually arrive
+    /// evenly spaced, so the design is reused.
+    design: Option<([u64; MAX_WINDOW], usize, PolyDesign)>,
 }
 
 impl<const M: usize> TargetPredictor<M> {
@@ -340,6 +343,7 @@ impl<const M: usize> TargetPredictor<M> {
             points: [SVector::zeros(); MAX_WINDOW],
             len: 0,
             fits: None,
+            design: None,
         }
     }
 
@@ -357,16 +361,24 @@ impl<const M: usize> TargetPredictor<M> {
         self.fits = None;
         if self.config.model != TargetModel::None && self.len >= 2 {
             let newest = self.seqs[self.len - 1];
+            let mut key = [0u64; MAX_WINDOW];
             let mut xs = [0.0; MAX_WINDOW];
-            for (x, &s) in xs.iter_mut().zip(&self.seqs[..self.len]) {
-                *x = s as f64 - newest as f64;
+            for i in 0..self.len {
+                key[i] = newest - self.seqs[i];
+                xs[i] = -(key[i] as f64);
             }
-            if let Ok(design) = PolyDesign::new(
-                &xs[..self.len],
-                &[1.0; MAX_WINDOW][..self.len],
-                self.config.model.degree(),
-                0.5,
-            ) {
+            let cached = matches!(&self.design, Some((k, l, _)) if *k == key && *l == self.len);
+            if !cached {
+                self.design = PolyDesign::new(
+                    &xs[..self.len],
+                    &[1.0; MAX_WINDOW][..self.len],
+                    self.config.model.degree(),
+                    0.5,
+                )
+                .ok()
+                .map(|d| (key, self.len, d));
+            }
+            if let Some((_, _, design)) = &self.design {
                 let fits = std::array::from_fn(|m| {
                     let mut ys = [0.0; MAX_WINDOW];
                     for (y, p) in ys.iter_mut().zip(&self.points[..self.len]) {

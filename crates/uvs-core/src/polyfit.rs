@@ -3,13 +3,17 @@
 //! The paper writes the normal equations (12) for j(p) = a₀ + a₁p + … + a_v p^v with weights β_i
 //! (eq. 10–11). Normal equations square the condition number, and raw powers of p in mm are badly
 //! scaled, so here the abscissa is centred and scaled to s = (p − c)/h ∈ [−1, 1] and the weighted
-//! Vandermonde system √β·V a = √β·j is solved by Householder QR. When the window's spread of p
-//! cannot determine a degree-v fit (spread below `min_spread`, too few points, or a near-zero
-//! diagonal of R), the degree is lowered until it can; degree 0 is the weighted mean.
+//! Vandermonde system √β·V a = √β·j is solved by a QR factorization (modified Gram–Schmidt with
+//! one re-orthogonalization, which is backward stable for least squares at these sizes). When the
+//! window's spread of p cannot determine a degree-v fit (spread below `min_spread`, too few
+//! points, or a column that is nearly a combination of the lower ones), the degree is lowered
+//! until it can; degree 0 is the weighted mean.
 //!
 //! Everything lives on the stack: at most [`MAX_WINDOW`] points and degree [`MAX_DEGREE`].
 
-use nalgebra::{SMatrix, SVector};
+// Index loops over fixed-size arrays read like the formulas they implement.
+#![allow(clippy::needless_range_loop)]
+
 use thiserror::Error;
 
 /// Largest number of points in one fit.
@@ -17,7 +21,8 @@ pub const MAX_WINDOW: usize = 16;
 /// Largest polynomial degree.
 pub const MAX_DEGREE: usize = 3;
 const COLS: usize = MAX_DEGREE + 1;
-/// Relative size of R's diagonal below which a column counts as undetermined.
+/// A column whose part orthogonal to the lower ones is below this fraction of its norm counts
+/// as undetermined.
 const RANK_TOL: f64 = 1e-6;
 
 /// Why a fit could not be set up.
@@ -42,12 +47,16 @@ pub enum FitError {
 /// Several ordinates can be fitted against one design.
 #[derive(Debug, Clone)]
 pub struct PolyDesign {
-    qr: nalgebra::linalg::QR<f64, nalgebra::Const<MAX_WINDOW>, nalgebra::Const<COLS>>,
+    /// Orthonormal columns Q (only the first `len` rows are used).
+    q: [[f64; MAX_WINDOW]; COLS],
+    /// Upper-triangular R, r[row][col].
+    r: [[f64; COLS]; COLS],
     sqrt_w: [f64; MAX_WINDOW],
     len: usize,
     centre: f64,
     scale: f64,
     degree: usize,
+    empty: bool,
 }
 
 /// A fitted polynomial j(p) = Σ a_q s^q, s = (p − centre)/scale.
@@ -57,6 +66,26 @@ pub struct PolyFit {
     scale: f64,
     degree: usize,
     coeffs: [f64; COLS],
+}
+
+/// Dot product over whole fixed-size columns (rows beyond the window are zero), which the
+/// compiler unrolls and vectorizes.
+#[inline(always)]
+fn dot(a: &[f64; MAX_WINDOW], b: &[f64; MAX_WINDOW]) -> f64 {
+    let mut acc = [0.0; 4];
+    for i in (0..MAX_WINDOW).step_by(4) {
+        for l in 0..4 {
+            acc[l] += a[i + l] * b[i + l];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
+}
+
+#[inline(always)]
+fn axpy(y: &mut [f64; MAX_WINDOW], c: f64, x: &[f64; MAX_WINDOW]) {
+    for i in 0..MAX_WINDOW {
+        y[i] -= c * x[i];
+    }
 }
 
 impl PolyDesign {
@@ -74,6 +103,7 @@ impl PolyDesign {
         if degree > MAX_DEGREE {
             return Err(FitError::DegreeTooHigh(degree));
         }
+        let len = xs.len();
         let mut sqrt_w = [0.0; MAX_WINDOW];
         let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
         let mut used = 0usize;
@@ -95,37 +125,52 @@ impl PolyDesign {
         if !(hi - lo >= min_spread) {
             max_degree = 0;
         }
-        let mut a = SMatrix::<f64, MAX_WINDOW, COLS>::zeros();
-        for (i, &x) in xs.iter().enumerate() {
-            if sqrt_w[i] > 0.0 {
-                let s = (x - centre) / scale;
-                let mut pow = sqrt_w[i];
-                for q in 0..COLS {
-                    a[(i, q)] = pow;
-                    pow *= s;
-                }
-            }
-        }
-        let qr = a.qr();
-        // Largest degree whose R diagonal is clearly non-zero at every column up to it.
-        let r = qr.r();
-        let r00 = r[(0, 0)].abs();
-        let mut fit_degree = 0;
-        for q in 1..=max_degree {
-            if r[(q, q)].abs() > RANK_TOL * r00.max(f64::MIN_POSITIVE) {
-                fit_degree = q;
-            } else {
-                break;
-            }
-        }
-        Ok(Self {
-            qr,
+        let mut design = Self {
+            q: [[0.0; MAX_WINDOW]; COLS],
+            r: [[0.0; COLS]; COLS],
             sqrt_w,
-            len: xs.len(),
+            len,
             centre,
             scale,
-            degree: if used == 0 { 0 } else { fit_degree },
-        })
+            degree: 0,
+            empty: used == 0,
+        };
+        if design.empty {
+            return Ok(design);
+        }
+        let mut s = [0.0; MAX_WINDOW];
+        for i in 0..len {
+            if sqrt_w[i] > 0.0 {
+                s[i] = (xs[i] - centre) / scale;
+            }
+        }
+        let mut column = sqrt_w;
+        for q in 0..=max_degree {
+            let mut v = column;
+            let norm_a = dot(&v, &v).sqrt();
+            // Gram–Schmidt twice ("twice is enough").
+            for _ in 0..2 {
+                for j in 0..q {
+                    let c = dot(&design.q[j], &v);
+                    design.r[j][q] += c;
+                    axpy(&mut v, c, &design.q[j]);
+                }
+            }
+            let rqq = dot(&v, &v).sqrt();
+            if q > 0 && !(rqq > RANK_TOL * norm_a) {
+                break;
+            }
+            design.r[q][q] = rqq;
+            let inv = 1.0 / rqq;
+            for i in 0..MAX_WINDOW {
+                design.q[q][i] = v[i] * inv;
+            }
+            design.degree = q;
+            for i in 0..MAX_WINDOW {
+                column[i] *= s[i];
+            }
+        }
+        Ok(design)
     }
 
     /// The degree this design determines (≤ the requested one).
@@ -136,30 +181,29 @@ impl PolyDesign {
     /// Fits ordinates `ys` (one per abscissa). Points with non-finite ordinates must not occur:
     /// they make the result non-finite, which the caller checks with [`PolyFit::is_finite`].
     pub fn fit(&self, ys: &[f64]) -> PolyFit {
-        let mut b = SVector::<f64, MAX_WINDOW>::zeros();
-        for (i, &y) in ys.iter().take(self.len).enumerate() {
-            if self.sqrt_w[i] > 0.0 {
-                b[i] = self.sqrt_w[i] * y;
-            }
-        }
+        let len = self.len.min(ys.len());
         let mut coeffs = [0.0; COLS];
-        if self.sqrt_w.iter().all(|&w| w == 0.0) {
-            return PolyFit {
-                centre: self.centre,
-                scale: self.scale,
-                degree: 0,
-                coeffs,
-            };
-        }
-        self.qr.q_tr_mul(&mut b);
-        let r = self.qr.r();
-        // Back substitution on the leading (degree+1)×(degree+1) block of R.
-        for q in (0..=self.degree).rev() {
-            let mut acc = b[q];
-            for c in (q + 1)..=self.degree {
-                acc -= r[(q, c)] * coeffs[c];
+        if !self.empty {
+            let mut b = [0.0; MAX_WINDOW];
+            for i in 0..len {
+                if self.sqrt_w[i] > 0.0 {
+                    b[i] = self.sqrt_w[i] * ys[i];
+                }
             }
-            coeffs[q] = acc / r[(q, q)];
+            // c = Qᵀ b, projected column by column (modified Gram–Schmidt on the right-hand side).
+            let mut c = [0.0; COLS];
+            for j in 0..=self.degree {
+                c[j] = dot(&self.q[j], &b);
+                axpy(&mut b, c[j], &self.q[j]);
+            }
+            // Back substitution R a = c.
+            for q in (0..=self.degree).rev() {
+                let mut acc = c[q];
+                for k in (q + 1)..=self.degree {
+                    acc -= self.r[q][k] * coeffs[k];
+                }
+                coeffs[q] = acc / self.r[q][q];
+            }
         }
         PolyFit {
             centre: self.centre,

@@ -1,0 +1,191 @@
+//! The `uvs` command end to end: deterministic output, figures, and bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const CONFIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/paper-ring.toml");
+
+fn uvs(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_uvs"))
+        .args(args)
+        .output()
+        .expect("uvs runs")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("uvs-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn sim(out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "sim",
+        CONFIG,
+        "--seeds",
+        "3",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ];
+    args.extend_from_slice(extra);
+    uvs(&args)
+}
+
+#[test]
+fn same_seed_gives_byte_identical_steps_csv() {
+    let (a, b, c) = (tmp("a"), tmp("b"), tmp("c"));
+    assert!(sim(&a, &[]).status.success());
+    assert!(sim(&b, &["--threads", "1"]).status.success());
+    assert!(sim(&c, &["--set", "run.seed=7"]).status.success());
+    let read = |d: &Path| std::fs::read(d.join("steps.csv")).expect("steps.csv written");
+    let (ra, rb, rc) = (read(&a), read(&b), read(&c));
+    assert!(ra.len() > 10_000);
+    assert_eq!(ra, rb, "same seed, different thread count: identical bytes");
+    assert_ne!(ra, rc, "another seed gives other numbers");
+    for d in [&a, &b, &c] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn sim_writes_summary_and_figures_and_prints_the_table() {
+    let out = tmp("files");
+    let o = sim(
+        &out,
+        &[
+            "--method",
+            "traditional",
+            "--method",
+            "paper",
+            "--delay",
+            "3",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("traditional") && stdout.contains("paper"),
+        "{stdout}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    assert_eq!(summary["delay_ticks"], 3);
+    assert_eq!(summary["seeds"], 3);
+    let paper = &summary["methods"]["paper"];
+    assert!(paper["steady_rms_mm"].as_f64().expect("number") > 0.0);
+    assert_eq!(paper["diverged_runs"], 0);
+    assert!(summary["methods"].get("smith").is_none());
+    for svg in ["trajectory.svg", "error.svg"] {
+        let text = std::fs::read_to_string(out.join(svg)).expect("figure");
+        assert!(text.starts_with("<svg") && text.contains("paper"), "{svg}");
+    }
+    let csv = std::fs::read_to_string(out.join("steps.csv")).expect("csv");
+    // 2 methods × 3 seeds × 100 steps, plus the header.
+    assert_eq!(csv.lines().count(), 601);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn sweep_writes_its_files() {
+    let out = tmp("sweep");
+    let o = uvs(&[
+        "sweep",
+        CONFIG,
+        "--delays",
+        "0..=2",
+        "--methods",
+        "traditional,paper",
+        "--seeds",
+        "2",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let sweep: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("sweep.json")).expect("sweep.json"))
+            .expect("json");
+    let rows = sweep["rows"].as_array().expect("rows");
+    assert_eq!(rows.len(), 6);
+    assert_eq!(rows[5]["delay"], 2);
+    assert_eq!(rows[5]["method"], "paper");
+    assert!(rows[5]["jacobian_rel_err_median"].as_f64().is_some());
+    let csv = std::fs::read_to_string(out.join("sweep.csv")).expect("csv");
+    assert_eq!(csv.lines().count(), 7);
+    assert!(
+        std::fs::read_to_string(out.join("sweep.svg"))
+            .expect("svg")
+            .starts_with("<svg")
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// Bad input: one line naming the key and what is allowed, status 2, no panic.
+#[test]
+fn bad_config_gives_one_line_and_status_2() {
+    let out = tmp("bad");
+    let o = out.to_str().expect("utf-8");
+    let cases: &[(&[&str], &[&str])] = &[
+        (
+            &["sim", CONFIG, "--set", "controller.gian=0.3", "--out", o],
+            &["controller.gian", "gain"],
+        ),
+        (
+            &[
+                "sim",
+                CONFIG,
+                "--set",
+                "compensation.fit.degree=6",
+                "--out",
+                o,
+            ],
+            &["compensation.fit.degree = 6", "< compensation.fit.window"],
+        ),
+        (
+            &[
+                "sim",
+                CONFIG,
+                "--set",
+                "estimator.rls.lambda=1.2",
+                "--out",
+                o,
+            ],
+            &["estimator.rls.lambda", "0 < lambda ≤ 1"],
+        ),
+        (
+            &["sim", CONFIG, "--set", "estimator.rls.lambda=0", "--out", o],
+            &["estimator.rls.lambda"],
+        ),
+        (
+            &["sim", CONFIG, "--delay", "-1", "--out", o],
+            &["run.delay_ticks = -1", "0 ≤ delay_ticks"],
+        ),
+        (
+            &["sim", "/nonexistent/uvs.toml", "--out", o],
+            &["/nonexistent/uvs.toml"],
+        ),
+        (
+            &["sim", CONFIG, "--estimator", "magic", "--out", o],
+            &["estimator.kind", "broyden, rls, kalman"],
+        ),
+        (
+            &["sweep", CONFIG, "--delays", "3..x", "--out", o],
+            &["--delays"],
+        ),
+        (
+            &["sweep", CONFIG, "--delays", "0..=40", "--out", o],
+            &["run.delay_ticks = 17"],
+        ),
+    ];
+    for (args, needles) in cases {
+        let r = uvs(args);
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {stderr}");
+        assert_eq!(stderr.trim_end().lines().count(), 1, "{args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+        for n in *needles {
+            assert!(stderr.contains(n), "{args:?}: {stderr:?} lacks {n:?}");
+        }
+    }
+    assert!(!out.exists(), "nothing written on bad input");
+}

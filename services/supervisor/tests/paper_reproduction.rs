@@ -1,0 +1,98 @@
+//! The paper's result, reproduced on `configs/paper-ring.toml` with direct features (0.5 px
+//! pixel noise, 20 seeds): the thresholds of the science issue, as assertions.
+
+use uvs_config::Scenario;
+use uvs_core::delay::Method;
+use uvs_report::MethodSummary;
+use uvs_supervisor::lockstep::run_batch;
+use uvs_supervisor::output::method_summaries;
+
+const PAPER: &str = include_str!("../../../configs/paper-ring.toml");
+
+fn summaries(overrides: &[&str]) -> Vec<(String, MethodSummary)> {
+    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    let scenario = Scenario::from_toml(PAPER, &o).expect("valid scenario");
+    assert_eq!(scenario.run.seeds, 20);
+    assert_eq!(scenario.noise.pixel_sigma_px, 0.5);
+    let records = run_batch(&scenario, &Method::ALL, false, 2, &|| {}).expect("runs");
+    method_summaries(&Method::ALL, &records)
+}
+
+fn get(s: &[(String, MethodSummary)], m: Method) -> &MethodSummary {
+    &s.iter().find(|(n, _)| n == m.name()).expect("method ran").1
+}
+
+/// Steady RMS error, with a run whose median is undefined (diverged) counted as infinite.
+fn steady(m: &MethodSummary) -> f64 {
+    m.steady_rms_mm.unwrap_or(f64::INFINITY)
+}
+
+#[test]
+fn paper_beats_traditional_at_the_papers_point() {
+    let s = summaries(&["run.features=\"direct\""]);
+    let (paper, trad) = (get(&s, Method::Paper), get(&s, Method::Traditional));
+    let reach = paper.reach_step.expect("paper reaches the target");
+    assert!(reach <= 15.0, "paper reach_step {reach}");
+    assert_eq!(paper.diverged_runs, 0);
+    assert!(
+        steady(paper) <= 0.4 * steady(trad),
+        "paper {} mm vs traditional {} mm",
+        steady(paper),
+        steady(trad)
+    );
+    let (jp, jt) = (
+        paper.jacobian_rel_err_median.expect("finite"),
+        trad.jacobian_rel_err_median.unwrap_or(f64::INFINITY),
+    );
+    assert!(
+        jt >= 3.0 * jp,
+        "Jacobian error: traditional {jt}, paper {jp}"
+    );
+    // The oracle is the floor.
+    assert!(steady(get(&s, Method::Oracle)) <= steady(paper));
+}
+
+#[test]
+fn the_advantage_holds_over_controller_gains_and_with_distortion() {
+    for o in [
+        "controller.gain=0.2",
+        "controller.gain=0.3",
+        "controller.gain=0.5",
+        "camera.k1=-0.2",
+    ] {
+        let s = summaries(&[o]);
+        let (paper, trad) = (get(&s, Method::Paper), get(&s, Method::Traditional));
+        assert_eq!(paper.diverged_runs, 0, "{o}: paper diverged");
+        assert!(
+            steady(paper) <= 0.5 * steady(trad),
+            "{o}: paper {} mm vs traditional {} mm",
+            steady(paper),
+            steady(trad)
+        );
+    }
+}
+
+#[test]
+fn the_delay_sweep_behaves_as_the_paper_says() {
+    let mut ratios = Vec::new();
+    for h in 0..=6 {
+        let s = summaries(&[&format!("run.delay_ticks={h}")]);
+        let (paper, trad) = (get(&s, Method::Paper), get(&s, Method::Traditional));
+        if h == 0 {
+            let (p, t) = (steady(paper), steady(trad));
+            assert!(
+                (p - t).abs() <= 0.1 * t,
+                "h = 0: paper {p} vs traditional {t}"
+            );
+        }
+        if h <= 4 {
+            assert_eq!(paper.diverged_runs, 0, "paper diverged at h = {h}");
+        }
+        ratios.push((steady(trad) / steady(paper), trad.diverged_runs));
+    }
+    // Traditional's disadvantage grows with the delay (or it diverges ever more often).
+    for w in ratios.windows(2).take(3) {
+        let ((r0, d0), (r1, d1)) = (w[0], w[1]);
+        assert!(r1 > r0 || d1 > d0, "ratios {ratios:?}");
+    }
+}
