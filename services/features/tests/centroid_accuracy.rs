@@ -95,6 +95,7 @@ fn worst_error(k1: f64, format: PixelFormat) -> f64 {
             worst = worst.max((det.centroid - truth).norm());
         }
     }
+    eprintln!("k1 = {k1}, {format:?}: worst centroid error {worst:.4} px");
     worst
 }
 
@@ -133,6 +134,7 @@ fn noisy_renders_stay_sub_pixel() {
         errs.push((d.centroid - cam.project_plane(&robot).unwrap()).norm());
     }
     let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
+    eprintln!("noise sigma 3: rms centroid error {rms:.4} px");
     assert!(
         rms < 0.3,
         "rms centroid error with σ = 3 levels of noise: {rms} px"
