@@ -554,6 +554,8 @@ pub struct DelayCompensator<const M: usize, const N: usize> {
     last_robot: Option<(u64, SVector<f64, M>)>,
     last_seq: Option<u64>,
     last_outcome: Option<UpdateOutcome>,
+    /// The current plan of exploratory moves (columns, mm).
+    moves: SMatrix<f64, N, N>,
 }
 
 impl<const M: usize, const N: usize> DelayCompensator<M, N> {
@@ -599,6 +601,10 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             last_robot: None,
             last_seq: None,
             last_outcome: None,
+            moves: match &config.init {
+                InitialJacobian::Explore(m) => *m,
+                InitialJacobian::Guess(_) => SMatrix::zeros(),
+            },
             config,
         })
     }
@@ -687,9 +693,10 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
     }
 
     fn advance_init(&mut self, k: u64) -> Phase<N> {
-        let InitialJacobian::Explore(moves) = self.config.init else {
+        if !matches!(self.config.init, InitialJacobian::Explore(_)) {
             return Phase::Servo;
-        };
+        }
+        let moves = self.moves;
         let Init::Exploring { start, frames } = &mut self.init else {
             return Phase::Servo;
         };
@@ -717,15 +724,36 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
                     _ => ok = false,
                 }
             }
+            // The moves actually made (a unicycle, say, cannot move sideways) must span the
+            // motion space well, or Ĵ₀ would be noise: σ_min/σ_max of ΔP at least 1/10.
+            let gram = dp.transpose() * dp;
+            let lo = crate::control::min_symmetric_eigenvalue(&gram);
+            let hi = -crate::control::min_symmetric_eigenvalue(&(-gram));
+            let spread = lo >= hi / 100.0 && hi > 0.0;
             let j0 = dp.try_inverse().map(|inv| df * inv);
-            match j0.filter(|j| ok && crate::all_finite(j)) {
+            match j0.filter(|j| ok && spread && crate::all_finite(j)) {
                 Some(j0) => {
                     self.base.reset(j0);
                     self.init = Init::Done;
                     return Phase::Servo;
                 }
                 None => {
-                    // The moves were not seen or did not span: explore again from now.
+                    // The moves were not seen or did not span: explore again from now, with the
+                    // plan turned by 45° so that a robot that could not make it gets another.
+                    if N >= 2 {
+                        let (c, s) = (
+                            std::f64::consts::FRAC_1_SQRT_2,
+                            std::f64::consts::FRAC_1_SQRT_2,
+                        );
+                        let mut turned = self.moves;
+                        for col in 0..N {
+                            let (x, y) = (self.moves[(0, col)], self.moves[(1, col)]);
+                            turned[(0, col)] = c * x - s * y;
+                            turned[(1, col)] = s * x + c * y;
+                        }
+                        self.moves = turned;
+                    }
+                    let moves = self.moves;
                     return self.restart_exploration(k, &moves);
                 }
             }
@@ -975,6 +1003,60 @@ mod tests {
                 Phase::Servo => Vector2::new(8.0, 3.0 * (k as f64).sin()),
             };
         }
+    }
+
+    #[test]
+    fn collinear_exploration_is_retried_with_a_turned_plan() {
+        // A robot that can only move along x during its first exploration: ΔP is singular, so the
+        // compensator must not accept a Ĵ₀, and must explore again with another plan.
+        let j = Matrix2::new(0.5, 0.1, -0.05, -0.4);
+        let mut comp = DelayCompensator::new(config(Method::Paper)).unwrap();
+        let mut p = Vector2::zeros();
+        let mut frames = Vec::new();
+        let mut servo_at = None;
+        for k in 0..40u64 {
+            frames.push(FrameFeatures {
+                seq: k,
+                robot: Some(j * p),
+                target: None,
+            });
+            let frame = k.checked_sub(2).map(|s| frames[s as usize]);
+            let e = comp.step(
+                frame.as_ref(),
+                &OdometryReading {
+                    seq: k,
+                    position: p,
+                },
+                None,
+            );
+            assert!(crate::all_finite(&e.jacobian));
+            match e.phase {
+                Phase::Explore(dp) if k < 2 => p += Vector2::new(dp.x, 0.0),
+                Phase::Explore(dp) => p += dp,
+                Phase::Hold => {}
+                Phase::Servo => {
+                    servo_at.get_or_insert(k);
+                }
+            }
+        }
+        let servo_at = servo_at.expect("initialised on the second attempt");
+        assert!(
+            servo_at > 4,
+            "first attempt must be rejected (servo at {servo_at})"
+        );
+        let e = comp.step(
+            None,
+            &OdometryReading {
+                seq: 40,
+                position: p,
+            },
+            None,
+        );
+        assert!(
+            (e.base_jacobian - j).norm() < 1e-6 * j.norm(),
+            "{}",
+            e.base_jacobian
+        );
     }
 
     #[test]

@@ -96,3 +96,31 @@ fn the_delay_sweep_behaves_as_the_paper_says() {
         assert!(r1 > r0 || d1 > d0, "ratios {ratios:?}");
     }
 }
+
+/// Beyond the paper: a differential-drive robot on the ring and a figure-eight target.
+#[test]
+fn the_advantage_holds_for_a_unicycle_and_a_figure_eight() {
+    for (name, text) in [
+        (
+            "unicycle-ring",
+            include_str!("../../../configs/unicycle-ring.toml"),
+        ),
+        (
+            "figure-eight",
+            include_str!("../../../configs/figure-eight.toml"),
+        ),
+    ] {
+        let scenario = Scenario::from_toml(text, &[]).expect("valid scenario");
+        let records = run_batch(&scenario, &Method::ALL, false, 2, &|| {}).expect("runs");
+        let s = method_summaries(&Method::ALL, &records);
+        let (paper, trad) = (get(&s, Method::Paper), get(&s, Method::Traditional));
+        assert_eq!(paper.diverged_runs, 0, "{name}: paper diverged");
+        assert!(paper.reach_step.is_some(), "{name}: paper never reached");
+        assert!(
+            steady(paper) <= 0.5 * steady(trad),
+            "{name}: paper {} mm vs traditional {} mm",
+            steady(paper),
+            steady(trad)
+        );
+    }
+}
