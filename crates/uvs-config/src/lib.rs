@@ -893,3 +893,40 @@ mod tests {
         assert_eq!(e.lines().count(), 1, "{e}");
     }
 }
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    const PAPER: &str = include_str!("../../../configs/paper-ring.toml");
+
+    proptest! {
+        /// Any text is either a scenario or one line of error; never a panic.
+        #[test]
+        fn any_text_gives_a_scenario_or_one_error_line(text in "\\PC{0,200}") {
+            if let Err(e) = Scenario::from_toml(&text, &[]) {
+                prop_assert_eq!(e.to_string().lines().count(), 1);
+            }
+        }
+
+        /// Any override of any key either validates or names a problem in one line.
+        #[test]
+        fn any_override_gives_a_scenario_or_one_error_line(
+            key in "(run|camera|robot|estimator|compensation|controller|metrics)(\\.[a-z_0-9]{1,12}){0,2}",
+            value in "[-+0-9.e\"a-z\\[\\],{}= ]{0,24}",
+        ) {
+            match Scenario::from_toml(PAPER, &[format!("{key}={value}")]) {
+                Ok(s) => prop_assert!(s.validate().is_ok()),
+                Err(e) => prop_assert_eq!(e.to_string().lines().count(), 1),
+            }
+        }
+
+        /// Numeric overrides of ranged keys are accepted exactly when in range.
+        #[test]
+        fn lambda_is_accepted_exactly_in_its_range(lambda in -2.0f64..3.0) {
+            let r = Scenario::from_toml(PAPER, &[format!("estimator.rls.lambda={lambda:?}")]);
+            prop_assert_eq!(r.is_ok(), lambda > 0.0 && lambda <= 1.0);
+        }
+    }
+}
