@@ -1,0 +1,534 @@
+//! The one place uvs talks to iceoryx2.
+//!
+//! * [`Bus`]: one iceoryx2 node per process, under a per-run prefix (so runs and tests never
+//!   cross), with SIGINT/SIGTERM turned into a clean stop of the wait loop;
+//! * [`Publisher`] / [`Subscriber`]: typed pub/sub of small `Copy` samples, each send followed by
+//!   a notification on the topic's companion event service, so subscribers block instead of
+//!   spinning;
+//! * [`FramePublisher`] / [`FrameSubscriber`]: `[u8]` slices with a [`FrameHeader`], rendered
+//!   into and read from the loaned shared memory in place;
+//! * [`serve`]: the wait loop of a service: blocks on a WaitSet over its subscribers (or spins,
+//!   for measurement) and calls back on every wake-up;
+//! * [`remove_run_files`]: removes what a run's prefix left in /dev/shm and /tmp/iceoryx2.
+//!
+//! iceoryx2's own log goes to `tracing` (the `tracing` feature of iceoryx2).
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2::sample_mut::SampleMut;
+use std::fmt::Debug;
+use std::time::Duration;
+use thiserror::Error;
+use uvs_msg::FrameHeader;
+
+type Ipc = ipc::Service;
+
+/// A bus failure, with what was being done.
+#[derive(Debug, Error)]
+pub enum BusError {
+    /// The run prefix is not a valid file-name prefix.
+    #[error("run prefix {0:?} is invalid: use 1-32 characters of [A-Za-z0-9_-]")]
+    BadPrefix(String),
+    /// An iceoryx2 call failed.
+    #[error("{what}: {detail}")]
+    Ipc {
+        /// What was being done.
+        what: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+}
+
+fn ipc_err(what: impl Into<String>) -> impl FnOnce(&dyn Debug) -> BusError {
+    let what = what.into();
+    move |e| BusError::Ipc {
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
+macro_rules! try_ipc {
+    ($e:expr, $($what:tt)*) => {
+        $e.map_err(|e| ipc_err(format!($($what)*))(&e))
+    };
+}
+
+/// Sizes of one topic's queues.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    /// Samples a subscriber can queue.
+    pub buffer: usize,
+    /// Samples a subscriber can hold at once (the latency stage holds h frames).
+    pub borrowed: usize,
+    /// Samples a late subscriber receives on connect.
+    pub history: usize,
+    /// Samples a publisher can loan at once.
+    pub loans: usize,
+    /// Largest number of subscribers (the recorder and the probe subscribe too).
+    pub subscribers: usize,
+}
+
+impl Default for Qos {
+    fn default() -> Self {
+        Self {
+            buffer: 8,
+            borrowed: 2,
+            history: 0,
+            loans: 2,
+            subscribers: 4,
+        }
+    }
+}
+
+/// How a service waits for input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitMode {
+    /// Block on the WaitSet (the default: the machine has two cores).
+    Block,
+    /// Poll in a loop (for latency measurements only).
+    Spin,
+}
+
+/// One process's iceoryx2 node under a run prefix.
+pub struct Bus {
+    node: Node<Ipc>,
+    config: Config,
+}
+
+/// Checks a run prefix: 1–32 characters of `[A-Za-z0-9_-]`.
+pub fn check_prefix(prefix: &str) -> Result<(), BusError> {
+    let ok = !prefix.is_empty()
+        && prefix.len() <= 32
+        && prefix
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(BusError::BadPrefix(prefix.to_owned()))
+    }
+}
+
+fn file_prefix(prefix: &str) -> String {
+    format!("uvs_{prefix}_")
+}
+
+impl Bus {
+    /// Opens a node named `name` under the run prefix `prefix`.
+    pub fn open(prefix: &str, name: &str) -> Result<Self, BusError> {
+        check_prefix(prefix)?;
+        let mut config = Config::global_config().clone();
+        config.global.prefix = try_ipc!(
+            FileName::new(file_prefix(prefix).as_bytes()),
+            "prefix {prefix}"
+        )?;
+        let node_name = try_ipc!(NodeName::new(name), "node name {name}")?;
+        let node = try_ipc!(
+            NodeBuilder::new()
+                .name(&node_name)
+                .config(&config)
+                .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+                .create::<Ipc>(),
+            "create node {name}"
+        )?;
+        Ok(Self { node, config })
+    }
+
+    /// Removes the resources of dead nodes of this run (a crashed earlier process).
+    pub fn cleanup_dead_nodes(&self) {
+        let state = self.node.try_cleanup_dead_nodes();
+        tracing::debug!(?state, "dead-node cleanup");
+    }
+
+    /// The iceoryx2 config in use (with the run prefix).
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    fn event(
+        &self,
+        topic: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, BusError> {
+        let name = format!("{topic}/event");
+        let service_name = try_ipc!(ServiceName::new(&name), "service name {name}")?;
+        try_ipc!(
+            self.node
+                .service_builder(&service_name)
+                .event()
+                .max_notifiers(8)
+                .max_listeners(8)
+                .open_or_create(),
+            "open event service {name}"
+        )
+    }
+
+    fn service<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        topic: &str,
+        qos: &Qos,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>, BusError>
+    {
+        let service_name = try_ipc!(ServiceName::new(topic), "service name {topic}")?;
+        try_ipc!(
+            self.node
+                .service_builder(&service_name)
+                .publish_subscribe::<T>()
+                .subscriber_max_buffer_size(qos.buffer)
+                .subscriber_max_borrowed_samples(qos.borrowed)
+                .history_size(qos.history)
+                .max_subscribers(qos.subscribers)
+                .max_publishers(2)
+                .open_or_create(),
+            "open topic {topic}"
+        )
+    }
+
+    /// A publisher of `T` on `topic`.
+    pub fn publisher<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        topic: &str,
+        qos: &Qos,
+    ) -> Result<Publisher<T>, BusError> {
+        let service = self.service::<T>(topic, qos)?;
+        let publisher = try_ipc!(
+            service
+                .publisher_builder()
+                .max_loaned_samples(qos.loans)
+                .create(),
+            "publisher on {topic}"
+        )?;
+        let notifier = try_ipc!(
+            self.event(topic)?.notifier_builder().create(),
+            "notifier on {topic}"
+        )?;
+        Ok(Publisher {
+            publisher,
+            notifier,
+            topic: topic.to_owned(),
+        })
+    }
+
+    /// A subscriber of `T` on `topic`.
+    pub fn subscriber<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        topic: &str,
+        qos: &Qos,
+    ) -> Result<Subscriber<T>, BusError> {
+        let service = self.service::<T>(topic, qos)?;
+        let subscriber = try_ipc!(
+            service
+                .subscriber_builder()
+                .buffer_size(qos.buffer)
+                .create(),
+            "subscriber on {topic}"
+        )?;
+        let listener = try_ipc!(
+            self.event(topic)?.listener_builder().create(),
+            "listener on {topic}"
+        )?;
+        Ok(Subscriber {
+            subscriber,
+            listener,
+            topic: topic.to_owned(),
+        })
+    }
+
+    fn frame_service(
+        &self,
+        topic: &str,
+        qos: &Qos,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], FrameHeader>,
+        BusError,
+    > {
+        let service_name = try_ipc!(ServiceName::new(topic), "service name {topic}")?;
+        try_ipc!(
+            self.node
+                .service_builder(&service_name)
+                .publish_subscribe::<[u8]>()
+                .user_header::<FrameHeader>()
+                .subscriber_max_buffer_size(qos.buffer)
+                .subscriber_max_borrowed_samples(qos.borrowed)
+                .history_size(qos.history)
+                .max_subscribers(qos.subscribers)
+                .max_publishers(2)
+                .open_or_create(),
+            "open frame topic {topic}"
+        )
+    }
+
+    /// A publisher of frames of at most `max_len` bytes on `topic`.
+    pub fn frame_publisher(
+        &self,
+        topic: &str,
+        max_len: usize,
+        qos: &Qos,
+    ) -> Result<FramePublisher, BusError> {
+        let service = self.frame_service(topic, qos)?;
+        let publisher = try_ipc!(
+            service
+                .publisher_builder()
+                .initial_max_slice_len(max_len.max(1))
+                .max_loaned_samples(qos.loans)
+                .create(),
+            "frame publisher on {topic}"
+        )?;
+        let notifier = try_ipc!(
+            self.event(topic)?.notifier_builder().create(),
+            "notifier on {topic}"
+        )?;
+        Ok(FramePublisher {
+            publisher,
+            notifier,
+            topic: topic.to_owned(),
+        })
+    }
+
+    /// A subscriber of frames on `topic`.
+    pub fn frame_subscriber(&self, topic: &str, qos: &Qos) -> Result<FrameSubscriber, BusError> {
+        let service = self.frame_service(topic, qos)?;
+        let subscriber = try_ipc!(
+            service
+                .subscriber_builder()
+                .buffer_size(qos.buffer)
+                .create(),
+            "frame subscriber on {topic}"
+        )?;
+        let listener = try_ipc!(
+            self.event(topic)?.listener_builder().create(),
+            "listener on {topic}"
+        )?;
+        Ok(FrameSubscriber {
+            subscriber,
+            listener,
+            topic: topic.to_owned(),
+        })
+    }
+}
+
+/// Publishes `T` and wakes the subscribers.
+pub struct Publisher<T: Debug + Copy + ZeroCopySend + 'static> {
+    publisher: iceoryx2::port::publisher::Publisher<Ipc, T, ()>,
+    notifier: Notifier<Ipc>,
+    topic: String,
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Publisher<T> {
+    /// Writes `value` into a loaned sample, sends it and notifies.
+    pub fn send(&self, value: T) -> Result<(), BusError> {
+        let sample = try_ipc!(self.publisher.loan_uninit(), "loan on {}", self.topic)?;
+        try_ipc!(sample.write_payload(value).send(), "send on {}", self.topic)?;
+        try_ipc!(self.notifier.notify(), "notify on {}", self.topic)?;
+        Ok(())
+    }
+}
+
+/// Receives `T`.
+pub struct Subscriber<T: Debug + Copy + ZeroCopySend + 'static> {
+    subscriber: iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>,
+    listener: Listener<Ipc>,
+    topic: String,
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Subscriber<T> {
+    /// The next queued sample, copied out (the small samples are a few hundred bytes).
+    pub fn receive(&self) -> Result<Option<T>, BusError> {
+        Ok(try_ipc!(self.subscriber.receive(), "receive on {}", self.topic)?.map(|s| *s.payload()))
+    }
+
+    /// The listener that wakes on this topic.
+    pub fn listener(&self) -> &Listener<Ipc> {
+        &self.listener
+    }
+}
+
+/// A loaned frame slice being written.
+pub type FrameLoan = SampleMut<Ipc, [u8], FrameHeader>;
+/// A received frame slice, read in place.
+pub type FrameSample = Sample<Ipc, [u8], FrameHeader>;
+
+/// Publishes frames rendered in place.
+pub struct FramePublisher {
+    publisher: iceoryx2::port::publisher::Publisher<Ipc, [u8], FrameHeader>,
+    notifier: Notifier<Ipc>,
+    topic: String,
+}
+
+impl FramePublisher {
+    /// Loans a zero-filled slice of `len` bytes in shared memory.
+    pub fn loan(&self, len: usize) -> Result<FrameLoan, BusError> {
+        try_ipc!(
+            self.publisher.loan_slice(len),
+            "loan {len} bytes on {}",
+            self.topic
+        )
+    }
+
+    /// Sends a loaned frame and notifies.
+    pub fn send(&self, frame: FrameLoan) -> Result<(), BusError> {
+        try_ipc!(frame.send(), "send on {}", self.topic)?;
+        try_ipc!(self.notifier.notify(), "notify on {}", self.topic)?;
+        Ok(())
+    }
+}
+
+/// Receives frames.
+pub struct FrameSubscriber {
+    subscriber: iceoryx2::port::subscriber::Subscriber<Ipc, [u8], FrameHeader>,
+    listener: Listener<Ipc>,
+    topic: String,
+}
+
+impl FrameSubscriber {
+    /// The next queued frame, held in shared memory until dropped.
+    pub fn receive(&self) -> Result<Option<FrameSample>, BusError> {
+        try_ipc!(self.subscriber.receive(), "receive on {}", self.topic)
+    }
+
+    /// The listener that wakes on this topic.
+    pub fn listener(&self) -> &Listener<Ipc> {
+        &self.listener
+    }
+}
+
+/// What the callback of [`serve`] asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    /// Keep serving.
+    Continue,
+    /// Stop the loop.
+    Stop,
+}
+
+/// Why [`serve`] returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stopped {
+    /// The callback asked to stop.
+    Done,
+    /// SIGINT or SIGTERM.
+    Signal,
+}
+
+/// The wait loop of a service: wakes whenever one of `listeners` is notified (or every
+/// `tick` in spin mode, or at the latest every `idle` when blocking) and calls `on_wake`, which
+/// drains the subscribers. Returns on [`Flow::Stop`], on SIGINT/SIGTERM, or on the callback's
+/// error.
+pub fn serve<E: From<BusError>>(
+    listeners: &[&Listener<Ipc>],
+    mode: WaitMode,
+    idle: Duration,
+    mut on_wake: impl FnMut() -> Result<Flow, E>,
+) -> Result<Stopped, E> {
+    // Something may already be queued from before the first wait.
+    if on_wake()? == Flow::Stop {
+        return Ok(Stopped::Done);
+    }
+    match mode {
+        WaitMode::Spin => loop {
+            for l in listeners {
+                let _ = l.try_wait(|_| {});
+            }
+            if on_wake()? == Flow::Stop {
+                return Ok(Stopped::Done);
+            }
+            std::hint::spin_loop();
+        },
+        WaitMode::Block => {
+            let waitset = try_ipc!(
+                WaitSetBuilder::new()
+                    .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+                    .create::<Ipc>(),
+                "create waitset"
+            )?;
+            let mut guards = Vec::with_capacity(listeners.len());
+            for l in listeners {
+                guards.push(try_ipc!(
+                    waitset.attach_notification(*l),
+                    "attach listener"
+                )?);
+            }
+            let _interval = try_ipc!(waitset.attach_interval(idle), "attach interval")?;
+            let mut outcome: Result<Flow, E> = Ok(Flow::Continue);
+            let run = waitset.wait_and_process(|_id| {
+                for l in listeners {
+                    let _ = l.try_wait(|_| {});
+                }
+                outcome = on_wake();
+                match outcome {
+                    Ok(Flow::Continue) => CallbackProgression::Continue,
+                    _ => CallbackProgression::Stop,
+                }
+            });
+            outcome?;
+            match try_ipc!(run, "wait")? {
+                iceoryx2::waitset::WaitSetRunResult::TerminationRequest
+                | iceoryx2::waitset::WaitSetRunResult::Interrupt => Ok(Stopped::Signal),
+                _ => Ok(Stopped::Done),
+            }
+        }
+    }
+}
+
+/// Removes every file the run prefix `prefix` left in /dev/shm and below /tmp/iceoryx2. Call it
+/// only when no process of the run is alive. Returns how many files were removed.
+pub fn remove_run_files(prefix: &str) -> std::io::Result<usize> {
+    check_prefix(prefix)
+        .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e.to_string()))?;
+    let needle = file_prefix(prefix);
+    let mut removed = 0;
+    let mut stack = vec![
+        std::path::PathBuf::from("/dev/shm"),
+        std::path::PathBuf::from("/tmp/iceoryx2"),
+    ];
+    while let Some(dir) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            let name = entry.file_name();
+            let matches = name.to_string_lossy().starts_with(&needle);
+            let is_dir = entry.file_type().map(|t| t.is_dir()).unwrap_or(false);
+            if matches {
+                let r = if is_dir {
+                    std::fs::remove_dir_all(&path)
+                } else {
+                    std::fs::remove_file(&path)
+                };
+                if r.is_ok() {
+                    removed += 1;
+                }
+            } else if is_dir && dir.starts_with("/tmp/iceoryx2") {
+                stack.push(path);
+            }
+        }
+    }
+    Ok(removed)
+}
+
+/// Lists the files the run prefix `prefix` has in /dev/shm and below /tmp/iceoryx2.
+pub fn run_files(prefix: &str) -> Vec<std::path::PathBuf> {
+    let needle = file_prefix(prefix);
+    let mut found = Vec::new();
+    let mut stack = vec![
+        std::path::PathBuf::from("/dev/shm"),
+        std::path::PathBuf::from("/tmp/iceoryx2"),
+    ];
+    while let Some(dir) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            if entry.file_name().to_string_lossy().contains(&needle) {
+                found.push(path.clone());
+            }
+            if entry.file_type().map(|t| t.is_dir()).unwrap_or(false) {
+                stack.push(path);
+            }
+        }
+    }
+    found
+}

@@ -1,0 +1,503 @@
+//! The samples uvs exchanges over shared memory, and the names of the topics they travel on.
+//!
+//! Every type is `#[repr(C)]`, self-contained (no pointers, no heap), derives iceoryx2's
+//! [`ZeroCopySend`] and carries a stable `#[type_name]`, so two binaries that each compile this
+//! crate agree on the type. Each sample starts with a [`Header`]: the tick, the frame it derives
+//! from, the frame's capture time (CLOCK_MONOTONIC ns, propagated unchanged) and the receive and
+//! publish time of every stage it passed through, so any sample carries its path.
+//!
+//! Frames are `[u8]` slices with a [`FrameHeader`] user header.
+
+use iceoryx2::prelude::ZeroCopySend;
+use uvs_core::delay::{Estimate, FrameFeatures, OdometryReading, Phase};
+use uvs_core::{Mat2, Vec2};
+
+/// Topic names (iceoryx2 service names) of the pipeline; each has a companion event service
+/// named `<topic>/event` for wake-ups.
+pub mod topic {
+    /// Supervisor → all: run control (start of a run, end of the batch).
+    pub const CONTROL: &str = "uvs/control";
+    /// All → supervisor: a service's ports are up.
+    pub const READY: &str = "uvs/ready";
+    /// Odometry → camera, recorder: the true robot pose and target position (ground truth).
+    pub const TRUTH: &str = "uvs/truth";
+    /// Camera → latency: rendered frames.
+    pub const FRAME: &str = "uvs/frame";
+    /// Latency → features: frames, delayed.
+    pub const FRAME_DELAYED: &str = "uvs/frame_delayed";
+    /// Features → estimator, recorder.
+    pub const FEATURES: &str = "uvs/features";
+    /// Odometry → estimator.
+    pub const ODOMETRY: &str = "uvs/odometry";
+    /// Estimator → controller, recorder.
+    pub const ESTIMATE: &str = "uvs/estimate";
+    /// Controller → odometry, recorder.
+    pub const COMMAND: &str = "uvs/command";
+}
+
+/// `frame_seq` of a sample that derives from no frame ("no frame yet").
+pub const NO_FRAME: u64 = u64::MAX;
+/// Largest number of stages a sample's path records.
+pub const MAX_HOPS: usize = 8;
+
+/// The pipeline stages, as recorded in a [`Hop`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum StageId {
+    /// The supervisor.
+    Supervisor = 1,
+    /// The odometry service.
+    Odometry = 2,
+    /// The camera service.
+    Camera = 3,
+    /// A latency stage.
+    Latency = 4,
+    /// The features service.
+    Features = 5,
+    /// The estimator service.
+    Estimator = 6,
+    /// The controller service.
+    Controller = 7,
+}
+
+/// One stage on a sample's path: when it received its input and when it published.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uvs::Hop")]
+pub struct Hop {
+    /// A [`StageId`] as u32.
+    pub stage: u32,
+    /// Padding.
+    pub reserved: u32,
+    /// CLOCK_MONOTONIC ns at which the stage received its input.
+    pub recv_ns: u64,
+    /// CLOCK_MONOTONIC ns at which the stage published.
+    pub publish_ns: u64,
+}
+
+/// The header every sample starts with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uvs::Header")]
+pub struct Header {
+    /// The tick k.
+    pub tick: u64,
+    /// Sequence number of the frame this sample derives from, or [`NO_FRAME`].
+    pub frame_seq: u64,
+    /// Capture time of that frame (CLOCK_MONOTONIC ns), propagated unchanged; 0 if none.
+    pub capture_ns: u64,
+    /// Number of valid entries in `hops`.
+    pub hop_count: u32,
+    /// Padding.
+    pub reserved: u32,
+    /// The stages this sample's data passed through, oldest first.
+    pub hops: [Hop; MAX_HOPS],
+}
+
+impl Default for Header {
+    fn default() -> Self {
+        Self::new(0)
+    }
+}
+
+impl Header {
+    /// A header for tick `tick` that derives from no frame.
+    pub fn new(tick: u64) -> Self {
+        Self {
+            tick,
+            frame_seq: NO_FRAME,
+            capture_ns: 0,
+            hop_count: 0,
+            reserved: 0,
+            hops: [Hop::default(); MAX_HOPS],
+        }
+    }
+
+    /// The frame this sample derives from, if any.
+    pub fn frame(&self) -> Option<u64> {
+        (self.frame_seq != NO_FRAME).then_some(self.frame_seq)
+    }
+
+    /// The recorded hops.
+    pub fn hops(&self) -> &[Hop] {
+        &self.hops[..(self.hop_count as usize).min(MAX_HOPS)]
+    }
+
+    /// Appends a hop (the oldest is dropped when the path is full).
+    pub fn push_hop(&mut self, stage: StageId, recv_ns: u64, publish_ns: u64) {
+        let hop = Hop {
+            stage: stage as u32,
+            reserved: 0,
+            recv_ns,
+            publish_ns,
+        };
+        let n = (self.hop_count as usize).min(MAX_HOPS);
+        if n == MAX_HOPS {
+            self.hops.copy_within(1.., 0);
+            self.hops[MAX_HOPS - 1] = hop;
+        } else {
+            self.hops[n] = hop;
+            self.hop_count = n as u32 + 1;
+        }
+    }
+
+    /// Carries the frame lineage (seq, capture time, path) of `input` over to this header.
+    pub fn derive_from(&mut self, input: &Header) {
+        self.frame_seq = input.frame_seq;
+        self.capture_ns = input.capture_ns;
+        self.hop_count = input.hop_count;
+        self.hops = input.hops;
+    }
+}
+
+/// CLOCK_MONOTONIC now, ns: the one clock every stamp uses, shared by all processes.
+pub fn monotonic_ns() -> u64 {
+    use iceoryx2_bb_posix::clock::{ClockType, Time};
+    Time::now_with_clock(ClockType::Monotonic)
+        .map(|t| t.as_duration().as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// How a run's processes should behave (published by the supervisor).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uvs::Control")]
+pub struct Control {
+    /// 1 = start a run, 2 = the batch is over (exit).
+    pub command: u32,
+    /// Index of the method in `Method::ALL`.
+    pub method: u32,
+    /// Index of the run in the batch.
+    pub run: u64,
+    /// The run's seed.
+    pub seed: u64,
+}
+
+/// [`Control::command`]: start a run.
+pub const CONTROL_START: u32 = 1;
+/// [`Control::command`]: the batch is over.
+pub const CONTROL_EXIT: u32 = 2;
+
+/// A service reports that its ports are up (and for which run it is ready).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uvs::Ready")]
+pub struct Ready {
+    /// The [`StageId`] of the service, as u32.
+    pub stage: u32,
+    /// Padding.
+    pub reserved: u32,
+    /// The run it is ready for (`u64::MAX` before the first).
+    pub run: u64,
+}
+
+/// Ground truth of tick k (camera and recorder only).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uvs::Truth")]
+pub struct Truth {
+    /// The header.
+    pub header: Header,
+    /// The run.
+    pub run: u64,
+    /// True robot position, mm.
+    pub robot: [f64; 2],
+    /// True robot heading, rad.
+    pub heading: f64,
+    /// True target position, mm.
+    pub target: [f64; 2],
+}
+
+/// Pixel formats of [`FrameHeader::format`].
+pub mod pixel_format {
+    /// One gray byte per pixel.
+    pub const MONO8: u32 = 1;
+    /// Three bytes R G B per pixel.
+    pub const RGB8: u32 = 3;
+}
+
+/// The user header of a frame slice.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uvs::FrameHeader")]
+pub struct FrameHeader {
+    /// The header (its `frame_seq` is this frame's sequence number).
+    pub header: Header,
+    /// The run.
+    pub run: u64,
+    /// Pixels per row.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+    /// Bytes per row.
+    pub stride: u32,
+    /// A [`pixel_format`] constant.
+    pub format: u32,
+    /// 0 for "no frame yet" (the payload is empty), 1 for a frame.
+    pub valid: u32,
+    /// Padding.
+    pub reserved: u32,
+}
+
+impl Default for FrameHeader {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            run: 0,
+            width: 0,
+            height: 0,
+            stride: 0,
+            format: 0,
+            valid: 0,
+            reserved: 0,
+        }
+    }
+}
+
+impl FrameHeader {
+    /// The geometry the header claims, if its format is known.
+    pub fn geometry(&self) -> Option<uvs_core::image::FrameGeometry> {
+        let format = match self.format {
+            pixel_format::MONO8 => uvs_core::image::PixelFormat::Mono8,
+            pixel_format::RGB8 => uvs_core::image::PixelFormat::Rgb8,
+            _ => return None,
+        };
+        Some(uvs_core::image::FrameGeometry {
+            width: self.width,
+            height: self.height,
+            stride: self.stride,
+            format,
+        })
+    }
+
+    /// The [`pixel_format`] code of a format.
+    pub fn format_code(format: uvs_core::image::PixelFormat) -> u32 {
+        match format {
+            uvs_core::image::PixelFormat::Mono8 => pixel_format::MONO8,
+            uvs_core::image::PixelFormat::Rgb8 => pixel_format::RGB8,
+        }
+    }
+}
+
+/// The markers found in one (delayed) frame, as delivered to the estimator at tick k.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uvs::Features")]
+pub struct Features {
+    /// The header; `frame_seq` is the frame's, [`NO_FRAME`] for "no frame yet".
+    pub header: Header,
+    /// The run.
+    pub run: u64,
+    /// Robot marker centroid, px.
+    pub robot: [f64; 2],
+    /// Target marker centroid, px.
+    pub target: [f64; 2],
+    /// 1 if the robot marker was found.
+    pub robot_found: u8,
+    /// 1 if the target marker was found.
+    pub target_found: u8,
+    /// Padding.
+    pub reserved: [u8; 6],
+    /// Frames whose payload did not match their header, so far.
+    pub bad_frames: u64,
+}
+
+impl Features {
+    /// The features as the estimator takes them (`None` for "no frame yet").
+    pub fn to_frame(&self) -> Option<FrameFeatures<2>> {
+        let seq = self.header.frame()?;
+        Some(FrameFeatures {
+            seq,
+            robot: (self.robot_found != 0).then(|| Vec2::from(self.robot)),
+            target: (self.target_found != 0).then(|| Vec2::from(self.target)),
+        })
+    }
+
+    /// A sample from the estimator's input type.
+    pub fn from_frame(header: Header, run: u64, frame: Option<&FrameFeatures<2>>) -> Self {
+        let robot = frame.and_then(|f| f.robot);
+        let target = frame.and_then(|f| f.target);
+        Self {
+            header,
+            run,
+            robot: robot.map_or([0.0; 2], |v| [v.x, v.y]),
+            target: target.map_or([0.0; 2], |v| [v.x, v.y]),
+            robot_found: robot.is_some() as u8,
+            target_found: target.is_some() as u8,
+            reserved: [0; 6],
+            bad_frames: 0,
+        }
+    }
+}
+
+/// Odometry of tick k.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uvs::Odometry")]
+pub struct Odometry {
+    /// The header.
+    pub header: Header,
+    /// The run.
+    pub run: u64,
+    /// Measured position, mm.
+    pub position: [f64; 2],
+}
+
+impl Odometry {
+    /// As the estimator takes it.
+    pub fn reading(&self) -> OdometryReading<2> {
+        OdometryReading {
+            seq: self.header.tick,
+            position: Vec2::from(self.position),
+        }
+    }
+}
+
+/// [`EstimateMsg::phase`] values.
+pub mod phase {
+    /// Exploratory move (see `explore`).
+    pub const EXPLORE: u32 = 1;
+    /// Hold still.
+    pub const HOLD: u32 = 2;
+    /// Servo.
+    pub const SERVO: u32 = 3;
+}
+
+fn mat(j: &Mat2) -> [f64; 4] {
+    [j[(0, 0)], j[(0, 1)], j[(1, 0)], j[(1, 1)]]
+}
+
+fn unmat(j: &[f64; 4]) -> Mat2 {
+    Mat2::new(j[0], j[1], j[2], j[3])
+}
+
+/// The estimator's output at tick k.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uvs::Estimate")]
+pub struct EstimateMsg {
+    /// The header (`frame_seq`: the newest frame used).
+    pub header: Header,
+    /// The run.
+    pub run: u64,
+    /// A [`phase`] constant.
+    pub phase: u32,
+    /// Padding.
+    pub reserved: u32,
+    /// The exploratory move when `phase` is EXPLORE, mm.
+    pub explore: [f64; 2],
+    /// Ĵ for the controller, row-major.
+    pub jacobian: [f64; 4],
+    /// The newest base estimate, row-major.
+    pub base_jacobian: [f64; 4],
+    /// Robot image position for the controller, px.
+    pub robot: [f64; 2],
+    /// Target image position for the controller, px.
+    pub target: [f64; 2],
+    /// Predicted target motion over the next tick, px.
+    pub target_motion: [f64; 2],
+}
+
+impl EstimateMsg {
+    /// Packs an estimate.
+    pub fn pack(header: Header, run: u64, e: &Estimate<2, 2>) -> Self {
+        let (phase, explore) = match e.phase {
+            Phase::Explore(dp) => (phase::EXPLORE, [dp.x, dp.y]),
+            Phase::Hold => (phase::HOLD, [0.0; 2]),
+            Phase::Servo => (phase::SERVO, [0.0; 2]),
+        };
+        Self {
+            header,
+            run,
+            phase,
+            reserved: 0,
+            explore,
+            jacobian: mat(&e.jacobian),
+            base_jacobian: mat(&e.base_jacobian),
+            robot: [e.robot.x, e.robot.y],
+            target: [e.target.x, e.target.y],
+            target_motion: [e.target_motion.x, e.target_motion.y],
+        }
+    }
+
+    /// Unpacks it (an unknown phase reads as Hold).
+    pub fn unpack(&self) -> Estimate<2, 2> {
+        Estimate {
+            tick: self.header.tick,
+            frame_seq: self.header.frame(),
+            phase: match self.phase {
+                phase::EXPLORE => Phase::Explore(Vec2::from(self.explore)),
+                phase::SERVO => Phase::Servo,
+                _ => Phase::Hold,
+            },
+            jacobian: unmat(&self.jacobian),
+            base_jacobian: unmat(&self.base_jacobian),
+            robot: Vec2::from(self.robot),
+            target: Vec2::from(self.target),
+            target_motion: Vec2::from(self.target_motion),
+        }
+    }
+}
+
+/// The motion command of tick k.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uvs::Command")]
+pub struct CommandMsg {
+    /// The header.
+    pub header: Header,
+    /// The run.
+    pub run: u64,
+    /// Desired displacement, mm.
+    pub dp: [f64; 2],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn estimates_round_trip_bit_for_bit() {
+        let e = Estimate {
+            tick: 9,
+            frame_seq: Some(7),
+            phase: Phase::Explore(Vec2::new(30.0, -0.1)),
+            jacobian: Mat2::new(0.1, 0.2, 0.3, 0.4),
+            base_jacobian: Mat2::new(1.0 / 3.0, 0.2, 0.3, 0.4),
+            robot: Vec2::new(1.5, 2.5),
+            target: Vec2::new(3.25, 4.0),
+            target_motion: Vec2::new(-0.5, f64::MIN_POSITIVE),
+        };
+        let mut h = Header::new(9);
+        h.frame_seq = 7;
+        assert_eq!(EstimateMsg::pack(h, 0, &e).unpack(), e);
+    }
+
+    #[test]
+    fn features_round_trip_and_no_frame() {
+        let f = FrameFeatures {
+            seq: 4,
+            robot: Some(Vec2::new(1.0, 2.0)),
+            target: None,
+        };
+        let mut h = Header::new(6);
+        h.frame_seq = 4;
+        assert_eq!(Features::from_frame(h, 0, Some(&f)).to_frame(), Some(f));
+        assert_eq!(
+            Features::from_frame(Header::new(1), 0, None).to_frame(),
+            None
+        );
+    }
+
+    #[test]
+    fn hops_accumulate_and_the_oldest_falls_off() {
+        let mut h = Header::new(0);
+        for i in 0..10u64 {
+            h.push_hop(StageId::Latency, i, i + 1);
+        }
+        assert_eq!(h.hops().len(), MAX_HOPS);
+        assert_eq!(h.hops()[0].recv_ns, 2);
+        assert_eq!(h.hops()[MAX_HOPS - 1].publish_ns, 10);
+        assert!(monotonic_ns() > 0);
+    }
+}
