@@ -217,7 +217,7 @@ pub mod pixel_format {
 }
 
 /// The user header of a frame slice.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("uvs::FrameHeader")]
 pub struct FrameHeader {
@@ -237,21 +237,6 @@ pub struct FrameHeader {
     pub valid: u32,
     /// Padding.
     pub reserved: u32,
-}
-
-impl Default for FrameHeader {
-    fn default() -> Self {
-        Self {
-            header: Header::default(),
-            run: 0,
-            width: 0,
-            height: 0,
-            stride: 0,
-            format: 0,
-            valid: 0,
-            reserved: 0,
-        }
-    }
 }
 
 impl FrameHeader {
