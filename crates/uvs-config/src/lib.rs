@@ -20,11 +20,10 @@ use uvs_core::delay::{
     Compensation, CompensatorConfig, FitConfig, InitialJacobian, Method, TargetConfig,
 };
 use uvs_core::estimator::EstimatorSpec;
-use uvs_core::image::{FrameGeometry, PixelFormat};
+use uvs_core::image::{ExtractorConfig, FrameGeometry, PixelFormat};
 use uvs_core::metrics::MetricsConfig;
 use uvs_core::nalgebra::Matrix2;
 use uvs_core::polyfit::{MAX_DEGREE, MAX_WINDOW};
-use uvs_features::ExtractorConfig;
 use uvs_sim::path::{PathSpec, TargetPath};
 use uvs_sim::plant::PlantSpec;
 use uvs_sim::render::RenderConfig;
@@ -780,8 +779,8 @@ impl Scenario {
     }
 
     /// The odometry noise.
-    pub fn odometry_noise(&self) -> uvs_odometry::OdometryNoise {
-        uvs_odometry::OdometryNoise {
+    pub fn odometry_noise(&self) -> uvs_sim::plant::OdometryNoise {
+        uvs_sim::plant::OdometryNoise {
             noise_mm: self.robot.odometry_noise_mm,
             noise_frac: self.robot.odometry_noise_frac,
         }

@@ -107,6 +107,70 @@ impl FrameGeometry {
     }
 }
 
+/// Settings of the features stage's marker extractor (see `uvs-features`).
+/// Whether a marker is brighter or darker than the background.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Polarity {
+    /// Brighter than the background.
+    Bright,
+    /// Darker than the background.
+    Dark,
+}
+
+/// Where to look for one marker.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MarkerSpec {
+    /// Channel index (0 for mono8).
+    pub channel: usize,
+    /// Brighter or darker than the background.
+    pub polarity: Polarity,
+}
+
+/// Extractor settings (the `[features]` config section).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExtractorConfig {
+    /// The robot's marker.
+    pub robot: MarkerSpec,
+    /// The target's marker.
+    pub target: MarkerSpec,
+    /// Grid spacing of the detection scan, px (markers must be at least ~2× this wide).
+    pub coarse_step: u32,
+    /// Smallest detection threshold above the background, gray levels.
+    pub min_threshold: f64,
+    /// Detection threshold in units of the estimated noise σ (the larger of the two is used).
+    pub threshold_sigmas: f64,
+    /// Blobs smaller than this (pixels above half the threshold) are "too small".
+    pub min_area_px: usize,
+    /// Blobs larger than this are rejected.
+    pub max_area_px: usize,
+    /// Border added around the blob's box for the centroid, px.
+    pub margin_px: u32,
+}
+
+impl Default for ExtractorConfig {
+    fn default() -> Self {
+        Self {
+            robot: MarkerSpec {
+                channel: 0,
+                polarity: Polarity::Bright,
+            },
+            target: MarkerSpec {
+                channel: 1,
+                polarity: Polarity::Bright,
+            },
+            coarse_step: 4,
+            min_threshold: 20.0,
+            threshold_sigmas: 6.0,
+            min_area_px: 6,
+            max_area_px: 40_000,
+            margin_px: 2,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -21,6 +21,10 @@ pub mod topic {
     pub const READY: &str = "uvs/ready";
     /// Odometry → camera, recorder: the true robot pose and target position (ground truth).
     pub const TRUTH: &str = "uvs/truth";
+    /// Camera → latency: directly projected features (`features = "direct"`).
+    pub const OBSERVED: &str = "uvs/observed";
+    /// Latency → features: directly projected features, delayed.
+    pub const OBSERVED_DELAYED: &str = "uvs/observed_delayed";
     /// Camera → latency: rendered frames.
     pub const FRAME: &str = "uvs/frame";
     /// Latency → features: frames, delayed.
@@ -163,7 +167,7 @@ pub fn monotonic_ns() -> u64 {
 #[repr(C)]
 #[type_name("uvs::Control")]
 pub struct Control {
-    /// 1 = start a run, 2 = the batch is over (exit).
+    /// [`CONTROL_START`], [`CONTROL_GO`] or [`CONTROL_EXIT`].
     pub command: u32,
     /// Index of the method in `Method::ALL`.
     pub method: u32,
@@ -177,6 +181,8 @@ pub struct Control {
 pub const CONTROL_START: u32 = 1;
 /// [`Control::command`]: the batch is over.
 pub const CONTROL_EXIT: u32 = 2;
+/// [`Control::command`]: every service is ready for the run; begin.
+pub const CONTROL_GO: u32 = 3;
 
 /// A service reports that its ports are up (and for which run it is ready).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]

@@ -63,6 +63,15 @@ impl PlantSpec {
     }
 }
 
+/// Odometry noise (the `[robot]` config section's noise keys).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct OdometryNoise {
+    /// Constant part of σ per axis and tick, mm.
+    pub noise_mm: f64,
+    /// Part of σ proportional to the distance moved.
+    pub noise_frac: f64,
+}
+
 /// A point robot: p ← p + Δp.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HolonomicPlant {

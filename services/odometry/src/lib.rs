@@ -9,14 +9,7 @@ use uvs_core::delay::OdometryReading;
 use uvs_sim::plant::{Plant, Pose2};
 use uvs_sim::rng::{SimRng, Stream};
 
-/// Odometry noise (the `[robot]` config section's noise keys).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct OdometryNoise {
-    /// Constant part of σ per axis and tick, mm.
-    pub noise_mm: f64,
-    /// Part of σ proportional to the distance moved.
-    pub noise_frac: f64,
-}
+pub use uvs_sim::plant::OdometryNoise;
 
 /// The odometry stage over any [`Plant`].
 #[derive(Debug, Clone)]

@@ -14,7 +14,8 @@ use thiserror::Error;
 use uvs_camera::{DirectCamera, ImageCamera};
 use uvs_config::{ConfigError, FeatureSource, Scenario};
 use uvs_controller::ControllerStage;
-use uvs_core::delay::{CompensatorError, FrameFeatures, Method};
+use uvs_core::camera::Camera;
+use uvs_core::delay::{CompensatorError, Estimate, FrameFeatures, Method};
 use uvs_core::image::FrameGeometry;
 use uvs_core::metrics::{RunSummary, StepErrors, summarize};
 use uvs_core::{Mat2, Vec2};
@@ -93,6 +94,69 @@ fn row_major(j: &Mat2) -> [f64; 4] {
     [j[(0, 0)], j[(0, 1)], j[(1, 0)], j[(1, 1)]]
 }
 
+/// What one step of a run consists of, as the recorder sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct StepInputs<'a> {
+    /// The run's seed.
+    pub seed: u64,
+    /// The run's method.
+    pub method: Method,
+    /// The tick.
+    pub tick: u64,
+    /// True robot position, mm.
+    pub robot: Vec2,
+    /// True target position, mm.
+    pub target: Vec2,
+    /// The features delivered to the estimator this tick (`None`: no frame yet).
+    pub delivered: Option<&'a FrameFeatures<2>>,
+    /// The estimate.
+    pub estimate: &'a Estimate<2, 2>,
+    /// The command.
+    pub command: Vec2,
+}
+
+/// Turns one step into its errors and its `steps.csv` row, measuring with the true camera.
+/// `uvs sim` and the pipeline's recorder both use this, so their files agree bit for bit.
+pub fn record_step(camera: &Camera, s: StepInputs<'_>) -> (StepErrors, StepRow) {
+    let true_j = camera.plane_jacobian(&s.robot);
+    let robot_px = camera.project_plane(&s.robot);
+    let target_px = camera.project_plane(&s.target);
+    let image_px = match (robot_px, target_px) {
+        (Some(a), Some(b)) => (a - b).norm(),
+        _ => f64::NAN,
+    };
+    let est = s.estimate;
+    let jacobian_rel = true_j
+        .map(|j| (est.jacobian - j).norm() / j.norm())
+        .unwrap_or(f64::NAN);
+    let e = StepErrors {
+        image_px,
+        workspace_mm: (s.robot - s.target).norm(),
+        jacobian_rel,
+    };
+    let row = StepRow {
+        seed: s.seed,
+        method: s.method.name(),
+        step: s.tick,
+        frame_seq: est.frame_seq,
+        robot: arr(s.robot),
+        target: arr(s.target),
+        robot_px: robot_px.map(arr),
+        target_px: target_px.map(arr),
+        observed_robot_px: s.delivered.and_then(|f| f.robot).map(arr),
+        observed_target_px: s.delivered.and_then(|f| f.target).map(arr),
+        predicted_robot_px: arr(est.robot),
+        predicted_target_px: arr(est.target),
+        jacobian: row_major(&est.jacobian),
+        true_jacobian: true_j.as_ref().map(row_major),
+        command: arr(s.command),
+        image_err_px: e.image_px,
+        workspace_err_mm: e.workspace_mm,
+        jacobian_rel_err: e.jacobian_rel,
+    };
+    (e, row)
+}
+
 /// Runs one (method, seed) of a scenario in lock-step; records per-step rows if asked.
 pub fn run_lockstep(
     scenario: &Scenario,
@@ -149,49 +213,29 @@ pub fn run_lockstep(
         let seen = eye.see(k, &robot, &target);
         let delivered = latency.push(seen);
         let reading = odometry.reading();
-        let true_j = camera.plane_jacobian(&robot);
+        let true_j = method.is_oracle().then(|| camera.plane_jacobian(&robot)).flatten();
         let est = estimator.step(
             delivered.as_ref(),
             &reading,
-            true_j.as_ref().filter(|_| method.is_oracle()),
+            true_j.as_ref(),
         );
         let command = controller.step(&est);
-        let robot_px = camera.project_plane(&robot);
-        let target_px = camera.project_plane(&target);
-        let image_px = match (robot_px, target_px) {
-            (Some(a), Some(b)) => (a - b).norm(),
-            _ => f64::NAN,
-        };
-        let jacobian_rel = true_j
-            .map(|j| (est.jacobian - j).norm() / j.norm())
-            .unwrap_or(f64::NAN);
-        let e = StepErrors {
-            image_px,
-            workspace_mm: (robot - target).norm(),
-            jacobian_rel,
-        };
+        let (e, row) = record_step(
+            &camera,
+            StepInputs {
+                seed,
+                method,
+                tick: k,
+                robot,
+                target,
+                delivered: delivered.as_ref(),
+                estimate: &est,
+                command: command.dp,
+            },
+        );
         errors.push(e);
         if record_rows {
-            rows.push(StepRow {
-                seed,
-                method: method.name(),
-                step: k,
-                frame_seq: est.frame_seq,
-                robot: arr(robot),
-                target: arr(target),
-                robot_px: robot_px.map(arr),
-                target_px: target_px.map(arr),
-                observed_robot_px: delivered.and_then(|f| f.robot).map(arr),
-                observed_target_px: delivered.and_then(|f| f.target).map(arr),
-                predicted_robot_px: arr(est.robot),
-                predicted_target_px: arr(est.target),
-                jacobian: row_major(&est.jacobian),
-                true_jacobian: true_j.as_ref().map(row_major),
-                command: arr(command.dp),
-                image_err_px: e.image_px,
-                workspace_err_mm: e.workspace_mm,
-                jacobian_rel_err: e.jacobian_rel,
-            });
+            rows.push(row);
         }
         odometry.apply(&command.dp);
     }

@@ -1,0 +1,209 @@
+//! What every service binary shares, so each `main` stays a thin host of its stage.
+//!
+//! * [`ServiceArgs`]: `--config FILE --prefix P [--wait block|spin]`;
+//! * [`start`]: logging, the config (a bad or missing one exits with one line and status 2),
+//!   the bus node, and the run protocol's ports;
+//! * [`Protocol`]: the run protocol with the supervisor: a service announces `Ready` once its
+//!   ports are up, and again for each run after a `START` (when it has rebuilt its stage for the
+//!   run's method and seed); the supervisor sends `GO` when all are ready and `EXIT` at the end.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use uvs_bus::{Bus, Publisher, Qos, Subscriber, WaitMode};
+use uvs_config::Scenario;
+use uvs_core::delay::Method;
+use uvs_msg::{Control, Ready, StageId, topic};
+
+/// The command line every service takes.
+#[derive(Debug, Clone, Args)]
+pub struct ServiceArgs {
+    /// The pipeline config (each service reads its own sections).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// The run prefix (isolates this run's shared memory from every other).
+    #[arg(long)]
+    pub prefix: String,
+    /// `block` on events (default) or `spin` (for latency measurements).
+    #[arg(long, default_value = "block")]
+    pub wait: String,
+    /// A config override, as for `uvs sim` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+/// A user error: printed as one line, exit status 2.
+#[derive(Debug)]
+pub struct UsageError(pub String);
+
+impl std::fmt::Display for UsageError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for UsageError {}
+
+/// A started service: its config, bus node and protocol ports.
+pub struct Service {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// The node.
+    pub bus: Bus,
+    /// The run protocol.
+    pub protocol: Protocol,
+    /// How to wait.
+    pub wait: WaitMode,
+}
+
+/// Logging to stderr, filtered by `RUST_LOG` (default `warn`).
+pub fn init_logging() {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// Loads the config, opens the node and the protocol ports.
+pub fn start(args: &ServiceArgs, stage: StageId, name: &str) -> Result<Service> {
+    init_logging();
+    let scenario = Scenario::load(&args.config, &args.set).map_err(|e| UsageError(e.to_string()))?;
+    let wait = match args.wait.as_str() {
+        "block" => WaitMode::Block,
+        "spin" => WaitMode::Spin,
+        other => {
+            return Err(UsageError(format!("--wait {other}: allowed block, spin")).into());
+        }
+    };
+    uvs_bus::check_prefix(&args.prefix).map_err(|e| UsageError(e.to_string()))?;
+    let bus = Bus::open(&args.prefix, name).with_context(|| format!("{name}: cannot open the bus"))?;
+    let protocol = Protocol::open(&bus, stage)?;
+    Ok(Service {
+        scenario,
+        bus,
+        protocol,
+        wait,
+    })
+}
+
+/// Runs a service's `main` body and maps its outcome to an exit status: 0, 2 for bad input
+/// (one line on stderr), 1 otherwise.
+pub fn exit(name: &str, result: Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            if let Some(u) = e.downcast_ref::<UsageError>() {
+                eprintln!("{name}: error: {u}");
+                ExitCode::from(2)
+            } else {
+                eprintln!("{name}: error: {e:#}");
+                ExitCode::from(1)
+            }
+        }
+    }
+}
+
+/// Queue sizes of the protocol topics.
+pub fn control_qos() -> Qos {
+    Qos {
+        buffer: 16,
+        borrowed: 2,
+        history: 0,
+        loans: 2,
+        subscribers: 16,
+    }
+}
+
+/// The run protocol's ports of one service.
+pub struct Protocol {
+    stage: StageId,
+    control: Subscriber<Control>,
+    ready: Publisher<Ready>,
+}
+
+/// What a control message asks of a service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunEvent {
+    /// Rebuild the stage for this run, then call [`Protocol::ready`].
+    Start {
+        /// The run index.
+        run: u64,
+        /// The method.
+        method: Method,
+        /// The seed.
+        seed: u64,
+    },
+    /// All services are ready for the run: begin (the odometry publishes tick 0).
+    Go {
+        /// The run index.
+        run: u64,
+    },
+    /// The batch is over.
+    Exit,
+}
+
+impl Protocol {
+    /// Opens the control subscriber and the ready publisher, and announces the service.
+    pub fn open(bus: &Bus, stage: StageId) -> Result<Self> {
+        let qos = control_qos();
+        let control = bus.subscriber::<Control>(topic::CONTROL, &qos)?;
+        let ready = bus.publisher::<Ready>(topic::READY, &qos)?;
+        let p = Self {
+            stage,
+            control,
+            ready,
+        };
+        p.ready(u64::MAX)?;
+        Ok(p)
+    }
+
+    /// The control subscriber (to wait on).
+    pub fn control(&self) -> &Subscriber<Control> {
+        &self.control
+    }
+
+    /// Announces that the service is ready for `run`.
+    pub fn ready(&self, run: u64) -> Result<()> {
+        self.ready.send(Ready {
+            stage: self.stage as u32,
+            reserved: 0,
+            run,
+        })?;
+        Ok(())
+    }
+
+    /// The next control event, if any.
+    pub fn next(&self) -> Result<Option<RunEvent>> {
+        let Some(c) = self.control.receive()? else {
+            return Ok(None);
+        };
+        Ok(Some(match c.command {
+            uvs_msg::CONTROL_START => RunEvent::Start {
+                run: c.run,
+                method: *Method::ALL
+                    .get(c.method as usize)
+                    .context("control: unknown method index")?,
+                seed: c.seed,
+            },
+            uvs_msg::CONTROL_GO => RunEvent::Go { run: c.run },
+            _ => RunEvent::Exit,
+        }))
+    }
+}
+
+/// Queue sizes of the pipeline's data topics, from the config: a lock-step stage queues at most
+/// a few samples per input, and a frame held by the latency stage stays borrowed for h ticks.
+pub fn data_qos(scenario: &Scenario) -> Qos {
+    let h = scenario.delay();
+    Qos {
+        buffer: 4,
+        borrowed: h + 2,
+        history: 0,
+        loans: 2,
+        subscribers: 4,
+    }
+}
