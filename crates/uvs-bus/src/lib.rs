@@ -68,6 +68,8 @@ pub struct Qos {
     pub loans: usize,
     /// Largest number of subscribers (the recorder and the probe subscribe too).
     pub subscribers: usize,
+    /// Largest number of publishers.
+    pub publishers: usize,
 }
 
 impl Default for Qos {
@@ -78,6 +80,7 @@ impl Default for Qos {
             history: 0,
             loans: 2,
             subscribers: 4,
+            publishers: 2,
         }
     }
 }
@@ -119,7 +122,8 @@ impl Bus {
     /// Opens a node named `name` under the run prefix `prefix`.
     pub fn open(prefix: &str, name: &str) -> Result<Self, BusError> {
         check_prefix(prefix)?;
-        let mut config = Config::global_config().clone();
+        // The built-in defaults (no config file is looked for), with the run's prefix.
+        let mut config = Config::default();
         config.global.prefix = try_ipc!(
             FileName::new(file_prefix(prefix).as_bytes()),
             "prefix {prefix}"
@@ -179,7 +183,7 @@ impl Bus {
                 .subscriber_max_borrowed_samples(qos.borrowed)
                 .history_size(qos.history)
                 .max_subscribers(qos.subscribers)
-                .max_publishers(2)
+                .max_publishers(qos.publishers)
                 .open_or_create(),
             "open topic {topic}"
         )
@@ -253,7 +257,7 @@ impl Bus {
                 .subscriber_max_borrowed_samples(qos.borrowed)
                 .history_size(qos.history)
                 .max_subscribers(qos.subscribers)
-                .max_publishers(2)
+                .max_publishers(qos.publishers)
                 .open_or_create(),
             "open frame topic {topic}"
         )

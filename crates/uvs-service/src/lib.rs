@@ -71,7 +71,14 @@ pub fn init_logging() {
 /// Loads the config, opens the node and the protocol ports.
 pub fn start(args: &ServiceArgs, stage: StageId, name: &str) -> Result<Service> {
     init_logging();
-    let scenario = Scenario::load(&args.config, &args.set).map_err(|e| UsageError(e.to_string()))?;
+    // Die with the supervisor: SIGTERM when the parent goes (the wait loop then exits cleanly).
+    let parent = nix::unistd::getppid();
+    let _ = nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM);
+    if nix::unistd::getppid() != parent {
+        anyhow::bail!("{name}: the parent exited during start-up");
+    }
+    let scenario =
+        Scenario::load(&args.config, &args.set).map_err(|e| UsageError(e.to_string()))?;
     let wait = match args.wait.as_str() {
         "block" => WaitMode::Block,
         "spin" => WaitMode::Spin,
@@ -80,7 +87,8 @@ pub fn start(args: &ServiceArgs, stage: StageId, name: &str) -> Result<Service> 
         }
     };
     uvs_bus::check_prefix(&args.prefix).map_err(|e| UsageError(e.to_string()))?;
-    let bus = Bus::open(&args.prefix, name).with_context(|| format!("{name}: cannot open the bus"))?;
+    let bus =
+        Bus::open(&args.prefix, name).with_context(|| format!("{name}: cannot open the bus"))?;
     let protocol = Protocol::open(&bus, stage)?;
     Ok(Service {
         scenario,
@@ -115,6 +123,7 @@ pub fn control_qos() -> Qos {
         history: 0,
         loans: 2,
         subscribers: 16,
+        publishers: 16,
     }
 }
 
@@ -205,5 +214,6 @@ pub fn data_qos(scenario: &Scenario) -> Qos {
         history: 0,
         loans: 2,
         subscribers: 4,
+        publishers: 2,
     }
 }

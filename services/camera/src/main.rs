@@ -39,10 +39,16 @@ fn body(args: &ServiceArgs) -> Result<()> {
     let truth = svc.bus.subscriber::<Truth>(topic::TRUTH, &qos)?;
     let (observed, frames) = match s.run.features {
         FeatureSource::Direct => (
-            Some(svc.bus.publisher::<uvs_msg::Features>(topic::OBSERVED, &qos)?),
+            Some(
+                svc.bus
+                    .publisher::<uvs_msg::Features>(topic::OBSERVED, &qos)?,
+            ),
             None,
         ),
-        FeatureSource::Image => (None, Some(svc.bus.frame_publisher(topic::FRAME, frame_len, &qos)?)),
+        FeatureSource::Image => (
+            None,
+            Some(svc.bus.frame_publisher(topic::FRAME, frame_len, &qos)?),
+        ),
     };
     let mut current: Option<(u64, Eye)> = None;
     serve::<anyhow::Error>(
@@ -77,7 +83,9 @@ fn body(args: &ServiceArgs) -> Result<()> {
             }
             while let Some(t) = truth.receive()? {
                 let recv_ns = monotonic_ns();
-                let Some((run, eye)) = current.as_mut() else { continue };
+                let Some((run, eye)) = current.as_mut() else {
+                    continue;
+                };
                 if t.run != *run {
                     continue;
                 }

@@ -9,7 +9,10 @@ use uvs_msg::{CommandMsg, EstimateMsg, StageId, monotonic_ns, topic};
 use uvs_service::{RunEvent, ServiceArgs, start};
 
 #[derive(Parser)]
-#[command(name = "uvs-controller", about = "Image-based controller of a uvs pipeline")]
+#[command(
+    name = "uvs-controller",
+    about = "Image-based controller of a uvs pipeline"
+)]
 struct Cli {
     #[command(flatten)]
     service: ServiceArgs,

@@ -13,7 +13,10 @@ use uvs_msg::{EstimateMsg, Features, NO_FRAME, Odometry, StageId, Truth, monoton
 use uvs_service::{RunEvent, ServiceArgs, start};
 
 #[derive(Parser)]
-#[command(name = "uvs-estimator", about = "Jacobian estimator and delay compensation of a uvs pipeline")]
+#[command(
+    name = "uvs-estimator",
+    about = "Jacobian estimator and delay compensation of a uvs pipeline"
+)]
 struct Cli {
     #[command(flatten)]
     service: ServiceArgs,
@@ -73,7 +76,10 @@ fn body(args: &ServiceArgs) -> Result<()> {
                 }
             }
             let Some(r) = current.as_mut() else {
-                while features.receive()?.is_some() || odometry.receive()?.is_some() || truth.receive()?.is_some() {}
+                while features.receive()?.is_some()
+                    || odometry.receive()?.is_some()
+                    || truth.receive()?.is_some()
+                {}
                 return Ok(Flow::Continue);
             };
             while let Some(f) = features.receive()? {
@@ -108,7 +114,9 @@ fn body(args: &ServiceArgs) -> Result<()> {
                 None
             };
             let recv_ns = monotonic_ns();
-            let est = r.stage.step(f.to_frame().as_ref(), &o.reading(), true_j.as_ref());
+            let est = r
+                .stage
+                .step(f.to_frame().as_ref(), &o.reading(), true_j.as_ref());
             let mut header = f.header;
             header.tick = k;
             header.frame_seq = est.frame_seq.unwrap_or(NO_FRAME);

@@ -31,7 +31,10 @@ fn body(args: &ServiceArgs) -> Result<()> {
     let qos = uvs_service::data_qos(s);
     let out = svc.bus.publisher::<Features>(topic::FEATURES, &qos)?;
     let direct = match s.run.features {
-        FeatureSource::Direct => Some(svc.bus.subscriber::<Features>(topic::OBSERVED_DELAYED, &qos)?),
+        FeatureSource::Direct => Some(
+            svc.bus
+                .subscriber::<Features>(topic::OBSERVED_DELAYED, &qos)?,
+        ),
         FeatureSource::Image => None,
     };
     let frames = match s.run.features {
@@ -44,63 +47,84 @@ fn body(args: &ServiceArgs) -> Result<()> {
     let mut listeners = vec![svc.protocol.control().listener()];
     listeners.extend(direct.as_ref().map(|d| d.listener()));
     listeners.extend(frames.as_ref().map(|f| f.listener()));
-    serve::<anyhow::Error>(&listeners, svc.wait, std::time::Duration::from_millis(200), || {
-        while let Some(event) = svc.protocol.next()? {
-            match event {
-                RunEvent::Start { run: r, .. } => {
-                    run = Some(r);
-                    svc.protocol.ready(r)?;
-                }
-                RunEvent::Go { .. } => {}
-                RunEvent::Exit => return Ok(Flow::Stop),
-            }
-        }
-        if let Some(d) = &direct {
-            while let Some(mut f) = d.receive()? {
-                let recv_ns = monotonic_ns();
-                if Some(f.run) != run {
-                    continue;
-                }
-                f.header.push_hop(StageId::Features, recv_ns, monotonic_ns());
-                f.bad_frames = bad_frames;
-                out.send(f)?;
-            }
-        }
-        if let Some(fs) = &frames {
-            while let Some(frame) = fs.receive()? {
-                let recv_ns = monotonic_ns();
-                let h = *frame.user_header();
-                if Some(h.run) != run {
-                    continue;
-                }
-                let seen = match (h.valid != 0, h.header.frame(), h.geometry()) {
-                    (true, Some(seq), Some(geometry)) => match extractor.extract(&geometry, frame.payload()) {
-                        Ok(d) => Some(FrameFeatures {
-                            seq,
-                            robot: d.robot.ok().map(|d| d.centroid),
-                            target: d.target.ok().map(|d| d.centroid),
-                        }),
-                        Err(e) => {
-                            bad_frames += 1;
-                            tracing::warn!(seq, %e, bad_frames, "frame skipped");
-                            Some(FrameFeatures { seq, robot: None, target: None })
-                        }
-                    },
-                    (true, Some(seq), None) => {
-                        bad_frames += 1;
-                        tracing::warn!(seq, format = h.format, bad_frames, "frame skipped: unknown format");
-                        Some(FrameFeatures { seq, robot: None, target: None })
+    serve::<anyhow::Error>(
+        &listeners,
+        svc.wait,
+        std::time::Duration::from_millis(200),
+        || {
+            while let Some(event) = svc.protocol.next()? {
+                match event {
+                    RunEvent::Start { run: r, .. } => {
+                        run = Some(r);
+                        svc.protocol.ready(r)?;
                     }
-                    _ => None,
-                };
-                let mut header = h.header;
-                header.push_hop(StageId::Features, recv_ns, monotonic_ns());
-                let mut f = Features::from_frame(header, h.run, seen.as_ref());
-                f.bad_frames = bad_frames;
-                out.send(f)?;
+                    RunEvent::Go { .. } => {}
+                    RunEvent::Exit => return Ok(Flow::Stop),
+                }
             }
-        }
-        Ok(Flow::Continue)
-    })?;
+            if let Some(d) = &direct {
+                while let Some(mut f) = d.receive()? {
+                    let recv_ns = monotonic_ns();
+                    if Some(f.run) != run {
+                        continue;
+                    }
+                    f.header
+                        .push_hop(StageId::Features, recv_ns, monotonic_ns());
+                    f.bad_frames = bad_frames;
+                    out.send(f)?;
+                }
+            }
+            if let Some(fs) = &frames {
+                while let Some(frame) = fs.receive()? {
+                    let recv_ns = monotonic_ns();
+                    let h = *frame.user_header();
+                    if Some(h.run) != run {
+                        continue;
+                    }
+                    let seen = match (h.valid != 0, h.header.frame(), h.geometry()) {
+                        (true, Some(seq), Some(geometry)) => {
+                            match extractor.extract(&geometry, frame.payload()) {
+                                Ok(d) => Some(FrameFeatures {
+                                    seq,
+                                    robot: d.robot.ok().map(|d| d.centroid),
+                                    target: d.target.ok().map(|d| d.centroid),
+                                }),
+                                Err(e) => {
+                                    bad_frames += 1;
+                                    tracing::warn!(seq, %e, bad_frames, "frame skipped");
+                                    Some(FrameFeatures {
+                                        seq,
+                                        robot: None,
+                                        target: None,
+                                    })
+                                }
+                            }
+                        }
+                        (true, Some(seq), None) => {
+                            bad_frames += 1;
+                            tracing::warn!(
+                                seq,
+                                format = h.format,
+                                bad_frames,
+                                "frame skipped: unknown format"
+                            );
+                            Some(FrameFeatures {
+                                seq,
+                                robot: None,
+                                target: None,
+                            })
+                        }
+                        _ => None,
+                    };
+                    let mut header = h.header;
+                    header.push_hop(StageId::Features, recv_ns, monotonic_ns());
+                    let mut f = Features::from_frame(header, h.run, seen.as_ref());
+                    f.bad_frames = bad_frames;
+                    out.send(f)?;
+                }
+            }
+            Ok(Flow::Continue)
+        },
+    )?;
     Ok(())
 }

@@ -7,14 +7,17 @@
 use anyhow::Result;
 use clap::Parser;
 use std::process::ExitCode;
-use uvs_bus::{FrameSample, Flow, serve};
+use uvs_bus::{Flow, FrameSample, serve};
 use uvs_config::FeatureSource;
 use uvs_latency::DelayLine;
 use uvs_msg::{Features, FrameHeader, Header, StageId, monotonic_ns, topic};
 use uvs_service::{RunEvent, ServiceArgs, start};
 
 #[derive(Parser)]
-#[command(name = "uvs-latency", about = "Latency stage (network camera model) of a uvs pipeline")]
+#[command(
+    name = "uvs-latency",
+    about = "Latency stage (network camera model) of a uvs pipeline"
+)]
 struct Cli {
     #[command(flatten)]
     service: ServiceArgs,
@@ -36,13 +39,19 @@ fn body(args: &ServiceArgs) -> Result<()> {
     } else {
         (
             Some(svc.bus.subscriber::<Features>(topic::OBSERVED, &qos)?),
-            Some(svc.bus.publisher::<Features>(topic::OBSERVED_DELAYED, &qos)?),
+            Some(
+                svc.bus
+                    .publisher::<Features>(topic::OBSERVED_DELAYED, &qos)?,
+            ),
         )
     };
     let (frame_in, frame_out) = if image {
         (
             Some(svc.bus.frame_subscriber(topic::FRAME, &qos)?),
-            Some(svc.bus.frame_publisher(topic::FRAME_DELAYED, frame_len, &qos)?),
+            Some(
+                svc.bus
+                    .frame_publisher(topic::FRAME_DELAYED, frame_len, &qos)?,
+            ),
         )
     } else {
         (None, None)
@@ -53,73 +62,83 @@ fn body(args: &ServiceArgs) -> Result<()> {
     let mut listeners = vec![svc.protocol.control().listener()];
     listeners.extend(feat_in.as_ref().map(|x| x.listener()));
     listeners.extend(frame_in.as_ref().map(|x| x.listener()));
-    serve::<anyhow::Error>(&listeners, svc.wait, std::time::Duration::from_millis(200), || {
-        while let Some(event) = svc.protocol.next()? {
-            match event {
-                RunEvent::Start { run: r, method, .. } => {
-                    let h = if method.is_oracle() { 0 } else { s.delay() };
-                    features_line = DelayLine::new(h);
-                    frames_line = DelayLine::new(h);
-                    run = Some(r);
-                    svc.protocol.ready(r)?;
+    serve::<anyhow::Error>(
+        &listeners,
+        svc.wait,
+        std::time::Duration::from_millis(200),
+        || {
+            while let Some(event) = svc.protocol.next()? {
+                match event {
+                    RunEvent::Start { run: r, method, .. } => {
+                        let h = if method.is_oracle() { 0 } else { s.delay() };
+                        features_line = DelayLine::new(h);
+                        frames_line = DelayLine::new(h);
+                        run = Some(r);
+                        svc.protocol.ready(r)?;
+                    }
+                    RunEvent::Go { .. } => {}
+                    RunEvent::Exit => return Ok(Flow::Stop),
                 }
-                RunEvent::Go { .. } => {}
-                RunEvent::Exit => return Ok(Flow::Stop),
             }
-        }
-        if let (Some(input), Some(output)) = (&feat_in, &feat_out) {
-            while let Some(f) = input.receive()? {
-                let recv_ns = monotonic_ns();
-                if Some(f.run) != run {
-                    continue;
-                }
-                let k = f.header.tick;
-                let mut out = match features_line.push(f) {
-                    Some(old) => old,
-                    None => Features::from_frame(Header::new(k), f.run, None),
-                };
-                out.header.tick = k;
-                out.header.push_hop(StageId::Latency, recv_ns, monotonic_ns());
-                output.send(out)?;
-            }
-        }
-        if let (Some(input), Some(output)) = (&frame_in, &frame_out) {
-            while let Some(frame) = input.receive()? {
-                let recv_ns = monotonic_ns();
-                let h = *frame.user_header();
-                if Some(h.run) != run {
-                    continue;
-                }
-                let k = h.header.tick;
-                let (mut header, payload_len) = match frames_line.push(frame) {
-                    Some(old) => {
-                        let oh = *old.user_header();
-                        let mut loan = output.loan(old.payload().len())?;
-                        loan.payload_mut().copy_from_slice(old.payload());
-                        let mut header = oh;
-                        header.header.tick = k;
-                        header.header.push_hop(StageId::Latency, recv_ns, monotonic_ns());
-                        *loan.user_header_mut() = header;
-                        output.send(loan)?;
+            if let (Some(input), Some(output)) = (&feat_in, &feat_out) {
+                while let Some(f) = input.receive()? {
+                    let recv_ns = monotonic_ns();
+                    if Some(f.run) != run {
                         continue;
                     }
-                    None => (
-                        FrameHeader {
-                            header: Header::new(k),
-                            run: h.run,
-                            valid: 0,
-                            ..Default::default()
-                        },
-                        0,
-                    ),
-                };
-                header.header.push_hop(StageId::Latency, recv_ns, monotonic_ns());
-                let mut loan = output.loan(payload_len)?;
-                *loan.user_header_mut() = header;
-                output.send(loan)?;
+                    let k = f.header.tick;
+                    let mut out = match features_line.push(f) {
+                        Some(old) => old,
+                        None => Features::from_frame(Header::new(k), f.run, None),
+                    };
+                    out.header.tick = k;
+                    out.header
+                        .push_hop(StageId::Latency, recv_ns, monotonic_ns());
+                    output.send(out)?;
+                }
             }
-        }
-        Ok(Flow::Continue)
-    })?;
+            if let (Some(input), Some(output)) = (&frame_in, &frame_out) {
+                while let Some(frame) = input.receive()? {
+                    let recv_ns = monotonic_ns();
+                    let h = *frame.user_header();
+                    if Some(h.run) != run {
+                        continue;
+                    }
+                    let k = h.header.tick;
+                    let (mut header, payload_len) = match frames_line.push(frame) {
+                        Some(old) => {
+                            let oh = *old.user_header();
+                            let mut loan = output.loan(old.payload().len())?;
+                            loan.payload_mut().copy_from_slice(old.payload());
+                            let mut header = oh;
+                            header.header.tick = k;
+                            header
+                                .header
+                                .push_hop(StageId::Latency, recv_ns, monotonic_ns());
+                            *loan.user_header_mut() = header;
+                            output.send(loan)?;
+                            continue;
+                        }
+                        None => (
+                            FrameHeader {
+                                header: Header::new(k),
+                                run: h.run,
+                                valid: 0,
+                                ..Default::default()
+                            },
+                            0,
+                        ),
+                    };
+                    header
+                        .header
+                        .push_hop(StageId::Latency, recv_ns, monotonic_ns());
+                    let mut loan = output.loan(payload_len)?;
+                    *loan.user_header_mut() = header;
+                    output.send(loan)?;
+                }
+            }
+            Ok(Flow::Continue)
+        },
+    )?;
     Ok(())
 }

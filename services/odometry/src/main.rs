@@ -13,7 +13,10 @@ use uvs_sim::path::TargetPath;
 use uvs_sim::plant::AnyPlant;
 
 #[derive(Parser)]
-#[command(name = "uvs-odometry", about = "Robot plant and odometry of a uvs pipeline")]
+#[command(
+    name = "uvs-odometry",
+    about = "Robot plant and odometry of a uvs pipeline"
+)]
 struct Cli {
     #[command(flatten)]
     service: ServiceArgs,

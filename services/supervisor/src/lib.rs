@@ -3,3 +3,4 @@
 
 pub mod lockstep;
 pub mod output;
+pub mod pipeline;

@@ -213,12 +213,11 @@ pub fn run_lockstep(
         let seen = eye.see(k, &robot, &target);
         let delivered = latency.push(seen);
         let reading = odometry.reading();
-        let true_j = method.is_oracle().then(|| camera.plane_jacobian(&robot)).flatten();
-        let est = estimator.step(
-            delivered.as_ref(),
-            &reading,
-            true_j.as_ref(),
-        );
+        let true_j = method
+            .is_oracle()
+            .then(|| camera.plane_jacobian(&robot))
+            .flatten();
+        let est = estimator.step(delivered.as_ref(), &reading, true_j.as_ref());
         let command = controller.step(&est);
         let (e, row) = record_step(
             &camera,

@@ -14,6 +14,7 @@ use uvs_config::{ConfigError, Scenario};
 use uvs_core::delay::Method;
 use uvs_supervisor::lockstep::{SimError, run_batch};
 use uvs_supervisor::output::{SweepRow, method_summaries, write_sim, write_sweep};
+use uvs_supervisor::pipeline::{Launch, bin_dir, run_pipeline};
 
 #[derive(Parser)]
 #[command(
@@ -32,6 +33,26 @@ enum Command {
     Sim(SimArgs),
     /// Run a scenario over a grid of delays and write sweep.json, sweep.csv and sweep.svg.
     Sweep(SweepArgs),
+    /// Run a scenario as a multi-process pipeline over iceoryx2 shared memory.
+    Run(RunArgs),
+}
+
+#[derive(Args)]
+struct RunArgs {
+    #[command(flatten)]
+    common: Common,
+    /// Methods to run (repeatable; default: the config's run.methods).
+    #[arg(long = "method", value_name = "M")]
+    methods: Vec<Method>,
+    /// Camera delay h in ticks (sets run.delay_ticks).
+    #[arg(long, allow_negative_numbers = true)]
+    delay: Option<i64>,
+    /// The run's iceoryx2 prefix (default: one of its own).
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Output directory (default: runs/<config name>-run).
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -237,6 +258,37 @@ fn sweep(args: SweepArgs) -> Result<()> {
     Ok(())
 }
 
+fn run(args: RunArgs) -> Result<()> {
+    let overrides = overrides(&args.common, &args.methods, args.delay);
+    let scenario = load(&args.common, &args.methods, args.delay)?;
+    let methods = scenario.run.methods.clone();
+    let prefix = args
+        .prefix
+        .clone()
+        .unwrap_or_else(|| format!("run{}", std::process::id()));
+    let launch = Launch {
+        config: args.common.config.clone(),
+        overrides,
+        prefix,
+        bin_dir: bin_dir()?,
+        ready_timeout: std::time::Duration::from_secs(10),
+    };
+    let started = std::time::Instant::now();
+    let records = run_pipeline(&scenario, &methods, &launch)?;
+    let out = args
+        .out
+        .unwrap_or_else(|| default_out(&args.common.config, "-run"));
+    let table = write_sim(&out, &scenario, &methods, &records)?;
+    print!("{table}");
+    println!(
+        "{} runs through the pipeline in {:.2} s; wrote {}/{{steps.csv,summary.json,trajectory.svg,error.svg}}",
+        records.len(),
+        started.elapsed().as_secs_f64(),
+        out.display()
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -249,6 +301,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Sim(a) => sim(a),
         Command::Sweep(a) => sweep(a),
+        Command::Run(a) => run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

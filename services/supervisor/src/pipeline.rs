@@ -1,0 +1,379 @@
+//! `uvs run`: the scenario as a multi-process pipeline over iceoryx2.
+//!
+//! The supervisor creates the run's prefix (cleaning what a crashed earlier run with the same
+//! prefix left), opens its own ports (run control, ready, and the recorder's subscribers), spawns
+//! each service as a child in its own process group (each dies with the supervisor through
+//! `PR_SET_PDEATHSIG`), waits until every service is ready, and then, for each (method, seed),
+//! starts a run, waits for every service to be ready for it, says `GO`, and records every tick
+//! from the samples that actually crossed the bus. A child that exits stops everything with a
+//! message naming it and its status. At the end it sends `EXIT`, waits for the children
+//! (SIGTERM, then SIGKILL after a timeout) and removes the prefix's files.
+
+use crate::lockstep::{RunRecord, StepInputs, record_step};
+use anyhow::{Context, Result, bail};
+use std::collections::BTreeMap;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use uvs_bus::{Bus, Flow, Publisher, Subscriber, WaitMode, serve};
+use uvs_config::Scenario;
+use uvs_core::Vec2;
+use uvs_core::delay::Method;
+use uvs_core::metrics::summarize;
+use uvs_msg::{
+    CONTROL_EXIT, CONTROL_GO, CONTROL_START, CommandMsg, Control, EstimateMsg, Features, Ready,
+    StageId, Truth, topic,
+};
+
+/// The services of a pipeline, in start order.
+pub const SERVICES: [(&str, StageId); 6] = [
+    ("odometry", StageId::Odometry),
+    ("camera", StageId::Camera),
+    ("latency", StageId::Latency),
+    ("features", StageId::Features),
+    ("estimator", StageId::Estimator),
+    ("controller", StageId::Controller),
+];
+
+/// How to launch a pipeline.
+#[derive(Debug, Clone)]
+pub struct Launch {
+    /// The config file the services read.
+    pub config: PathBuf,
+    /// The overrides given to `uvs run`, passed on to every service.
+    pub overrides: Vec<String>,
+    /// The run prefix.
+    pub prefix: String,
+    /// Where the service binaries are.
+    pub bin_dir: PathBuf,
+    /// How long a service may take to become ready.
+    pub ready_timeout: Duration,
+}
+
+struct Children {
+    procs: Vec<(String, Child)>,
+}
+
+impl Children {
+    /// The first child that has exited, with its status.
+    fn exited(&mut self) -> Option<String> {
+        for (name, child) in &mut self.procs {
+            if let Ok(Some(status)) = child.try_wait() {
+                return Some(format!(
+                    "service {name} (pid {}) exited: {status}",
+                    child.id()
+                ));
+            }
+        }
+        None
+    }
+
+    /// SIGTERM to every child, then SIGKILL to those still alive after `grace`.
+    fn stop(&mut self, grace: Duration) {
+        use nix::sys::signal::{Signal, kill};
+        use nix::unistd::Pid;
+        for (_, child) in &mut self.procs {
+            if let Ok(None) = child.try_wait() {
+                let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGTERM);
+            }
+        }
+        let deadline = Instant::now() + grace;
+        for (name, child) in &mut self.procs {
+            loop {
+                match child.try_wait() {
+                    Ok(Some(_)) => break,
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(10))
+                    }
+                    _ => {
+                        tracing::warn!(service = %name, "did not stop on SIGTERM; killing");
+                        let _ = child.kill();
+                        let _ = child.wait();
+                        break;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Waits up to `grace` for every child to exit by itself, then stops the rest.
+    fn join(&mut self, grace: Duration) {
+        let deadline = Instant::now() + grace;
+        while Instant::now() < deadline {
+            if self
+                .procs
+                .iter_mut()
+                .all(|(_, c)| matches!(c.try_wait(), Ok(Some(_))))
+            {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.stop(grace);
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        self.stop(Duration::from_secs(2));
+    }
+}
+
+struct Ports {
+    control: Publisher<Control>,
+    ready: Subscriber<Ready>,
+    truth: Subscriber<Truth>,
+    features: Subscriber<Features>,
+    estimate: Subscriber<EstimateMsg>,
+    command: Subscriber<CommandMsg>,
+}
+
+/// The supervisor's view of one tick.
+#[derive(Default, Clone, Copy)]
+struct Partial {
+    truth: Option<Truth>,
+    features: Option<Features>,
+    estimate: Option<EstimateMsg>,
+    command: Option<CommandMsg>,
+}
+
+/// Runs every (method, seed) of `scenario` through the pipeline; prints the processes it starts.
+pub fn run_pipeline(
+    scenario: &Scenario,
+    methods: &[Method],
+    launch: &Launch,
+) -> Result<Vec<RunRecord>> {
+    uvs_bus::check_prefix(&launch.prefix)?;
+    let removed = uvs_bus::remove_run_files(&launch.prefix).unwrap_or(0);
+    if removed > 0 {
+        tracing::info!(removed, prefix = %launch.prefix, "removed files an earlier run left");
+    }
+    let result = supervise(scenario, methods, launch);
+    // Whatever happened, nothing of this run stays behind.
+    let _ = uvs_bus::remove_run_files(&launch.prefix);
+    result
+}
+
+fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result<Vec<RunRecord>> {
+    let bus = Bus::open(&launch.prefix, "supervisor")?;
+    bus.cleanup_dead_nodes();
+    let qos = uvs_service::control_qos();
+    let data = uvs_service::data_qos(scenario);
+    let ports = Ports {
+        control: bus.publisher::<Control>(topic::CONTROL, &qos)?,
+        ready: bus.subscriber::<Ready>(topic::READY, &qos)?,
+        truth: bus.subscriber::<Truth>(topic::TRUTH, &data)?,
+        features: bus.subscriber::<Features>(topic::FEATURES, &data)?,
+        estimate: bus.subscriber::<EstimateMsg>(topic::ESTIMATE, &data)?,
+        command: bus.subscriber::<CommandMsg>(topic::COMMAND, &data)?,
+    };
+    let mut children = spawn(launch)?;
+    wait_ready(&ports, &mut children, u64::MAX, launch.ready_timeout)?;
+    let camera = scenario.camera_model()?;
+    let mut records = Vec::new();
+    let mut run = 0u64;
+    for &method in methods {
+        for i in 0..scenario.run.seeds {
+            let seed = scenario.run.seed + i;
+            let method_index = Method::ALL.iter().position(|&m| m == method).unwrap_or(0) as u32;
+            ports.control.send(Control {
+                command: CONTROL_START,
+                method: method_index,
+                run,
+                seed,
+            })?;
+            wait_ready(&ports, &mut children, run, launch.ready_timeout)?;
+            ports.control.send(Control {
+                command: CONTROL_GO,
+                method: method_index,
+                run,
+                seed,
+            })?;
+            let ticks = record_run(&ports, &mut children, scenario, run)?;
+            let mut rows = Vec::with_capacity(ticks.len());
+            let mut errors = Vec::with_capacity(ticks.len());
+            for (k, p) in ticks.iter().enumerate() {
+                let (Some(t), Some(f), Some(e), Some(c)) =
+                    (p.truth, p.features, p.estimate, p.command)
+                else {
+                    bail!("run {run}: tick {k} incomplete");
+                };
+                let delivered = f.to_frame();
+                let estimate = e.unpack();
+                let (err, row) = record_step(
+                    &camera,
+                    StepInputs {
+                        seed,
+                        method,
+                        tick: k as u64,
+                        robot: Vec2::from(t.robot),
+                        target: Vec2::from(t.target),
+                        delivered: delivered.as_ref(),
+                        estimate: &estimate,
+                        command: Vec2::from(c.dp),
+                    },
+                );
+                errors.push(err);
+                rows.push(row);
+            }
+            let summary = summarize(&errors, &scenario.metrics);
+            records.push(RunRecord {
+                method,
+                seed,
+                rows,
+                errors,
+                summary,
+            });
+            run += 1;
+        }
+    }
+    ports.control.send(Control {
+        command: CONTROL_EXIT,
+        method: 0,
+        run,
+        seed: 0,
+    })?;
+    children.join(Duration::from_secs(3));
+    Ok(records)
+}
+
+fn spawn(launch: &Launch) -> Result<Children> {
+    let mut children = Children { procs: Vec::new() };
+    for (name, _) in SERVICES {
+        let exe = launch.bin_dir.join(format!("uvs-{name}"));
+        if !exe.exists() {
+            bail!(
+                "service binary {} not found: build the workspace first (cargo build --release --workspace)",
+                exe.display()
+            );
+        }
+        let mut cmd = Command::new(&exe);
+        cmd.arg("--config")
+            .arg(&launch.config)
+            .arg("--prefix")
+            .arg(&launch.prefix)
+            .stdin(Stdio::null())
+            .process_group(0);
+        for o in &launch.overrides {
+            cmd.arg("--set").arg(o);
+        }
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("cannot start {}", exe.display()))?;
+        println!("started {name:<10} pid {}", child.id());
+        children.procs.push((name.to_owned(), child));
+    }
+    Ok(children)
+}
+
+fn wait_ready(ports: &Ports, children: &mut Children, run: u64, timeout: Duration) -> Result<()> {
+    let deadline = Instant::now() + timeout;
+    let mut ready: BTreeMap<u32, bool> = SERVICES.iter().map(|(_, s)| (*s as u32, false)).collect();
+    let mut failure = None;
+    serve::<anyhow::Error>(
+        &[ports.ready.listener()],
+        WaitMode::Block,
+        Duration::from_millis(20),
+        || {
+            while let Some(r) = ports.ready.receive()? {
+                if r.run == run {
+                    ready.insert(r.stage, true);
+                }
+            }
+            if ready.values().all(|&v| v) {
+                return Ok(Flow::Stop);
+            }
+            if let Some(e) = children.exited() {
+                failure = Some(e);
+                return Ok(Flow::Stop);
+            }
+            if Instant::now() > deadline {
+                let missing: Vec<&str> = SERVICES
+                    .iter()
+                    .filter(|(_, s)| !ready[&(*s as u32)])
+                    .map(|(n, _)| *n)
+                    .collect();
+                failure = Some(format!(
+                    "services not ready after {timeout:?}: {}",
+                    missing.join(", ")
+                ));
+                return Ok(Flow::Stop);
+            }
+            Ok(Flow::Continue)
+        },
+    )?;
+    match failure {
+        Some(f) => bail!(f),
+        None => Ok(()),
+    }
+}
+
+fn record_run(
+    ports: &Ports,
+    children: &mut Children,
+    scenario: &Scenario,
+    run: u64,
+) -> Result<Vec<Partial>> {
+    let steps = scenario.run.steps as usize;
+    let mut ticks = vec![Partial::default(); steps];
+    let mut complete = 0usize;
+    let mut failure = None;
+    let listeners = [
+        ports.truth.listener(),
+        ports.features.listener(),
+        ports.estimate.listener(),
+        ports.command.listener(),
+    ];
+    let stopped = serve::<anyhow::Error>(
+        &listeners,
+        WaitMode::Block,
+        Duration::from_millis(100),
+        || {
+            macro_rules! drain {
+                ($sub:expr, $field:ident) => {
+                    while let Some(s) = $sub.receive()? {
+                        let k = s.header.tick as usize;
+                        if s.run == run && k < steps {
+                            ticks[k].$field = Some(s);
+                        }
+                    }
+                };
+            }
+            drain!(ports.truth, truth);
+            drain!(ports.features, features);
+            drain!(ports.estimate, estimate);
+            drain!(ports.command, command);
+            while complete < steps && {
+                let p = &ticks[complete];
+                p.truth.is_some()
+                    && p.features.is_some()
+                    && p.estimate.is_some()
+                    && p.command.is_some()
+            } {
+                complete += 1;
+            }
+            if complete == steps {
+                return Ok(Flow::Stop);
+            }
+            if let Some(e) = children.exited() {
+                failure = Some(e);
+                return Ok(Flow::Stop);
+            }
+            Ok(Flow::Continue)
+        },
+    )?;
+    if stopped == uvs_bus::Stopped::Signal {
+        bail!("interrupted");
+    }
+    if let Some(f) = failure {
+        bail!(f);
+    }
+    Ok(ticks)
+}
+
+/// The directory of the running executable (where cargo puts the service binaries too).
+pub fn bin_dir() -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot find the uvs executable")?;
+    Ok(exe.parent().map(Path::to_path_buf).unwrap_or_default())
+}
