@@ -70,6 +70,9 @@ pub struct Qos {
     pub subscribers: usize,
     /// Largest number of publishers.
     pub publishers: usize,
+    /// When a subscriber's queue is full: `true` drops its oldest sample (real time), `false`
+    /// makes the publisher wait until there is room (lock-step: no sample is ever lost).
+    pub overflow: bool,
 }
 
 impl Default for Qos {
@@ -81,7 +84,16 @@ impl Default for Qos {
             loans: 2,
             subscribers: 4,
             publishers: 2,
+            overflow: true,
         }
+    }
+}
+
+fn backpressure(qos: &Qos) -> BackpressureStrategy {
+    if qos.overflow {
+        BackpressureStrategy::DiscardData
+    } else {
+        BackpressureStrategy::RetryUntilDelivered
     }
 }
 
@@ -184,6 +196,7 @@ impl Bus {
                 .history_size(qos.history)
                 .max_subscribers(qos.subscribers)
                 .max_publishers(qos.publishers)
+                .enable_safe_overflow(qos.overflow)
                 .open_or_create(),
             "open topic {topic}"
         )
@@ -200,6 +213,7 @@ impl Bus {
             service
                 .publisher_builder()
                 .max_loaned_samples(qos.loans)
+                .backpressure_strategy(backpressure(qos))
                 .create(),
             "publisher on {topic}"
         )?;
@@ -258,6 +272,7 @@ impl Bus {
                 .history_size(qos.history)
                 .max_subscribers(qos.subscribers)
                 .max_publishers(qos.publishers)
+                .enable_safe_overflow(qos.overflow)
                 .open_or_create(),
             "open frame topic {topic}"
         )
@@ -276,6 +291,7 @@ impl Bus {
                 .publisher_builder()
                 .initial_max_slice_len(max_len.max(1))
                 .max_loaned_samples(qos.loans)
+                .backpressure_strategy(backpressure(qos))
                 .create(),
             "frame publisher on {topic}"
         )?;

@@ -124,6 +124,7 @@ pub fn control_qos() -> Qos {
         loans: 2,
         subscribers: 16,
         publishers: 16,
+        overflow: false,
     }
 }
 
@@ -204,16 +205,19 @@ impl Protocol {
     }
 }
 
-/// Queue sizes of the pipeline's data topics, from the config: a lock-step stage queues at most
-/// a few samples per input, and a frame held by the latency stage stays borrowed for h ticks.
+/// Queue sizes of the pipeline's data topics, from the config. A lock-step stage queues at most
+/// one sample per input; the recorder may lag behind the pipeline, so the queues hold a few more,
+/// and when one is full the publisher waits: in lock-step no sample is ever lost. A frame held by
+/// the latency stage stays borrowed for h ticks.
 pub fn data_qos(scenario: &Scenario) -> Qos {
     let h = scenario.delay();
     Qos {
-        buffer: 4,
+        buffer: 8,
         borrowed: h + 2,
         history: 0,
         loans: 2,
         subscribers: 4,
         publishers: 2,
+        overflow: false,
     }
 }

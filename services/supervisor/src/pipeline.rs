@@ -319,6 +319,8 @@ fn record_run(
     let mut ticks = vec![Partial::default(); steps];
     let mut complete = 0usize;
     let mut failure = None;
+    let stall = Duration::from_secs(10);
+    let mut last_progress = Instant::now();
     let listeners = [
         ports.truth.listener(),
         ports.features.listener(),
@@ -352,6 +354,18 @@ fn record_run(
                     && p.command.is_some()
             } {
                 complete += 1;
+                last_progress = Instant::now();
+            }
+            if complete < steps && last_progress.elapsed() > stall {
+                let p = &ticks[complete];
+                failure = Some(format!(
+                    "run {run} stalled at tick {complete} for {stall:?}: truth {}, features {}, estimate {}, command {}",
+                    p.truth.is_some(),
+                    p.features.is_some(),
+                    p.estimate.is_some(),
+                    p.command.is_some()
+                ));
+                return Ok(Flow::Stop);
             }
             if complete == steps {
                 return Ok(Flow::Stop);

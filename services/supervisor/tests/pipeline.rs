@@ -1,0 +1,196 @@
+//! End to end through the supervisor: `uvs run` starts the six service binaries under an
+//! isolated prefix, and its steps.csv is byte-identical to `uvs sim` with the same seeds; a
+//! service that dies stops the run with its name, and nothing is left behind either way.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const CONFIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/paper-ring.toml");
+
+fn uvs(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_uvs"))
+        .args(args)
+        .output()
+        .expect("uvs runs")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("uvs-e2e-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn leftovers(prefix: &str) -> Vec<String> {
+    let needle = format!("uvs_{prefix}_");
+    let mut found = Vec::new();
+    let mut stack = vec![PathBuf::from("/dev/shm"), PathBuf::from("/tmp/iceoryx2")];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if name.contains(&needle) {
+                found.push(entry.path().display().to_string());
+            }
+            if entry.file_type().map(|t| t.is_dir()).unwrap_or(false) {
+                stack.push(entry.path());
+            }
+        }
+    }
+    found
+}
+
+fn compare(extra: &[&str], prefix: &str) {
+    let (sim, run) = (tmp(&format!("sim-{prefix}")), tmp(&format!("run-{prefix}")));
+    let mut common = vec![
+        CONFIG,
+        "--seeds",
+        "2",
+        "--method",
+        "traditional",
+        "--method",
+        "paper",
+    ];
+    common.extend_from_slice(extra);
+    let mut s = vec!["sim"];
+    s.extend_from_slice(&common);
+    s.extend_from_slice(&["--out", sim.to_str().expect("utf-8")]);
+    let o = uvs(&s);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut r = vec!["run"];
+    r.extend_from_slice(&common);
+    r.extend_from_slice(&["--prefix", prefix, "--out", run.to_str().expect("utf-8")]);
+    let o = uvs(&r);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(
+        stdout.lines().filter(|l| l.starts_with("started ")).count(),
+        6,
+        "{stdout}"
+    );
+    let read = |d: &Path| std::fs::read(d.join("steps.csv")).expect("steps.csv");
+    let (a, b) = (read(&sim), read(&run));
+    assert_eq!(a.len(), b.len());
+    assert!(a == b, "uvs run's steps.csv differs from uvs sim's");
+    assert!(
+        leftovers(prefix).is_empty(),
+        "left behind: {:?}",
+        leftovers(prefix)
+    );
+    for d in [&sim, &run] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn the_pipeline_matches_the_simulator_bit_for_bit_on_direct_features() {
+    compare(&[], &format!("e2ed{}", std::process::id()));
+}
+
+#[test]
+fn the_pipeline_matches_the_simulator_bit_for_bit_on_rendered_frames() {
+    compare(
+        &[
+            "--set",
+            "run.features=\"image\"",
+            "--set",
+            "run.steps=30",
+            "--set",
+            "metrics.steady_to=29",
+        ],
+        &format!("e2ei{}", std::process::id()),
+    );
+}
+
+#[test]
+fn a_bad_config_stops_the_run_before_any_process_starts() {
+    // The supervisor validates the config before it starts anything.
+    let prefix = format!("e2ef{}", std::process::id());
+    let out = tmp("fail");
+    let o = uvs(&[
+        "run",
+        CONFIG,
+        "--seeds",
+        "1",
+        "--method",
+        "paper",
+        "--prefix",
+        &prefix,
+        "--set",
+        "run.steps=0",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(String::from_utf8_lossy(&o.stderr).contains("run.steps"));
+    assert!(leftovers(&prefix).is_empty());
+}
+
+#[test]
+fn a_service_that_dies_stops_the_run_with_its_name_and_leaves_nothing() {
+    use std::io::{BufRead, BufReader};
+    let prefix = format!("e2ek{}", std::process::id());
+    let out = tmp("kill");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_uvs"))
+        .args([
+            "run",
+            CONFIG,
+            "--seeds",
+            "1",
+            "--method",
+            "paper",
+            "--prefix",
+            &prefix,
+            "--set",
+            "run.steps=1000000",
+            "--out",
+            out.to_str().expect("utf-8"),
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("uvs runs");
+    let stdout = child.stdout.take().expect("stdout");
+    let mut pids = Vec::new();
+    for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        if let ["started", name, "pid", pid] = words[..] {
+            pids.push((name.to_owned(), pid.parse::<i32>().expect("pid")));
+        }
+        if pids.len() == 6 {
+            break;
+        }
+    }
+    assert_eq!(pids.len(), 6);
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let (name, pid) = &pids[4];
+    assert_eq!(name, "estimator");
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(*pid),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .expect("kill");
+    let o = child.wait_with_output().expect("supervisor exits");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("service estimator") && stderr.contains("signal: 9"),
+        "{stderr}"
+    );
+    for (name, pid) in &pids {
+        let alive = nix::sys::signal::kill(nix::unistd::Pid::from_raw(*pid), None).is_ok();
+        assert!(!alive, "{name} (pid {pid}) still runs");
+    }
+    assert!(
+        leftovers(&prefix).is_empty(),
+        "left behind: {:?}",
+        leftovers(&prefix)
+    );
+}
