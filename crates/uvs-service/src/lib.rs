@@ -221,3 +221,19 @@ pub fn data_qos(scenario: &Scenario) -> Qos {
         overflow: false,
     }
 }
+
+/// Queue sizes of the frame topics, kept small because every sample is a whole frame: two
+/// queued per subscriber, and the latency stage holds h frames borrowed while they wait. The
+/// shared memory of a frame topic is (subscribers × (buffer + borrowed) + loans) frames.
+pub fn frame_qos(scenario: &Scenario) -> Qos {
+    let h = scenario.delay();
+    Qos {
+        buffer: 2,
+        borrowed: h + 2,
+        history: 0,
+        loans: 2,
+        subscribers: 2,
+        publishers: 1,
+        overflow: false,
+    }
+}

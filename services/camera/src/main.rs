@@ -47,7 +47,10 @@ fn body(args: &ServiceArgs) -> Result<()> {
         ),
         FeatureSource::Image => (
             None,
-            Some(svc.bus.frame_publisher(topic::FRAME, frame_len, &qos)?),
+            Some(
+                svc.bus
+                    .frame_publisher(topic::FRAME, frame_len, &uvs_service::frame_qos(s))?,
+            ),
         ),
     };
     let mut current: Option<(u64, Eye)> = None;

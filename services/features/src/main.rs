@@ -38,7 +38,10 @@ fn body(args: &ServiceArgs) -> Result<()> {
         FeatureSource::Image => None,
     };
     let frames = match s.run.features {
-        FeatureSource::Image => Some(svc.bus.frame_subscriber(topic::FRAME_DELAYED, &qos)?),
+        FeatureSource::Image => Some(
+            svc.bus
+                .frame_subscriber(topic::FRAME_DELAYED, &uvs_service::frame_qos(s))?,
+        ),
         FeatureSource::Direct => None,
     };
     let mut extractor = FeatureExtractor::new(s.features);

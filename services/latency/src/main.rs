@@ -47,11 +47,15 @@ fn body(args: &ServiceArgs) -> Result<()> {
     };
     let (frame_in, frame_out) = if image {
         (
-            Some(svc.bus.frame_subscriber(topic::FRAME, &qos)?),
             Some(
                 svc.bus
-                    .frame_publisher(topic::FRAME_DELAYED, frame_len, &qos)?,
+                    .frame_subscriber(topic::FRAME, &uvs_service::frame_qos(s))?,
             ),
+            Some(svc.bus.frame_publisher(
+                topic::FRAME_DELAYED,
+                frame_len,
+                &uvs_service::frame_qos(s),
+            )?),
         )
     } else {
         (None, None)
