@@ -31,6 +31,16 @@ pub enum BusError {
     /// The run prefix is not a valid file-name prefix.
     #[error("run prefix {0:?} is invalid: use 1-32 characters of [A-Za-z0-9_-]")]
     BadPrefix(String),
+    /// A live process of another run already holds this node name under this prefix.
+    #[error("run prefix {prefix:?} is in use: a live process (pid {pid}) is already its {name}")]
+    PrefixInUse {
+        /// The prefix.
+        prefix: String,
+        /// The node name.
+        name: String,
+        /// The other process.
+        pid: u32,
+    },
     /// An iceoryx2 call failed.
     #[error("{what}: {detail}")]
     Ipc {
@@ -141,6 +151,24 @@ impl Bus {
             "prefix {prefix}"
         )?;
         let node_name = try_ipc!(NodeName::new(name), "node name {name}")?;
+        let mut live = None;
+        let _ = Node::<Ipc>::list(&config, |state| {
+            if let NodeState::Alive(view) = &state {
+                use iceoryx2::node::NodeView;
+                if let Some(d) = view.details().as_ref().filter(|d| d.name() == &node_name) {
+                    live = Some(d.process_id().value() as u32);
+                    return CallbackProgression::Stop;
+                }
+            }
+            CallbackProgression::Continue
+        });
+        if let Some(pid) = live {
+            return Err(BusError::PrefixInUse {
+                prefix: prefix.to_owned(),
+                name: name.to_owned(),
+                pid,
+            });
+        }
         let node = try_ipc!(
             NodeBuilder::new()
                 .name(&node_name)
@@ -489,6 +517,27 @@ pub fn serve<E: From<BusError>>(
             }
         }
     }
+}
+
+/// The live nodes (name, pid) under a run prefix: another run that is still going.
+pub fn live_nodes(prefix: &str) -> Result<Vec<(String, u32)>, BusError> {
+    check_prefix(prefix)?;
+    let mut config = Config::default();
+    config.global.prefix = try_ipc!(
+        FileName::new(file_prefix(prefix).as_bytes()),
+        "prefix {prefix}"
+    )?;
+    let mut live = Vec::new();
+    let _ = Node::<Ipc>::list(&config, |state| {
+        if let NodeState::Alive(view) = &state {
+            use iceoryx2::node::NodeView;
+            if let Some(d) = view.details().as_ref() {
+                live.push((d.name().to_string(), d.process_id().value() as u32));
+            }
+        }
+        CallbackProgression::Continue
+    });
+    Ok(live)
 }
 
 /// Removes every file the run prefix `prefix` left in /dev/shm and below /tmp/iceoryx2. Call it

@@ -87,8 +87,13 @@ pub fn start(args: &ServiceArgs, stage: StageId, name: &str) -> Result<Service> 
         }
     };
     uvs_bus::check_prefix(&args.prefix).map_err(|e| UsageError(e.to_string()))?;
-    let bus =
-        Bus::open(&args.prefix, name).with_context(|| format!("{name}: cannot open the bus"))?;
+    let bus = match Bus::open(&args.prefix, name) {
+        Ok(bus) => bus,
+        Err(e @ uvs_bus::BusError::PrefixInUse { .. }) => {
+            return Err(UsageError(e.to_string()).into());
+        }
+        Err(e) => return Err(anyhow::Error::new(e).context(format!("{name}: cannot open the bus"))),
+    };
     let protocol = Protocol::open(&bus, stage)?;
     Ok(Service {
         scenario,

@@ -274,7 +274,12 @@ fn run(args: RunArgs) -> Result<()> {
         ready_timeout: std::time::Duration::from_secs(10),
     };
     let started = std::time::Instant::now();
-    let records = run_pipeline(&scenario, &methods, &launch)?;
+    let records = run_pipeline(&scenario, &methods, &launch).map_err(|e| {
+        match e.downcast_ref::<uvs_supervisor::pipeline::PipelineError>() {
+            Some(p) => UsageError(p.to_string()).into(),
+            None => e,
+        }
+    })?;
     let out = args
         .out
         .unwrap_or_else(|| default_out(&args.common.config, "-run"));

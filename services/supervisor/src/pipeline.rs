@@ -26,6 +26,14 @@ use uvs_msg::{
     StageId, Truth, topic,
 };
 
+/// A pipeline failure that is the user's to fix (exit status 2).
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// Bad input: a prefix in use, an invalid prefix.
+    #[error("{0}")]
+    Usage(String),
+}
+
 /// The services of a pipeline, in start order.
 pub const SERVICES: [(&str, StageId); 6] = [
     ("odometry", StageId::Odometry),
@@ -144,7 +152,15 @@ pub fn run_pipeline(
     methods: &[Method],
     launch: &Launch,
 ) -> Result<Vec<RunRecord>> {
-    uvs_bus::check_prefix(&launch.prefix)?;
+    uvs_bus::check_prefix(&launch.prefix).map_err(|e| PipelineError::Usage(e.to_string()))?;
+    let live = uvs_bus::live_nodes(&launch.prefix)?;
+    if let Some((name, pid)) = live.first() {
+        return Err(PipelineError::Usage(format!(
+            "run prefix {:?} is in use: a live process (pid {pid}) is its {name}",
+            launch.prefix
+        ))
+        .into());
+    }
     let removed = uvs_bus::remove_run_files(&launch.prefix).unwrap_or(0);
     if removed > 0 {
         tracing::info!(removed, prefix = %launch.prefix, "removed files an earlier run left");
