@@ -8,7 +8,7 @@
 //!
 //! Frames are `[u8]` slices with a [`FrameHeader`] user header.
 
-use iceoryx2::prelude::ZeroCopySend;
+pub use iceoryx2::prelude::ZeroCopySend;
 use uvs_core::delay::{Estimate, FrameFeatures, OdometryReading, Phase};
 use uvs_core::{Mat2, Vec2};
 

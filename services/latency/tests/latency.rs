@@ -1,0 +1,132 @@
+//! The real `uvs-latency` binary under an isolated prefix: it delays by exactly h ticks, emits
+//! "no frame yet" for the first h, and keeps every payload byte.
+
+use uvs_core::delay::Method;
+use uvs_msg::{Features, FrameHeader, Header, topic};
+use uvs_testkit::{Harness, finish};
+
+fn pattern(k: u64, len: usize) -> Vec<u8> {
+    (0..len)
+        .map(|i| ((i as u64 * 7 + k * 13) % 251) as u8)
+        .collect()
+}
+
+#[test]
+fn frames_are_delayed_by_exactly_h_ticks_and_keep_every_byte() {
+    let h = Harness::start(
+        env!("CARGO_BIN_EXE_uvs-latency"),
+        "latf",
+        &["run.features=\"image\"", "run.delay_ticks=3"],
+    );
+    let qos = uvs_service::frame_qos(&h.scenario);
+    let len = h.scenario.frame_geometry().byte_len().expect("geometry");
+    let out = h
+        .bus
+        .frame_subscriber(topic::FRAME_DELAYED, &qos)
+        .expect("sub");
+    let input = h.bus.frame_publisher(topic::FRAME, len, &qos).expect("pub");
+    h.begin(0, Method::Paper, 1);
+    for k in 0..12u64 {
+        let mut loan = input.loan(len).expect("loan");
+        loan.payload_mut().copy_from_slice(&pattern(k, len));
+        let mut header = Header::new(k);
+        header.frame_seq = k;
+        header.capture_ns = 1000 + k;
+        *loan.user_header_mut() = FrameHeader {
+            header,
+            run: 0,
+            width: 640,
+            height: 480,
+            stride: 1920,
+            format: uvs_msg::pixel_format::RGB8,
+            valid: 1,
+            reserved: 0,
+        };
+        input.send(loan).expect("send");
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        let frame = loop {
+            if let Some(f) = out.receive().expect("receive") {
+                break f;
+            }
+            assert!(
+                std::time::Instant::now() < deadline,
+                "no output for tick {k}"
+            );
+            std::thread::sleep(std::time::Duration::from_micros(200));
+        };
+        let fh = frame.user_header();
+        assert_eq!(fh.header.tick, k);
+        if k < 3 {
+            assert_eq!(fh.valid, 0, "tick {k}: no frame yet");
+            assert_eq!(fh.header.frame(), None);
+            assert!(frame.payload().is_empty());
+        } else {
+            assert_eq!(fh.valid, 1);
+            assert_eq!(fh.header.frame(), Some(k - 3));
+            assert_eq!(
+                fh.header.capture_ns,
+                1000 + k - 3,
+                "capture time travels unchanged"
+            );
+            assert!(
+                frame.payload() == pattern(k - 3, len).as_slice(),
+                "tick {k}: payload changed"
+            );
+            let hops = fh.header.hops();
+            assert_eq!(
+                hops.last().map(|x| x.stage),
+                Some(uvs_msg::StageId::Latency as u32)
+            );
+        }
+    }
+    drop((out, input));
+    finish(h);
+}
+
+#[test]
+fn direct_features_are_delayed_too_and_the_oracle_gets_them_undelayed() {
+    let h = Harness::start(
+        env!("CARGO_BIN_EXE_uvs-latency"),
+        "latd",
+        &["run.delay_ticks=2"],
+    );
+    let qos = uvs_service::data_qos(&h.scenario);
+    let out = h
+        .bus
+        .subscriber::<Features>(topic::OBSERVED_DELAYED, &qos)
+        .expect("sub");
+    let input = h
+        .bus
+        .publisher::<Features>(topic::OBSERVED, &qos)
+        .expect("pub");
+    for (run, method, delay) in [(0u64, Method::Traditional, 2u64), (1, Method::Oracle, 0)] {
+        h.begin(run, method, 1);
+        for k in 0..6u64 {
+            let mut header = Header::new(k);
+            header.frame_seq = k;
+            let f = uvs_core::delay::FrameFeatures {
+                seq: k,
+                robot: Some(uvs_core::Vec2::new(k as f64 + 0.25, 1.0 / (k as f64 + 3.0))),
+                target: None,
+            };
+            input
+                .send(Features::from_frame(header, run, Some(&f)))
+                .expect("send");
+            let got = h.recv(&out);
+            assert_eq!(got.header.tick, k);
+            match k.checked_sub(delay) {
+                None => assert_eq!(got.to_frame(), None),
+                Some(s) => {
+                    let g = got.to_frame().expect("a frame");
+                    assert_eq!(g.seq, s);
+                    assert_eq!(
+                        g.robot,
+                        Some(uvs_core::Vec2::new(s as f64 + 0.25, 1.0 / (s as f64 + 3.0)))
+                    );
+                }
+            }
+        }
+    }
+    drop((out, input));
+    finish(h);
+}
