@@ -20,10 +20,20 @@ fn truth(k: u64) -> Truth {
 
 #[test]
 fn rendered_frames_equal_the_in_process_renderer() {
-    let h = Harness::start(env!("CARGO_BIN_EXE_uvs-camera"), "camf", &["run.features=\"image\""]);
+    let h = Harness::start(
+        env!("CARGO_BIN_EXE_uvs-camera"),
+        "camf",
+        &["run.features=\"image\""],
+    );
     let s = &h.scenario;
-    let frames = h.bus.frame_subscriber(topic::FRAME, &uvs_service::frame_qos(s)).expect("sub");
-    let truths = h.bus.publisher::<Truth>(topic::TRUTH, &uvs_service::data_qos(s)).expect("pub");
+    let frames = h
+        .bus
+        .frame_subscriber(topic::FRAME, &uvs_service::frame_qos(s))
+        .expect("sub");
+    let truths = h
+        .bus
+        .publisher::<Truth>(topic::TRUTH, &uvs_service::data_qos(s))
+        .expect("pub");
     let seed = 5;
     h.begin(0, Method::Paper, seed);
     let geometry = s.frame_geometry();
@@ -40,12 +50,19 @@ fn rendered_frames_equal_the_in_process_renderer() {
             assert!(std::time::Instant::now() < deadline, "no frame {k}");
             std::thread::sleep(std::time::Duration::from_micros(200));
         };
-        cam.capture(&Vec2::from(t.robot), &Vec2::from(t.target), &mut want).expect("render");
+        cam.capture(&Vec2::from(t.robot), &Vec2::from(t.target), &mut want)
+            .expect("render");
         let fh = frame.user_header();
         assert_eq!(fh.header.frame(), Some(k));
         assert!(fh.header.capture_ns > 0);
-        assert_eq!((fh.width, fh.height, fh.stride), (geometry.width, geometry.height, geometry.stride));
-        assert!(frame.payload() == want.as_slice(), "frame {k} differs from the renderer's");
+        assert_eq!(
+            (fh.width, fh.height, fh.stride),
+            (geometry.width, geometry.height, geometry.stride)
+        );
+        assert!(
+            frame.payload() == want.as_slice(),
+            "frame {k} differs from the renderer's"
+        );
     }
     drop((frames, truths));
     finish(h);
@@ -56,7 +73,10 @@ fn direct_features_equal_the_in_process_projection() {
     let h = Harness::start(env!("CARGO_BIN_EXE_uvs-camera"), "camd", &[]);
     let s = &h.scenario;
     let qos = uvs_service::data_qos(s);
-    let observed = h.bus.subscriber::<Features>(topic::OBSERVED, &qos).expect("sub");
+    let observed = h
+        .bus
+        .subscriber::<Features>(topic::OBSERVED, &qos)
+        .expect("sub");
     let truths = h.bus.publisher::<Truth>(topic::TRUTH, &qos).expect("pub");
     let seed = 9;
     h.begin(0, Method::Paper, seed);

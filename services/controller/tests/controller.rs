@@ -9,10 +9,20 @@ use uvs_testkit::{Harness, finish};
 
 #[test]
 fn commands_equal_the_in_process_stage() {
-    let h = Harness::start(env!("CARGO_BIN_EXE_uvs-controller"), "ctl", &["controller.gain=0.4"]);
+    let h = Harness::start(
+        env!("CARGO_BIN_EXE_uvs-controller"),
+        "ctl",
+        &["controller.gain=0.4"],
+    );
     let qos = uvs_service::data_qos(&h.scenario);
-    let commands = h.bus.subscriber::<CommandMsg>(topic::COMMAND, &qos).expect("sub");
-    let estimates = h.bus.publisher::<EstimateMsg>(topic::ESTIMATE, &qos).expect("pub");
+    let commands = h
+        .bus
+        .subscriber::<CommandMsg>(topic::COMMAND, &qos)
+        .expect("sub");
+    let estimates = h
+        .bus
+        .publisher::<EstimateMsg>(topic::ESTIMATE, &qos)
+        .expect("pub");
     h.begin(0, Method::Paper, 1);
     let stage = ControllerStage::new(h.scenario.controller);
     for k in 0..40u64 {
@@ -33,7 +43,9 @@ fn commands_equal_the_in_process_stage() {
         };
         let mut header = Header::new(k);
         header.frame_seq = est.frame_seq.unwrap_or(uvs_msg::NO_FRAME);
-        estimates.send(EstimateMsg::pack(header, 0, &est)).expect("send");
+        estimates
+            .send(EstimateMsg::pack(header, 0, &est))
+            .expect("send");
         let got = h.recv(&commands);
         assert_eq!(got.header.tick, k);
         let want = stage.step(&est);

@@ -16,7 +16,10 @@ fn centroids_from_shared_memory_frames_are_sub_pixel_and_bad_frames_are_skipped(
         &["run.features=\"image\"", "render.noise_sigma=0.0"],
     );
     let s = &h.scenario;
-    let features = h.bus.subscriber::<Features>(topic::FEATURES, &uvs_service::data_qos(s)).expect("sub");
+    let features = h
+        .bus
+        .subscriber::<Features>(topic::FEATURES, &uvs_service::data_qos(s))
+        .expect("sub");
     let geometry = s.frame_geometry();
     let len = geometry.byte_len().expect("geometry");
     let frames = h
@@ -44,7 +47,9 @@ fn centroids_from_shared_memory_frames_are_sub_pixel_and_bad_frames_are_skipped(
         let robot = Vec2::new(-100.0 + 40.0 * k as f64, 200.0 + 90.0 * k as f64);
         let target = Vec2::new(150.0, 800.0 - 50.0 * k as f64);
         let mut loan = frames.loan(len).expect("loan");
-        renderer.render(&robot, &target, loan.payload_mut()).expect("render");
+        renderer
+            .render(&robot, &target, loan.payload_mut())
+            .expect("render");
         *loan.user_header_mut() = header(k);
         frames.send(loan).expect("send");
         let got = h.recv(&features).to_frame().expect("a frame");

@@ -16,19 +16,33 @@ fn odometry_and_truth_equal_the_in_process_stage() {
     );
     let qos = uvs_service::data_qos(&h.scenario);
     let truth = h.bus.subscriber::<Truth>(topic::TRUTH, &qos).expect("sub");
-    let odometry = h.bus.subscriber::<Odometry>(topic::ODOMETRY, &qos).expect("sub");
-    let commands = h.bus.publisher::<CommandMsg>(topic::COMMAND, &qos).expect("pub");
+    let odometry = h
+        .bus
+        .subscriber::<Odometry>(topic::ODOMETRY, &qos)
+        .expect("sub");
+    let commands = h
+        .bus
+        .publisher::<CommandMsg>(topic::COMMAND, &qos)
+        .expect("pub");
     let seed = 11;
     h.begin(0, Method::Paper, seed);
     let s = &h.scenario;
-    let mut stage = OdometryStage::new(s.robot.plant.build(s.robot_start()), s.odometry_noise(), seed);
+    let mut stage = OdometryStage::new(
+        s.robot.plant.build(s.robot_start()),
+        s.odometry_noise(),
+        seed,
+    );
     let path = s.target_path();
     for k in 0..30u64 {
         let t = h.recv(&truth);
         let o = h.recv(&odometry);
         assert_eq!((t.header.tick, o.header.tick), (k, k));
         let want = stage.reading();
-        assert_eq!(o.position, [want.position.x, want.position.y], "odometry at {k}");
+        assert_eq!(
+            o.position,
+            [want.position.x, want.position.y],
+            "odometry at {k}"
+        );
         let pose = stage.truth();
         assert_eq!(t.robot, [pose.position.x, pose.position.y], "truth at {k}");
         let target = path.position(k);
