@@ -5,6 +5,8 @@
 //! * [`DirectCamera`] skips the pixels: it projects the markers' centres through the camera and
 //!   adds Gaussian pixel noise, for fast sweeps (`features = "direct"`).
 
+pub mod host;
+
 use uvs_core::Vec2;
 use uvs_core::camera::Camera;
 use uvs_core::delay::FrameFeatures;

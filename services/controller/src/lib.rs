@@ -1,5 +1,7 @@
 //! The controller stage: estimate → motion command.
 
+pub mod host;
+
 use uvs_core::Vec2;
 use uvs_core::control::{ControllerConfig, ImageController};
 use uvs_core::delay::Estimate;

@@ -1,6 +1,8 @@
 //! The estimator stage: features + odometry → estimate, hosting a [`DelayCompensator`] over the
 //! configured base estimator and method.
 
+pub mod host;
+
 use uvs_core::Mat2;
 use uvs_core::delay::{
     CompensatorConfig, CompensatorError, DelayCompensator, Estimate, FrameFeatures, OdometryReading,

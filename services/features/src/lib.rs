@@ -17,6 +17,8 @@
 //! border (out of view or cut), or when its area is below `min_area_px` or above `max_area_px`.
 //! All scratch memory is allocated once per geometry, so steady-state extraction allocates nothing.
 
+pub mod host;
+
 use serde::{Deserialize, Serialize};
 use uvs_core::Vec2;
 use uvs_core::image::{FrameError, FrameGeometry};

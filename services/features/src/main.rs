@@ -1,17 +1,8 @@
-//! `uvs-features`: delayed frame of tick k → the markers' centroids, reading the frame in place
-//! in shared memory (`features = "image"`), or the delayed projected features passed on
-//! (`features = "direct"`). A frame whose payload does not match its header is counted and
-//! reported as "nothing found", never a panic.
+//! `uvs-features`: feature extraction of a uvs pipeline; a thin main over [`uvs_features::host::run`].
 
-use anyhow::Result;
 use clap::Parser;
 use std::process::ExitCode;
-use uvs_bus::{Flow, serve};
-use uvs_config::FeatureSource;
-use uvs_core::delay::FrameFeatures;
-use uvs_features::FeatureExtractor;
-use uvs_msg::{Features, StageId, monotonic_ns, topic};
-use uvs_service::{RunEvent, ServiceArgs, start};
+use uvs_service::ServiceArgs;
 
 #[derive(Parser)]
 #[command(name = "uvs-features", about = "Feature extraction of a uvs pipeline")]
@@ -22,112 +13,5 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    uvs_service::exit("uvs-features", body(&cli.service))
-}
-
-fn body(args: &ServiceArgs) -> Result<()> {
-    let svc = start(args, StageId::Features, "features")?;
-    let s = &svc.scenario;
-    let qos = uvs_service::data_qos(s);
-    let out = svc.bus.publisher::<Features>(topic::FEATURES, &qos)?;
-    let direct = match s.run.features {
-        FeatureSource::Direct => Some(
-            svc.bus
-                .subscriber::<Features>(topic::OBSERVED_DELAYED, &qos)?,
-        ),
-        FeatureSource::Image => None,
-    };
-    let frames = match s.run.features {
-        FeatureSource::Image => Some(
-            svc.bus
-                .frame_subscriber(topic::FRAME_DELAYED, &uvs_service::frame_qos(s))?,
-        ),
-        FeatureSource::Direct => None,
-    };
-    let mut extractor = FeatureExtractor::new(s.features);
-    let mut run = None;
-    let mut bad_frames = 0u64;
-    let mut listeners = vec![svc.protocol.control().listener()];
-    listeners.extend(direct.as_ref().map(|d| d.listener()));
-    listeners.extend(frames.as_ref().map(|f| f.listener()));
-    serve::<anyhow::Error>(
-        &listeners,
-        svc.wait,
-        std::time::Duration::from_millis(200),
-        || {
-            while let Some(event) = svc.protocol.next()? {
-                match event {
-                    RunEvent::Start { run: r, .. } => {
-                        run = Some(r);
-                        svc.protocol.ready(r)?;
-                    }
-                    RunEvent::Go { .. } => {}
-                    RunEvent::Exit => return Ok(Flow::Stop),
-                }
-            }
-            if let Some(d) = &direct {
-                while let Some(mut f) = d.receive()? {
-                    let recv_ns = monotonic_ns();
-                    if Some(f.run) != run {
-                        continue;
-                    }
-                    f.header
-                        .push_hop(StageId::Features, recv_ns, monotonic_ns());
-                    f.bad_frames = bad_frames;
-                    out.send(f)?;
-                }
-            }
-            if let Some(fs) = &frames {
-                while let Some(frame) = fs.receive()? {
-                    let recv_ns = monotonic_ns();
-                    let h = *frame.user_header();
-                    if Some(h.run) != run {
-                        continue;
-                    }
-                    let seen = match (h.valid != 0, h.header.frame(), h.geometry()) {
-                        (true, Some(seq), Some(geometry)) => {
-                            match extractor.extract(&geometry, frame.payload()) {
-                                Ok(d) => Some(FrameFeatures {
-                                    seq,
-                                    robot: d.robot.ok().map(|d| d.centroid),
-                                    target: d.target.ok().map(|d| d.centroid),
-                                }),
-                                Err(e) => {
-                                    bad_frames += 1;
-                                    tracing::warn!(seq, %e, bad_frames, "frame skipped");
-                                    Some(FrameFeatures {
-                                        seq,
-                                        robot: None,
-                                        target: None,
-                                    })
-                                }
-                            }
-                        }
-                        (true, Some(seq), None) => {
-                            bad_frames += 1;
-                            tracing::warn!(
-                                seq,
-                                format = h.format,
-                                bad_frames,
-                                "frame skipped: unknown format"
-                            );
-                            Some(FrameFeatures {
-                                seq,
-                                robot: None,
-                                target: None,
-                            })
-                        }
-                        _ => None,
-                    };
-                    let mut header = h.header;
-                    header.push_hop(StageId::Features, recv_ns, monotonic_ns());
-                    let mut f = Features::from_frame(header, h.run, seen.as_ref());
-                    f.bad_frames = bad_frames;
-                    out.send(f)?;
-                }
-            }
-            Ok(Flow::Continue)
-        },
-    )?;
-    Ok(())
+    uvs_service::exit("uvs-features", uvs_features::host::run(&cli.service))
 }

@@ -3,6 +3,8 @@
 //! In lock-step mode it delays by exactly h ticks: the sample pushed at tick k comes out at tick
 //! k + h, and for the first h ticks it emits "no frame yet" (`None`), so nothing downstream waits.
 
+pub mod host;
+
 use std::collections::VecDeque;
 
 /// A fixed delay of h ticks. Holds at most h samples; allocates once.

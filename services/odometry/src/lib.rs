@@ -4,6 +4,8 @@
 //! Odometry integrates the plant's true displacement plus noise with σ = `noise_mm` +
 //! `noise_frac` × ‖displacement‖ per axis and tick, so it drifts like a real robot's.
 
+pub mod host;
+
 use uvs_core::Vec2;
 use uvs_core::delay::OdometryReading;
 use uvs_sim::plant::{Plant, Pose2};

@@ -1,16 +1,8 @@
-//! `uvs-odometry`: hosts the robot plant. It is the pipeline's clock in lock-step: on `GO` it
-//! publishes tick 0 (odometry to the estimator, ground truth to the camera and the recorder),
-//! and each command of tick k moves the plant and publishes tick k + 1.
+//! `uvs-odometry`: robot plant and odometry of a uvs pipeline; a thin main over [`uvs_odometry::host::run`].
 
-use anyhow::Result;
 use clap::Parser;
 use std::process::ExitCode;
-use uvs_bus::{BusError, Flow, serve};
-use uvs_msg::{CommandMsg, Header, Odometry, StageId, Truth, monotonic_ns, topic};
-use uvs_odometry::OdometryStage;
-use uvs_service::{RunEvent, ServiceArgs, start};
-use uvs_sim::path::TargetPath;
-use uvs_sim::plant::AnyPlant;
+use uvs_service::ServiceArgs;
 
 #[derive(Parser)]
 #[command(
@@ -22,82 +14,7 @@ struct Cli {
     service: ServiceArgs,
 }
 
-struct Run {
-    run: u64,
-    stage: OdometryStage<AnyPlant>,
-    path: TargetPath,
-}
-
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    uvs_service::exit("uvs-odometry", body(&cli.service))
-}
-
-fn body(args: &ServiceArgs) -> Result<()> {
-    let svc = start(args, StageId::Odometry, "odometry")?;
-    let qos = uvs_service::data_qos(&svc.scenario);
-    let truth = svc.bus.publisher::<Truth>(topic::TRUTH, &qos)?;
-    let odometry = svc.bus.publisher::<Odometry>(topic::ODOMETRY, &qos)?;
-    let commands = svc.bus.subscriber::<CommandMsg>(topic::COMMAND, &qos)?;
-    let steps = svc.scenario.run.steps;
-    let mut current: Option<Run> = None;
-    let publish = |r: &Run, recv_ns: u64| -> Result<(), BusError> {
-        let k = r.stage.tick();
-        let mut header = Header::new(k);
-        header.push_hop(StageId::Odometry, recv_ns, monotonic_ns());
-        let pose = r.stage.truth();
-        let target = r.path.position(k);
-        truth.send(Truth {
-            header,
-            run: r.run,
-            robot: [pose.position.x, pose.position.y],
-            heading: pose.heading,
-            target: [target.x, target.y],
-        })?;
-        let reading = r.stage.reading();
-        odometry.send(Odometry {
-            header,
-            run: r.run,
-            position: [reading.position.x, reading.position.y],
-        })
-    };
-    serve::<anyhow::Error>(
-        &[svc.protocol.control().listener(), commands.listener()],
-        svc.wait,
-        std::time::Duration::from_millis(200),
-        || {
-            while let Some(event) = svc.protocol.next()? {
-                match event {
-                    RunEvent::Start { run, seed, .. } => {
-                        let plant = svc.scenario.robot.plant.build(svc.scenario.robot_start());
-                        current = Some(Run {
-                            run,
-                            stage: OdometryStage::new(plant, svc.scenario.odometry_noise(), seed),
-                            path: svc.scenario.target_path(),
-                        });
-                        svc.protocol.ready(run)?;
-                    }
-                    RunEvent::Go { run } => {
-                        if let Some(r) = current.as_ref().filter(|r| r.run == run) {
-                            publish(r, monotonic_ns())?;
-                        }
-                    }
-                    RunEvent::Exit => return Ok(Flow::Stop),
-                }
-            }
-            while let Some(cmd) = commands.receive()? {
-                let recv_ns = monotonic_ns();
-                let Some(r) = current.as_mut() else { continue };
-                if cmd.run != r.run || cmd.header.tick != r.stage.tick() {
-                    continue;
-                }
-                r.stage.apply(&uvs_core::Vec2::from(cmd.dp));
-                if r.stage.tick() < steps {
-                    publish(r, recv_ns)?;
-                }
-            }
-            Ok(Flow::Continue)
-        },
-    )?;
-    Ok(())
+    uvs_service::exit("uvs-odometry", uvs_odometry::host::run(&cli.service))
 }

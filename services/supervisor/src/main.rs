@@ -14,7 +14,7 @@ use uvs_config::{ConfigError, Scenario};
 use uvs_core::delay::Method;
 use uvs_supervisor::lockstep::{SimError, run_batch};
 use uvs_supervisor::output::{SweepRow, method_summaries, write_sim, write_sweep};
-use uvs_supervisor::pipeline::{Launch, bin_dir, run_pipeline};
+use uvs_supervisor::pipeline::{Launch, ServiceExe, current_exe, run_pipeline};
 
 #[derive(Parser)]
 #[command(
@@ -35,6 +35,13 @@ enum Command {
     Sweep(SweepArgs),
     /// Run a scenario as a multi-process pipeline over iceoryx2 shared memory.
     Run(RunArgs),
+    /// Run one pipeline service in this process (what `uvs run` starts).
+    Service {
+        /// odometry, camera, latency, features, estimator or controller.
+        name: String,
+        #[command(flatten)]
+        args: uvs_service::ServiceArgs,
+    },
 }
 
 #[derive(Args)]
@@ -53,6 +60,10 @@ struct RunArgs {
     /// Output directory (default: runs/<config name>-run).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Start the standalone service binaries (uvs-camera, …) next to uvs instead of
+    /// `uvs service NAME`.
+    #[arg(long)]
+    service_binaries: bool,
 }
 
 #[derive(Args)]
@@ -270,7 +281,14 @@ fn run(args: RunArgs) -> Result<()> {
         config: args.common.config.clone(),
         overrides,
         prefix,
-        bin_dir: bin_dir()?,
+        services: {
+            let (exe, dir) = current_exe()?;
+            if args.service_binaries {
+                ServiceExe::Binaries(dir)
+            } else {
+                ServiceExe::SelfExe(exe)
+            }
+        },
         ready_timeout: std::time::Duration::from_secs(10),
     };
     let started = std::time::Instant::now();
@@ -303,10 +321,27 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
+    if let Command::Service { name, args } = &cli.command {
+        let label = format!("uvs-{name}");
+        let result = match name.as_str() {
+            "odometry" => uvs_odometry::host::run(args),
+            "camera" => uvs_camera::host::run(args),
+            "latency" => uvs_latency::host::run(args),
+            "features" => uvs_features::host::run(args),
+            "estimator" => uvs_estimator::host::run(args),
+            "controller" => uvs_controller::host::run(args),
+            other => Err(uvs_service::UsageError(format!(
+                "unknown service {other:?}: allowed odometry, camera, latency, features, estimator, controller"
+            ))
+            .into()),
+        };
+        return uvs_service::exit(&label, result);
+    }
     let result = match cli.command {
         Command::Sim(a) => sim(a),
         Command::Sweep(a) => sweep(a),
         Command::Run(a) => run(a),
+        Command::Service { .. } => Ok(()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -44,6 +44,15 @@ pub const SERVICES: [(&str, StageId); 6] = [
     ("controller", StageId::Controller),
 ];
 
+/// Which executables the services run as.
+#[derive(Debug, Clone)]
+pub enum ServiceExe {
+    /// `uvs service NAME` of this very executable: always the same build as the supervisor.
+    SelfExe(PathBuf),
+    /// The standalone binaries `uvs-NAME` in this directory.
+    Binaries(PathBuf),
+}
+
 /// How to launch a pipeline.
 #[derive(Debug, Clone)]
 pub struct Launch {
@@ -53,8 +62,8 @@ pub struct Launch {
     pub overrides: Vec<String>,
     /// The run prefix.
     pub prefix: String,
-    /// Where the service binaries are.
-    pub bin_dir: PathBuf,
+    /// How to start the services.
+    pub services: ServiceExe,
     /// How long a service may take to become ready.
     pub ready_timeout: Duration,
 }
@@ -257,14 +266,24 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
 fn spawn(launch: &Launch) -> Result<Children> {
     let mut children = Children { procs: Vec::new() };
     for (name, _) in SERVICES {
-        let exe = launch.bin_dir.join(format!("uvs-{name}"));
-        if !exe.exists() {
-            bail!(
-                "service binary {} not found: build the workspace first (cargo build --release --workspace)",
-                exe.display()
-            );
-        }
-        let mut cmd = Command::new(&exe);
+        let mut cmd = match &launch.services {
+            ServiceExe::SelfExe(exe) => {
+                let mut c = Command::new(exe);
+                c.args(["service", name]);
+                c
+            }
+            ServiceExe::Binaries(dir) => {
+                let exe = dir.join(format!("uvs-{name}"));
+                if !exe.exists() {
+                    return Err(PipelineError::Usage(format!(
+                        "service binary {} not found: build the workspace first (cargo build --release --workspace)",
+                        exe.display()
+                    ))
+                    .into());
+                }
+                Command::new(exe)
+            }
+        };
         cmd.arg("--config")
             .arg(&launch.config)
             .arg("--prefix")
@@ -276,7 +295,7 @@ fn spawn(launch: &Launch) -> Result<Children> {
         }
         let child = cmd
             .spawn()
-            .with_context(|| format!("cannot start {}", exe.display()))?;
+            .with_context(|| format!("cannot start service {name}"))?;
         println!("started {name:<10} pid {}", child.id());
         children.procs.push((name.to_owned(), child));
     }
@@ -402,8 +421,9 @@ fn record_run(
     Ok(ticks)
 }
 
-/// The directory of the running executable (where cargo puts the service binaries too).
-pub fn bin_dir() -> Result<PathBuf> {
+/// The running `uvs` executable and its directory (where cargo puts the service binaries too).
+pub fn current_exe() -> Result<(PathBuf, PathBuf)> {
     let exe = std::env::current_exe().context("cannot find the uvs executable")?;
-    Ok(exe.parent().map(Path::to_path_buf).unwrap_or_default())
+    let dir = exe.parent().map(Path::to_path_buf).unwrap_or_default();
+    Ok((exe, dir))
 }

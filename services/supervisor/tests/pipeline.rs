@@ -1,4 +1,4 @@
-//! End to end through the supervisor: `uvs run` starts the six service binaries under an
+//! End to end through the supervisor: `uvs run` starts the six services under an
 //! isolated prefix, and its steps.csv is byte-identical to `uvs sim` with the same seeds; a
 //! service that dies stops the run with its name, and nothing is left behind either way.
 
@@ -51,7 +51,7 @@ fn compare(extra: &[&str], prefix: &str) {
     ];
     common.extend_from_slice(extra);
     let mut s = vec!["sim"];
-    s.extend_from_slice(&common);
+    s.extend(common.iter().filter(|a| **a != "--service-binaries"));
     s.extend_from_slice(&["--out", sim.to_str().expect("utf-8")]);
     let o = uvs(&s);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -91,6 +91,7 @@ fn the_pipeline_matches_the_simulator_bit_for_bit_on_direct_features() {
 
 #[test]
 fn the_pipeline_matches_the_simulator_bit_for_bit_on_rendered_frames() {
+    // This one starts the standalone service binaries; the others `uvs service NAME`.
     compare(
         &[
             "--set",
@@ -99,6 +100,7 @@ fn the_pipeline_matches_the_simulator_bit_for_bit_on_rendered_frames() {
             "run.steps=30",
             "--set",
             "metrics.steady_to=29",
+            "--service-binaries",
         ],
         &format!("e2ei{}", std::process::id()),
     );

@@ -1,0 +1,50 @@
+//! The service host of the controller stage (binary `uvs-controller`, or `uvs service controller`): estimate of tick k → motion command of tick k.
+
+use crate::ControllerStage;
+use anyhow::Result;
+use uvs_bus::{Flow, serve};
+use uvs_msg::{CommandMsg, EstimateMsg, StageId, monotonic_ns, topic};
+use uvs_service::{RunEvent, ServiceArgs, start};
+
+/// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
+pub fn run(args: &ServiceArgs) -> Result<()> {
+    let svc = start(args, StageId::Controller, "controller")?;
+    let qos = uvs_service::data_qos(&svc.scenario);
+    let estimates = svc.bus.subscriber::<EstimateMsg>(topic::ESTIMATE, &qos)?;
+    let commands = svc.bus.publisher::<CommandMsg>(topic::COMMAND, &qos)?;
+    let stage = ControllerStage::new(svc.scenario.controller);
+    let mut run = None;
+    serve::<anyhow::Error>(
+        &[svc.protocol.control().listener(), estimates.listener()],
+        svc.wait,
+        std::time::Duration::from_millis(200),
+        || {
+            while let Some(event) = svc.protocol.next()? {
+                match event {
+                    RunEvent::Start { run: r, .. } => {
+                        run = Some(r);
+                        svc.protocol.ready(r)?;
+                    }
+                    RunEvent::Go { .. } => {}
+                    RunEvent::Exit => return Ok(Flow::Stop),
+                }
+            }
+            while let Some(e) = estimates.receive()? {
+                let recv_ns = monotonic_ns();
+                if Some(e.run) != run {
+                    continue;
+                }
+                let cmd = stage.step(&e.unpack());
+                let mut header = e.header;
+                header.push_hop(StageId::Controller, recv_ns, monotonic_ns());
+                commands.send(CommandMsg {
+                    header,
+                    run: e.run,
+                    dp: [cmd.dp.x, cmd.dp.y],
+                })?;
+            }
+            Ok(Flow::Continue)
+        },
+    )?;
+    Ok(())
+}
