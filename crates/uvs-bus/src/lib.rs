@@ -414,6 +414,18 @@ impl FramePublisher {
         )
     }
 
+    /// Loans a slice of `src.len()` bytes and copies `src` into it (one copy, no zero-fill):
+    /// how a frame is forwarded from one topic to another.
+    pub fn loan_copy(&self, src: &[u8]) -> Result<FrameLoan, BusError> {
+        let loan = try_ipc!(
+            self.publisher.loan_slice_uninit(src.len()),
+            "loan {} bytes on {}",
+            src.len(),
+            self.topic
+        )?;
+        Ok(loan.write_from_slice(src))
+    }
+
     /// Sends a loaned frame and notifies.
     pub fn send(&self, frame: FrameLoan) -> Result<(), BusError> {
         try_ipc!(frame.send(), "send on {}", self.topic)?;

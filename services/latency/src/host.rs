@@ -96,8 +96,13 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     let (mut header, payload_len) = match frames_line.push(frame) {
                         Some(old) => {
                             let oh = *old.user_header();
-                            let mut loan = output.loan(old.payload().len())?;
-                            loan.payload_mut().copy_from_slice(old.payload());
+                            let copy_start = monotonic_ns();
+                            let mut loan = output.loan_copy(old.payload())?;
+                            tracing::debug!(
+                                bytes = old.payload().len(),
+                                loan_and_copy_ns = monotonic_ns() - copy_start,
+                                "frame forwarded"
+                            );
                             let mut header = oh;
                             header.header.tick = k;
                             header
