@@ -191,6 +191,23 @@ impl Protocol {
         Ok(())
     }
 
+    /// Handles every pending control event: `on_event` sees each `Start` (to rebuild the stage
+    /// for the run, after which the service reports ready for it) and each `Go`. Returns
+    /// [`uvs_bus::Flow::Stop`] on `Exit`.
+    pub fn poll(&self, mut on_event: impl FnMut(&RunEvent) -> Result<()>) -> Result<uvs_bus::Flow> {
+        while let Some(event) = self.next()? {
+            match event {
+                RunEvent::Start { run, .. } => {
+                    on_event(&event)?;
+                    self.ready(run)?;
+                }
+                RunEvent::Go { .. } => on_event(&event)?,
+                RunEvent::Exit => return Ok(uvs_bus::Flow::Stop),
+            }
+        }
+        Ok(uvs_bus::Flow::Continue)
+    }
+
     /// The next control event, if any.
     pub fn next(&self) -> Result<Option<RunEvent>> {
         let Some(c) = self.control.receive()? else {

@@ -46,30 +46,29 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         svc.wait,
         std::time::Duration::from_millis(200),
         || {
-            while let Some(event) = svc.protocol.next()? {
-                match event {
-                    RunEvent::Start { run, seed, .. } => {
-                        let eye = match s.run.features {
-                            FeatureSource::Direct => Eye::Direct(Box::new(DirectCamera::new(
-                                camera.clone(),
-                                s.camera.width,
-                                s.camera.height,
-                                s.noise.pixel_sigma_px,
-                                seed,
-                            ))),
-                            FeatureSource::Image => Eye::Image(Box::new(ImageCamera::new(
-                                camera.clone(),
-                                geometry,
-                                s.render,
-                                seed,
-                            ))),
-                        };
-                        current = Some((run, eye));
-                        svc.protocol.ready(run)?;
-                    }
-                    RunEvent::Go { .. } => {}
-                    RunEvent::Exit => return Ok(Flow::Stop),
+            let flow = svc.protocol.poll(|event| {
+                if let RunEvent::Start { run, seed, .. } = *event {
+                    let eye = match s.run.features {
+                        FeatureSource::Direct => Eye::Direct(Box::new(DirectCamera::new(
+                            camera.clone(),
+                            s.camera.width,
+                            s.camera.height,
+                            s.noise.pixel_sigma_px,
+                            seed,
+                        ))),
+                        FeatureSource::Image => Eye::Image(Box::new(ImageCamera::new(
+                            camera.clone(),
+                            geometry,
+                            s.render,
+                            seed,
+                        ))),
+                    };
+                    current = Some((run, eye));
                 }
+                Ok(())
+            })?;
+            if flow == Flow::Stop {
+                return Ok(Flow::Stop);
             }
             while let Some(t) = truth.receive()? {
                 let recv_ns = monotonic_ns();

@@ -41,23 +41,22 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         svc.wait,
         std::time::Duration::from_millis(200),
         || {
-            while let Some(event) = svc.protocol.next()? {
-                match event {
-                    RunEvent::Start { run, method, .. } => {
-                        current = Some(Run {
-                            run,
-                            method,
-                            stage: EstimatorStage::new(s.compensator(method)?)?,
-                            next_tick: 0,
-                            features: None,
-                            odometry: None,
-                            truth: None,
-                        });
-                        svc.protocol.ready(run)?;
-                    }
-                    RunEvent::Go { .. } => {}
-                    RunEvent::Exit => return Ok(Flow::Stop),
+            let flow = svc.protocol.poll(|event| {
+                if let RunEvent::Start { run, method, .. } = *event {
+                    current = Some(Run {
+                        run,
+                        method,
+                        stage: EstimatorStage::new(s.compensator(method)?)?,
+                        next_tick: 0,
+                        features: None,
+                        odometry: None,
+                        truth: None,
+                    });
                 }
+                Ok(())
+            })?;
+            if flow == Flow::Stop {
+                return Ok(Flow::Stop);
             }
             let Some(r) = current.as_mut() else {
                 while features.receive()?.is_some()

@@ -42,15 +42,14 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         svc.wait,
         std::time::Duration::from_millis(200),
         || {
-            while let Some(event) = svc.protocol.next()? {
-                match event {
-                    RunEvent::Start { run: r, .. } => {
-                        run = Some(r);
-                        svc.protocol.ready(r)?;
-                    }
-                    RunEvent::Go { .. } => {}
-                    RunEvent::Exit => return Ok(Flow::Stop),
+            let flow = svc.protocol.poll(|event| {
+                if let RunEvent::Start { run: r, .. } = *event {
+                    run = Some(r);
                 }
+                Ok(())
+            })?;
+            if flow == Flow::Stop {
+                return Ok(Flow::Stop);
             }
             if let Some(d) = &direct {
                 while let Some(mut f) = d.receive()? {

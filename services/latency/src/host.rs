@@ -55,18 +55,17 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         svc.wait,
         std::time::Duration::from_millis(200),
         || {
-            while let Some(event) = svc.protocol.next()? {
-                match event {
-                    RunEvent::Start { run: r, method, .. } => {
-                        let h = if method.is_oracle() { 0 } else { s.delay() };
-                        features_line = DelayLine::new(h);
-                        frames_line = DelayLine::new(h);
-                        run = Some(r);
-                        svc.protocol.ready(r)?;
-                    }
-                    RunEvent::Go { .. } => {}
-                    RunEvent::Exit => return Ok(Flow::Stop),
+            let flow = svc.protocol.poll(|event| {
+                if let RunEvent::Start { run: r, method, .. } = *event {
+                    let h = if method.is_oracle() { 0 } else { s.delay() };
+                    features_line = DelayLine::new(h);
+                    frames_line = DelayLine::new(h);
+                    run = Some(r);
                 }
+                Ok(())
+            })?;
+            if flow == Flow::Stop {
+                return Ok(Flow::Stop);
             }
             if let (Some(input), Some(output)) = (&feat_in, &feat_out) {
                 while let Some(f) = input.receive()? {

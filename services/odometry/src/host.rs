@@ -50,8 +50,8 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         svc.wait,
         std::time::Duration::from_millis(200),
         || {
-            while let Some(event) = svc.protocol.next()? {
-                match event {
+            let flow = svc.protocol.poll(|event| {
+                match *event {
                     RunEvent::Start { run, seed, .. } => {
                         let plant = svc.scenario.robot.plant.build(svc.scenario.robot_start());
                         current = Some(Run {
@@ -59,15 +59,18 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                             stage: OdometryStage::new(plant, svc.scenario.odometry_noise(), seed),
                             path: svc.scenario.target_path(),
                         });
-                        svc.protocol.ready(run)?;
                     }
                     RunEvent::Go { run } => {
                         if let Some(r) = current.as_ref().filter(|r| r.run == run) {
                             publish(r, monotonic_ns())?;
                         }
                     }
-                    RunEvent::Exit => return Ok(Flow::Stop),
+                    RunEvent::Exit => {}
                 }
+                Ok(())
+            })?;
+            if flow == Flow::Stop {
+                return Ok(Flow::Stop);
             }
             while let Some(cmd) = commands.receive()? {
                 let recv_ns = monotonic_ns();
