@@ -135,11 +135,9 @@ fn a_bad_config_stops_the_run_before_any_process_starts() {
     assert!(leftovers(&prefix).is_empty());
 }
 
-#[test]
-fn a_service_that_dies_stops_the_run_with_its_name_and_leaves_nothing() {
+/// Starts a long run and returns the supervisor and the services' (name, pid).
+fn long_run(prefix: &str, out: &Path) -> (std::process::Child, Vec<(String, i32)>) {
     use std::io::{BufRead, BufReader};
-    let prefix = format!("e2ek{}", std::process::id());
-    let out = tmp("kill");
     let mut child = Command::new(env!("CARGO_BIN_EXE_uvs"))
         .args([
             "run",
@@ -172,6 +170,25 @@ fn a_service_that_dies_stops_the_run_with_its_name_and_leaves_nothing() {
     }
     assert_eq!(pids.len(), 6);
     std::thread::sleep(std::time::Duration::from_millis(500));
+    (child, pids)
+}
+
+fn assert_all_gone(pids: &[(String, i32)], prefix: &str) {
+    for (name, pid) in pids {
+        let alive = nix::sys::signal::kill(nix::unistd::Pid::from_raw(*pid), None).is_ok();
+        assert!(!alive, "{name} (pid {pid}) still runs");
+    }
+    assert!(
+        leftovers(prefix).is_empty(),
+        "left behind: {:?}",
+        leftovers(prefix)
+    );
+}
+
+#[test]
+fn a_service_that_dies_stops_the_run_with_its_name_and_leaves_nothing() {
+    let prefix = format!("e2ek{}", std::process::id());
+    let (child, pids) = long_run(&prefix, &tmp("kill"));
     let (name, pid) = &pids[4];
     assert_eq!(name, "estimator");
     nix::sys::signal::kill(
@@ -186,13 +203,21 @@ fn a_service_that_dies_stops_the_run_with_its_name_and_leaves_nothing() {
         stderr.contains("service estimator") && stderr.contains("signal: 9"),
         "{stderr}"
     );
-    for (name, pid) in &pids {
-        let alive = nix::sys::signal::kill(nix::unistd::Pid::from_raw(*pid), None).is_ok();
-        assert!(!alive, "{name} (pid {pid}) still runs");
-    }
-    assert!(
-        leftovers(&prefix).is_empty(),
-        "left behind: {:?}",
-        leftovers(&prefix)
-    );
+    assert_all_gone(&pids, &prefix);
+}
+
+#[test]
+fn ctrl_c_stops_everything_and_leaves_nothing() {
+    let prefix = format!("e2ec{}", std::process::id());
+    let (child, pids) = long_run(&prefix, &tmp("ctrlc"));
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .expect("SIGINT");
+    let o = child.wait_with_output().expect("supervisor exits");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{stderr}");
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    assert_all_gone(&pids, &prefix);
 }
