@@ -147,7 +147,7 @@ fn long_run(prefix: &str, out: &Path) -> (std::process::Child, Vec<(String, i32)
             "--method",
             "paper",
             "--prefix",
-            &prefix,
+            prefix,
             "--set",
             "run.steps=1000000",
             "--out",
