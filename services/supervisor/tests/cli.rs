@@ -1,22 +1,11 @@
 //! The `uvs` command end to end: deterministic output, figures, and bad input.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-const CONFIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/paper-ring.toml");
+use common::{CONFIG, tmp, uvs};
 
-fn uvs(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_uvs"))
-        .args(args)
-        .output()
-        .expect("uvs runs")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("uvs-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
+use std::path::Path;
+use std::process::Output;
 
 fn sim(out: &Path, extra: &[&str]) -> Output {
     let mut args = vec![

@@ -2,41 +2,12 @@
 //! isolated prefix, and its steps.csv is byte-identical to `uvs sim` with the same seeds; a
 //! service that dies stops the run with its name, and nothing is left behind either way.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-const CONFIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/paper-ring.toml");
+use common::{CONFIG, tmp, uvs};
 
-fn uvs(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_uvs"))
-        .args(args)
-        .output()
-        .expect("uvs runs")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("uvs-e2e-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
-
-fn leftovers(prefix: &str) -> Vec<String> {
-    let needle = format!("uvs_{prefix}_");
-    let mut found = Vec::new();
-    let mut stack = vec![PathBuf::from("/dev/shm"), PathBuf::from("/tmp/iceoryx2")];
-    while let Some(dir) = stack.pop() {
-        for entry in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
-            let name = entry.file_name().to_string_lossy().into_owned();
-            if name.contains(&needle) {
-                found.push(entry.path().display().to_string());
-            }
-            if entry.file_type().map(|t| t.is_dir()).unwrap_or(false) {
-                stack.push(entry.path());
-            }
-        }
-    }
-    found
-}
+use std::path::Path;
+use std::process::Command;
 
 fn compare(extra: &[&str], prefix: &str) {
     let (sim, run) = (tmp(&format!("sim-{prefix}")), tmp(&format!("run-{prefix}")));
@@ -75,9 +46,9 @@ fn compare(extra: &[&str], prefix: &str) {
     assert_eq!(a.len(), b.len());
     assert!(a == b, "uvs run's steps.csv differs from uvs sim's");
     assert!(
-        leftovers(prefix).is_empty(),
+        uvs_bus::run_files(prefix).is_empty(),
         "left behind: {:?}",
-        leftovers(prefix)
+        uvs_bus::run_files(prefix)
     );
     for d in [&sim, &run] {
         let _ = std::fs::remove_dir_all(d);
@@ -132,7 +103,7 @@ fn a_bad_config_stops_the_run_before_any_process_starts() {
         String::from_utf8_lossy(&o.stderr)
     );
     assert!(String::from_utf8_lossy(&o.stderr).contains("run.steps"));
-    assert!(leftovers(&prefix).is_empty());
+    assert!(uvs_bus::run_files(&prefix).is_empty());
 }
 
 /// Starts a long run and returns the supervisor and the services' (name, pid).
@@ -179,9 +150,9 @@ fn assert_all_gone(pids: &[(String, i32)], prefix: &str) {
         assert!(!alive, "{name} (pid {pid}) still runs");
     }
     assert!(
-        leftovers(prefix).is_empty(),
+        uvs_bus::run_files(prefix).is_empty(),
         "left behind: {:?}",
-        leftovers(prefix)
+        uvs_bus::run_files(prefix)
     );
 }
 
