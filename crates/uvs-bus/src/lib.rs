@@ -392,6 +392,9 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Subscriber<T> {
     }
 }
 
+/// What a subscriber wakes a service with (attached to its wait loop).
+pub type Wakeup = Listener<Ipc>;
+
 /// A loaned frame slice being written.
 pub type FrameLoan = SampleMut<Ipc, [u8], FrameHeader>;
 /// A received frame slice, read in place.

@@ -57,6 +57,39 @@ pub struct Service {
     pub wait: WaitMode,
 }
 
+/// Why a service's callback is called.
+#[derive(Debug, Clone, Copy)]
+pub enum Wake<'a> {
+    /// A control event: `Start` (rebuild the stage; the service reports ready afterwards) or `Go`.
+    Control(&'a RunEvent),
+    /// An input may have arrived: drain the subscribers.
+    Inputs,
+}
+
+/// The longest a blocked service sleeps without a wake-up (it then drains its inputs anyway).
+pub const IDLE_WAKE: std::time::Duration = std::time::Duration::from_millis(200);
+
+impl Service {
+    /// The service's wait loop over the control topic and its `inputs`: control events and input
+    /// wake-ups both go to `on`; returns on `EXIT`, SIGINT/SIGTERM or an error.
+    pub fn serve(
+        &self,
+        inputs: &[&uvs_bus::Wakeup],
+        mut on: impl FnMut(Wake<'_>) -> Result<()>,
+    ) -> Result<()> {
+        let mut listeners = vec![self.protocol.control().listener()];
+        listeners.extend_from_slice(inputs);
+        uvs_bus::serve::<anyhow::Error>(&listeners, self.wait, IDLE_WAKE, || {
+            if self.protocol.poll(|event| on(Wake::Control(event)))? == uvs_bus::Flow::Stop {
+                return Ok(uvs_bus::Flow::Stop);
+            }
+            on(Wake::Inputs)?;
+            Ok(uvs_bus::Flow::Continue)
+        })?;
+        Ok(())
+    }
+}
+
 /// Logging to stderr, filtered by `RUST_LOG` (default `warn`).
 pub fn init_logging() {
     let _ = tracing_subscriber::fmt()

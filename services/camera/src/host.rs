@@ -4,11 +4,10 @@
 
 use crate::{DirectCamera, ImageCamera};
 use anyhow::Result;
-use uvs_bus::{Flow, serve};
 use uvs_config::FeatureSource;
 use uvs_core::Vec2;
 use uvs_msg::{FrameHeader, Header, StageId, Truth, monotonic_ns, topic};
-use uvs_service::{RunEvent, ServiceArgs, start};
+use uvs_service::{RunEvent, ServiceArgs, Wake, start};
 
 enum Eye {
     Direct(Box<DirectCamera>),
@@ -41,77 +40,68 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         ),
     };
     let mut current: Option<(u64, Eye)> = None;
-    serve::<anyhow::Error>(
-        &[svc.protocol.control().listener(), truth.listener()],
-        svc.wait,
-        std::time::Duration::from_millis(200),
-        || {
-            let flow = svc.protocol.poll(|event| {
-                if let RunEvent::Start { run, seed, .. } = *event {
-                    let eye = match s.run.features {
-                        FeatureSource::Direct => Eye::Direct(Box::new(DirectCamera::new(
-                            camera.clone(),
-                            s.camera.width,
-                            s.camera.height,
-                            s.noise.pixel_sigma_px,
-                            seed,
-                        ))),
-                        FeatureSource::Image => Eye::Image(Box::new(ImageCamera::new(
-                            camera.clone(),
-                            geometry,
-                            s.render,
-                            seed,
-                        ))),
-                    };
-                    current = Some((run, eye));
-                }
-                Ok(())
-            })?;
-            if flow == Flow::Stop {
-                return Ok(Flow::Stop);
-            }
-            while let Some(t) = truth.receive()? {
-                let recv_ns = monotonic_ns();
-                let Some((run, eye)) = current.as_mut() else {
-                    continue;
+    svc.serve(&[truth.listener()], |wake| {
+        if let Wake::Control(event) = wake {
+            if let RunEvent::Start { run, seed, .. } = *event {
+                let eye = match s.run.features {
+                    FeatureSource::Direct => Eye::Direct(Box::new(DirectCamera::new(
+                        camera.clone(),
+                        s.camera.width,
+                        s.camera.height,
+                        s.noise.pixel_sigma_px,
+                        seed,
+                    ))),
+                    FeatureSource::Image => Eye::Image(Box::new(ImageCamera::new(
+                        camera.clone(),
+                        geometry,
+                        s.render,
+                        seed,
+                    ))),
                 };
-                if t.run != *run {
-                    continue;
+                current = Some((run, eye));
+            }
+            return Ok(());
+        }
+        while let Some(t) = truth.receive()? {
+            let recv_ns = monotonic_ns();
+            let Some((run, eye)) = current.as_mut() else {
+                continue;
+            };
+            if t.run != *run {
+                continue;
+            }
+            let k = t.header.tick;
+            let mut header = Header::new(k);
+            header.frame_seq = k;
+            header.capture_ns = recv_ns;
+            let (robot, target) = (Vec2::from(t.robot), Vec2::from(t.target));
+            match eye {
+                Eye::Direct(cam) => {
+                    let seen = cam.observe(k, &robot, &target);
+                    header.push_hop(StageId::Camera, recv_ns, monotonic_ns());
+                    if let Some(p) = &observed {
+                        p.send(uvs_msg::Features::from_frame(header, *run, Some(&seen)))?;
+                    }
                 }
-                let k = t.header.tick;
-                let mut header = Header::new(k);
-                header.frame_seq = k;
-                header.capture_ns = recv_ns;
-                let (robot, target) = (Vec2::from(t.robot), Vec2::from(t.target));
-                match eye {
-                    Eye::Direct(cam) => {
-                        let seen = cam.observe(k, &robot, &target);
-                        header.push_hop(StageId::Camera, recv_ns, monotonic_ns());
-                        if let Some(p) = &observed {
-                            p.send(uvs_msg::Features::from_frame(header, *run, Some(&seen)))?;
-                        }
-                    }
-                    Eye::Image(cam) => {
-                        let Some(p) = &frames else { continue };
-                        let mut loan = p.loan(frame_len)?;
-                        cam.capture(&robot, &target, loan.payload_mut())?;
-                        header.push_hop(StageId::Camera, recv_ns, monotonic_ns());
-                        *loan.user_header_mut() = FrameHeader {
-                            header,
-                            run: *run,
-                            width: geometry.width,
-                            height: geometry.height,
-                            stride: geometry.stride,
-                            format: FrameHeader::format_code(geometry.format),
-                            valid: 1,
-                            reserved: 0,
-                        };
-                        p.send(loan)?;
-                    }
+                Eye::Image(cam) => {
+                    let Some(p) = &frames else { continue };
+                    let mut loan = p.loan(frame_len)?;
+                    cam.capture(&robot, &target, loan.payload_mut())?;
+                    header.push_hop(StageId::Camera, recv_ns, monotonic_ns());
+                    *loan.user_header_mut() = FrameHeader {
+                        header,
+                        run: *run,
+                        width: geometry.width,
+                        height: geometry.height,
+                        stride: geometry.stride,
+                        format: FrameHeader::format_code(geometry.format),
+                        valid: 1,
+                        reserved: 0,
+                    };
+                    p.send(loan)?;
                 }
             }
-            Ok(Flow::Continue)
-        },
-    )?;
-    Ok(())
+        }
+        Ok(())
+    })
 }

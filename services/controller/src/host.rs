@@ -2,9 +2,8 @@
 
 use crate::ControllerStage;
 use anyhow::Result;
-use uvs_bus::{Flow, serve};
 use uvs_msg::{CommandMsg, EstimateMsg, StageId, monotonic_ns, topic};
-use uvs_service::{RunEvent, ServiceArgs, start};
+use uvs_service::{RunEvent, ServiceArgs, Wake, start};
 
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
 pub fn run(args: &ServiceArgs) -> Result<()> {
@@ -14,36 +13,27 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let commands = svc.bus.publisher::<CommandMsg>(topic::COMMAND, &qos)?;
     let stage = ControllerStage::new(svc.scenario.controller);
     let mut run = None;
-    serve::<anyhow::Error>(
-        &[svc.protocol.control().listener(), estimates.listener()],
-        svc.wait,
-        std::time::Duration::from_millis(200),
-        || {
-            let flow = svc.protocol.poll(|event| {
-                if let RunEvent::Start { run: r, .. } = *event {
-                    run = Some(r);
-                }
-                Ok(())
+    svc.serve(&[estimates.listener()], |wake| {
+        if let Wake::Control(event) = wake {
+            if let RunEvent::Start { run: r, .. } = *event {
+                run = Some(r);
+            }
+            return Ok(());
+        }
+        while let Some(e) = estimates.receive()? {
+            let recv_ns = monotonic_ns();
+            if Some(e.run) != run {
+                continue;
+            }
+            let cmd = stage.step(&e.unpack());
+            let mut header = e.header;
+            header.push_hop(StageId::Controller, recv_ns, monotonic_ns());
+            commands.send(CommandMsg {
+                header,
+                run: e.run,
+                dp: [cmd.dp.x, cmd.dp.y],
             })?;
-            if flow == Flow::Stop {
-                return Ok(Flow::Stop);
-            }
-            while let Some(e) = estimates.receive()? {
-                let recv_ns = monotonic_ns();
-                if Some(e.run) != run {
-                    continue;
-                }
-                let cmd = stage.step(&e.unpack());
-                let mut header = e.header;
-                header.push_hop(StageId::Controller, recv_ns, monotonic_ns());
-                commands.send(CommandMsg {
-                    header,
-                    run: e.run,
-                    dp: [cmd.dp.x, cmd.dp.y],
-                })?;
-            }
-            Ok(Flow::Continue)
-        },
-    )?;
-    Ok(())
+        }
+        Ok(())
+    })
 }

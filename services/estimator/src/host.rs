@@ -4,11 +4,10 @@
 
 use crate::EstimatorStage;
 use anyhow::Result;
-use uvs_bus::{Flow, serve};
 use uvs_core::Vec2;
 use uvs_core::delay::Method;
 use uvs_msg::{EstimateMsg, Features, NO_FRAME, Odometry, StageId, Truth, monotonic_ns, topic};
-use uvs_service::{RunEvent, ServiceArgs, start};
+use uvs_service::{RunEvent, ServiceArgs, Wake, start};
 
 struct Run {
     run: u64,
@@ -31,17 +30,10 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let truth = svc.bus.subscriber::<Truth>(topic::TRUTH, &qos)?;
     let estimates = svc.bus.publisher::<EstimateMsg>(topic::ESTIMATE, &qos)?;
     let mut current: Option<Run> = None;
-    serve::<anyhow::Error>(
-        &[
-            svc.protocol.control().listener(),
-            features.listener(),
-            odometry.listener(),
-            truth.listener(),
-        ],
-        svc.wait,
-        std::time::Duration::from_millis(200),
-        || {
-            let flow = svc.protocol.poll(|event| {
+    svc.serve(
+        &[features.listener(), odometry.listener(), truth.listener()],
+        |wake| {
+            if let Wake::Control(event) = wake {
                 if let RunEvent::Start { run, method, .. } = *event {
                     current = Some(Run {
                         run,
@@ -53,17 +45,14 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                         truth: None,
                     });
                 }
-                Ok(())
-            })?;
-            if flow == Flow::Stop {
-                return Ok(Flow::Stop);
+                return Ok(());
             }
             let Some(r) = current.as_mut() else {
                 while features.receive()?.is_some()
                     || odometry.receive()?.is_some()
                     || truth.receive()?.is_some()
                 {}
-                return Ok(Flow::Continue);
+                return Ok(());
             };
             while let Some(f) = features.receive()? {
                 if f.run == r.run {
@@ -86,11 +75,11 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 r.features.filter(|f| at_k(&f.header)),
                 r.odometry.filter(|o| at_k(&o.header)),
             ) else {
-                return Ok(Flow::Continue);
+                return Ok(());
             };
             let true_j = if r.method.is_oracle() {
                 let Some(t) = r.truth.filter(|t| at_k(&t.header)) else {
-                    return Ok(Flow::Continue);
+                    return Ok(());
                 };
                 camera.plane_jacobian(&Vec2::from(t.robot))
             } else {
@@ -106,8 +95,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             header.push_hop(StageId::Estimator, recv_ns, monotonic_ns());
             estimates.send(EstimateMsg::pack(header, r.run, &est))?;
             r.next_tick += 1;
-            Ok(Flow::Continue)
+            Ok(())
         },
-    )?;
-    Ok(())
+    )
 }

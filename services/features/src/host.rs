@@ -5,11 +5,10 @@
 
 use crate::FeatureExtractor;
 use anyhow::Result;
-use uvs_bus::{Flow, serve};
 use uvs_config::FeatureSource;
 use uvs_core::delay::FrameFeatures;
 use uvs_msg::{Features, StageId, monotonic_ns, topic};
-use uvs_service::{RunEvent, ServiceArgs, start};
+use uvs_service::{RunEvent, ServiceArgs, Wake, start};
 
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
 pub fn run(args: &ServiceArgs) -> Result<()> {
@@ -34,86 +33,77 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let mut extractor = FeatureExtractor::new(s.features);
     let mut run = None;
     let mut bad_frames = 0u64;
-    let mut listeners = vec![svc.protocol.control().listener()];
+    let mut listeners = Vec::new();
     listeners.extend(direct.as_ref().map(|d| d.listener()));
     listeners.extend(frames.as_ref().map(|f| f.listener()));
-    serve::<anyhow::Error>(
-        &listeners,
-        svc.wait,
-        std::time::Duration::from_millis(200),
-        || {
-            let flow = svc.protocol.poll(|event| {
-                if let RunEvent::Start { run: r, .. } = *event {
-                    run = Some(r);
-                }
-                Ok(())
-            })?;
-            if flow == Flow::Stop {
-                return Ok(Flow::Stop);
+    svc.serve(&listeners, |wake| {
+        if let Wake::Control(event) = wake {
+            if let RunEvent::Start { run: r, .. } = *event {
+                run = Some(r);
             }
-            if let Some(d) = &direct {
-                while let Some(mut f) = d.receive()? {
-                    let recv_ns = monotonic_ns();
-                    if Some(f.run) != run {
-                        continue;
-                    }
-                    f.header
-                        .push_hop(StageId::Features, recv_ns, monotonic_ns());
-                    f.bad_frames = bad_frames;
-                    out.send(f)?;
+            return Ok(());
+        }
+        if let Some(d) = &direct {
+            while let Some(mut f) = d.receive()? {
+                let recv_ns = monotonic_ns();
+                if Some(f.run) != run {
+                    continue;
                 }
+                f.header
+                    .push_hop(StageId::Features, recv_ns, monotonic_ns());
+                f.bad_frames = bad_frames;
+                out.send(f)?;
             }
-            if let Some(fs) = &frames {
-                while let Some(frame) = fs.receive()? {
-                    let recv_ns = monotonic_ns();
-                    let h = *frame.user_header();
-                    if Some(h.run) != run {
-                        continue;
-                    }
-                    let seen = match (h.valid != 0, h.header.frame(), h.geometry()) {
-                        (true, Some(seq), Some(geometry)) => {
-                            match extractor.extract(&geometry, frame.payload()) {
-                                Ok(d) => Some(FrameFeatures {
+        }
+        if let Some(fs) = &frames {
+            while let Some(frame) = fs.receive()? {
+                let recv_ns = monotonic_ns();
+                let h = *frame.user_header();
+                if Some(h.run) != run {
+                    continue;
+                }
+                let seen = match (h.valid != 0, h.header.frame(), h.geometry()) {
+                    (true, Some(seq), Some(geometry)) => {
+                        match extractor.extract(&geometry, frame.payload()) {
+                            Ok(d) => Some(FrameFeatures {
+                                seq,
+                                robot: d.robot.ok().map(|d| d.centroid),
+                                target: d.target.ok().map(|d| d.centroid),
+                            }),
+                            Err(e) => {
+                                bad_frames += 1;
+                                tracing::warn!(seq, %e, bad_frames, "frame skipped");
+                                Some(FrameFeatures {
                                     seq,
-                                    robot: d.robot.ok().map(|d| d.centroid),
-                                    target: d.target.ok().map(|d| d.centroid),
-                                }),
-                                Err(e) => {
-                                    bad_frames += 1;
-                                    tracing::warn!(seq, %e, bad_frames, "frame skipped");
-                                    Some(FrameFeatures {
-                                        seq,
-                                        robot: None,
-                                        target: None,
-                                    })
-                                }
+                                    robot: None,
+                                    target: None,
+                                })
                             }
                         }
-                        (true, Some(seq), None) => {
-                            bad_frames += 1;
-                            tracing::warn!(
-                                seq,
-                                format = h.format,
-                                bad_frames,
-                                "frame skipped: unknown format"
-                            );
-                            Some(FrameFeatures {
-                                seq,
-                                robot: None,
-                                target: None,
-                            })
-                        }
-                        _ => None,
-                    };
-                    let mut header = h.header;
-                    header.push_hop(StageId::Features, recv_ns, monotonic_ns());
-                    let mut f = Features::from_frame(header, h.run, seen.as_ref());
-                    f.bad_frames = bad_frames;
-                    out.send(f)?;
-                }
+                    }
+                    (true, Some(seq), None) => {
+                        bad_frames += 1;
+                        tracing::warn!(
+                            seq,
+                            format = h.format,
+                            bad_frames,
+                            "frame skipped: unknown format"
+                        );
+                        Some(FrameFeatures {
+                            seq,
+                            robot: None,
+                            target: None,
+                        })
+                    }
+                    _ => None,
+                };
+                let mut header = h.header;
+                header.push_hop(StageId::Features, recv_ns, monotonic_ns());
+                let mut f = Features::from_frame(header, h.run, seen.as_ref());
+                f.bad_frames = bad_frames;
+                out.send(f)?;
             }
-            Ok(Flow::Continue)
-        },
-    )?;
-    Ok(())
+        }
+        Ok(())
+    })
 }

@@ -4,9 +4,9 @@
 
 use crate::OdometryStage;
 use anyhow::Result;
-use uvs_bus::{BusError, Flow, serve};
+use uvs_bus::BusError;
 use uvs_msg::{CommandMsg, Header, Odometry, StageId, Truth, monotonic_ns, topic};
-use uvs_service::{RunEvent, ServiceArgs, start};
+use uvs_service::{RunEvent, ServiceArgs, Wake, start};
 use uvs_sim::path::TargetPath;
 use uvs_sim::plant::AnyPlant;
 
@@ -45,46 +45,37 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             position: [reading.position.x, reading.position.y],
         })
     };
-    serve::<anyhow::Error>(
-        &[svc.protocol.control().listener(), commands.listener()],
-        svc.wait,
-        std::time::Duration::from_millis(200),
-        || {
-            let flow = svc.protocol.poll(|event| {
-                match *event {
-                    RunEvent::Start { run, seed, .. } => {
-                        let plant = svc.scenario.robot.plant.build(svc.scenario.robot_start());
-                        current = Some(Run {
-                            run,
-                            stage: OdometryStage::new(plant, svc.scenario.odometry_noise(), seed),
-                            path: svc.scenario.target_path(),
-                        });
+    svc.serve(&[commands.listener()], |wake| {
+        if let Wake::Control(event) = wake {
+            match *event {
+                RunEvent::Start { run, seed, .. } => {
+                    let plant = svc.scenario.robot.plant.build(svc.scenario.robot_start());
+                    current = Some(Run {
+                        run,
+                        stage: OdometryStage::new(plant, svc.scenario.odometry_noise(), seed),
+                        path: svc.scenario.target_path(),
+                    });
+                }
+                RunEvent::Go { run } => {
+                    if let Some(r) = current.as_ref().filter(|r| r.run == run) {
+                        publish(r, monotonic_ns())?;
                     }
-                    RunEvent::Go { run } => {
-                        if let Some(r) = current.as_ref().filter(|r| r.run == run) {
-                            publish(r, monotonic_ns())?;
-                        }
-                    }
-                    RunEvent::Exit => {}
                 }
-                Ok(())
-            })?;
-            if flow == Flow::Stop {
-                return Ok(Flow::Stop);
+                RunEvent::Exit => {}
             }
-            while let Some(cmd) = commands.receive()? {
-                let recv_ns = monotonic_ns();
-                let Some(r) = current.as_mut() else { continue };
-                if cmd.run != r.run || cmd.header.tick != r.stage.tick() {
-                    continue;
-                }
-                r.stage.apply(&uvs_core::Vec2::from(cmd.dp));
-                if r.stage.tick() < steps {
-                    publish(r, recv_ns)?;
-                }
+            return Ok(());
+        }
+        while let Some(cmd) = commands.receive()? {
+            let recv_ns = monotonic_ns();
+            let Some(r) = current.as_mut() else { continue };
+            if cmd.run != r.run || cmd.header.tick != r.stage.tick() {
+                continue;
             }
-            Ok(Flow::Continue)
-        },
-    )?;
-    Ok(())
+            r.stage.apply(&uvs_core::Vec2::from(cmd.dp));
+            if r.stage.tick() < steps {
+                publish(r, recv_ns)?;
+            }
+        }
+        Ok(())
+    })
 }
