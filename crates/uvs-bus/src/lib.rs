@@ -461,6 +461,9 @@ impl FrameSubscriber {
 pub enum Flow {
     /// Keep serving.
     Continue,
+    /// Keep serving, and call back again after this long at the latest even if no input
+    /// arrives (a timer: the period of a clocked stage, a latency stage's next release).
+    WakeIn(Duration),
     /// Stop the loop.
     Stop,
 }
@@ -474,9 +477,10 @@ pub enum Stopped {
     Signal,
 }
 
-/// The wait loop of a service: wakes whenever one of `listeners` is notified (or every
-/// `tick` in spin mode, or at the latest every `idle` when blocking) and calls `on_wake`, which
-/// drains the subscribers. Returns on [`Flow::Stop`], on SIGINT/SIGTERM, or on the callback's
+/// The wait loop of a service: wakes whenever one of `listeners` is notified, when the time the
+/// callback asked for ([`Flow::WakeIn`]) has come, and at the latest every `idle` when blocking,
+/// and calls `on_wake`, which drains the subscribers. In spin mode it never sleeps and calls
+/// `on_wake` continuously. Returns on [`Flow::Stop`], on SIGINT/SIGTERM, or on the callback's
 /// error.
 pub fn serve<E: From<BusError>>(
     listeners: &[&Listener<Ipc>],
@@ -485,18 +489,20 @@ pub fn serve<E: From<BusError>>(
     mut on_wake: impl FnMut() -> Result<Flow, E>,
 ) -> Result<Stopped, E> {
     // Something may already be queued from before the first wait.
-    if on_wake()? == Flow::Stop {
-        return Ok(Stopped::Done);
-    }
+    let mut flow = on_wake()?;
     match mode {
         WaitMode::Spin => loop {
+            if flow == Flow::Stop {
+                return Ok(Stopped::Done);
+            }
+            if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+                return Ok(Stopped::Signal);
+            }
             for l in listeners {
                 let _ = l.try_wait(|_| {});
             }
-            if on_wake()? == Flow::Stop {
-                return Ok(Stopped::Done);
-            }
             std::hint::spin_loop();
+            flow = on_wake()?;
         },
         WaitMode::Block => {
             let waitset = try_ipc!(
@@ -512,23 +518,29 @@ pub fn serve<E: From<BusError>>(
                     "attach listener"
                 )?);
             }
-            let _interval = try_ipc!(waitset.attach_interval(idle), "attach interval")?;
-            let mut outcome: Result<Flow, E> = Ok(Flow::Continue);
-            let run = waitset.wait_and_process(|_id| {
-                for l in listeners {
-                    let _ = l.try_wait(|_| {});
+            loop {
+                let timeout = match flow {
+                    Flow::Stop => return Ok(Stopped::Done),
+                    Flow::Continue => idle,
+                    Flow::WakeIn(d) => d.min(idle),
+                };
+                let run = waitset.wait_and_process_once_with_timeout(
+                    |_id| {
+                        for l in listeners {
+                            let _ = l.try_wait(|_| {});
+                        }
+                        CallbackProgression::Continue
+                    },
+                    timeout,
+                );
+                match try_ipc!(run, "wait")? {
+                    iceoryx2::waitset::WaitSetRunResult::TerminationRequest
+                    | iceoryx2::waitset::WaitSetRunResult::Interrupt => {
+                        return Ok(Stopped::Signal);
+                    }
+                    _ => {}
                 }
-                outcome = on_wake();
-                match outcome {
-                    Ok(Flow::Continue) => CallbackProgression::Continue,
-                    _ => CallbackProgression::Stop,
-                }
-            });
-            outcome?;
-            match try_ipc!(run, "wait")? {
-                iceoryx2::waitset::WaitSetRunResult::TerminationRequest
-                | iceoryx2::waitset::WaitSetRunResult::Interrupt => Ok(Stopped::Signal),
-                _ => Ok(Stopped::Done),
+                flow = on_wake()?;
             }
         }
     }

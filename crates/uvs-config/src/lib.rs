@@ -248,6 +248,85 @@ pub struct CompensationSection {
     pub max_delay_ticks: usize,
 }
 
+/// How the pipeline runs (`uvs run`; `uvs sim` is always lock-step).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PipelineMode {
+    /// Every stage emits one sample per tick; the run is deterministic and matches `uvs sim`
+    /// bit for bit, however loaded the machine is.
+    #[default]
+    Lockstep,
+    /// The robot ticks on `period_ms`, the camera on `camera_period_ms`, the latency stage
+    /// delays by a duration: what a robot on a network camera lives with.
+    Realtime,
+}
+
+/// How a service waits for its inputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum WaitStrategy {
+    /// Sleep on iceoryx2 events (a WaitSet): no CPU while idle.
+    #[default]
+    Block,
+    /// Poll without sleeping: one core per service, for latency measurements only.
+    Spin,
+}
+
+/// The real-time network camera's delay: each frame is released `delay_ms` after its capture,
+/// plus a uniform jitter in ±`jitter_ms`, in capture order; a frame is lost with probability
+/// `drop`. Jitter and drops are drawn from the run's seed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LatencySection {
+    /// Delay from capture to release, ms.
+    pub delay_ms: f64,
+    /// Half-width of the uniform jitter, ms (≤ `delay_ms`).
+    pub jitter_ms: f64,
+    /// Probability that a frame is lost, 0 ≤ drop < 1.
+    pub drop: f64,
+}
+
+impl Default for LatencySection {
+    fn default() -> Self {
+        Self {
+            delay_ms: 40.0,
+            jitter_ms: 0.0,
+            drop: 0.0,
+        }
+    }
+}
+
+/// `[pipeline]`: how `uvs run` runs the scenario. Optional; the defaults are lock-step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineSection {
+    /// `lockstep` or `realtime`.
+    pub mode: PipelineMode,
+    /// Real time: the robot's sample period (one tick), ms. A run lasts `run.steps` ticks.
+    pub period_ms: f64,
+    /// Real time: the camera's frame period, ms (its own clock).
+    pub camera_period_ms: f64,
+    /// Real time: the camera's first exposure, ms after the robot's first tick.
+    pub camera_phase_ms: f64,
+    /// Real time: the camera edge's delay (lock-step uses `run.delay_ticks`).
+    pub latency: LatencySection,
+    /// How every service waits: `block` (default) or `spin`.
+    pub wait: WaitStrategy,
+}
+
+impl Default for PipelineSection {
+    fn default() -> Self {
+        Self {
+            mode: PipelineMode::Lockstep,
+            period_ms: 20.0,
+            camera_period_ms: 20.0,
+            camera_phase_ms: 1.0,
+            latency: LatencySection::default(),
+            wait: WaitStrategy::Block,
+        }
+    }
+}
+
 /// A whole scenario.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -274,6 +353,9 @@ pub struct Scenario {
     pub controller: ControllerConfig,
     /// `[metrics]`.
     pub metrics: MetricsConfig,
+    /// `[pipeline]` (optional).
+    #[serde(default)]
+    pub pipeline: PipelineSection,
 }
 
 /// Sets `key` (dotted) in a TOML table to `value`, parsed as a TOML value when it is one and as
@@ -423,6 +505,7 @@ impl Scenario {
             }
         }
         self.validate_path()?;
+        self.validate_pipeline()?;
         self.validate_image()?;
         self.validate_estimator()?;
         let ctl = &self.controller;
@@ -455,6 +538,83 @@ impl Scenario {
             }
         }
         Ok(())
+    }
+
+    fn validate_pipeline(&self) -> Result<(), ConfigError> {
+        let p = &self.pipeline;
+        for (key, v) in [
+            ("pipeline.period_ms", p.period_ms),
+            ("pipeline.camera_period_ms", p.camera_period_ms),
+        ] {
+            if !(0.1..=10_000.0).contains(&v) {
+                return Err(range(key, v, "0.1 ≤ ms ≤ 10000"));
+            }
+        }
+        if !(0.0..p.camera_period_ms).contains(&p.camera_phase_ms) {
+            return Err(range(
+                "pipeline.camera_phase_ms",
+                p.camera_phase_ms,
+                &format!("0 ≤ ms < camera_period_ms = {}", p.camera_period_ms),
+            ));
+        }
+        let l = &p.latency;
+        if !(0.0..=10_000.0).contains(&l.delay_ms) {
+            return Err(range(
+                "pipeline.latency.delay_ms",
+                l.delay_ms,
+                "0 ≤ ms ≤ 10000",
+            ));
+        }
+        if !(0.0..=l.delay_ms).contains(&l.jitter_ms) {
+            return Err(range(
+                "pipeline.latency.jitter_ms",
+                l.jitter_ms,
+                &format!("0 ≤ ms ≤ delay_ms = {}", l.delay_ms),
+            ));
+        }
+        if !(0.0..1.0).contains(&l.drop) {
+            return Err(range("pipeline.latency.drop", l.drop, "0 ≤ drop < 1"));
+        }
+        if p.mode == PipelineMode::Realtime {
+            let need = self.realtime_delay_ticks();
+            let max_delay = self.compensation.max_delay_ticks;
+            if need > max_delay {
+                return Err(range(
+                    "compensation.max_delay_ticks",
+                    max_delay,
+                    &format!(
+                        "≥ {need}: frames may be that many ticks old with pipeline.latency (delay + jitter + camera period)"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Real time: the most ticks a frame can be behind the robot when it is used (delay and
+    /// jitter, one camera period of exposure phase, one tick of waiting for the next estimate).
+    pub fn realtime_delay_ticks(&self) -> usize {
+        let p = &self.pipeline;
+        let worst_ms = p.latency.delay_ms + p.latency.jitter_ms + p.camera_period_ms;
+        (worst_ms / p.period_ms).ceil() as usize + 1
+    }
+
+    /// Frames in flight in the latency stage at once (sizes its shared memory): lock-step h,
+    /// real time the frames captured within the longest delay.
+    pub fn frames_in_flight(&self) -> usize {
+        match self.pipeline.mode {
+            PipelineMode::Lockstep => self.delay(),
+            PipelineMode::Realtime => {
+                let p = &self.pipeline;
+                ((p.latency.delay_ms + p.latency.jitter_ms) / p.camera_period_ms).ceil() as usize
+                    + 1
+            }
+        }
+    }
+
+    /// True in real-time mode.
+    pub fn realtime(&self) -> bool {
+        self.pipeline.mode == PipelineMode::Realtime
     }
 
     fn validate_path(&self) -> Result<(), ConfigError> {
@@ -875,6 +1035,47 @@ mod tests {
             let e = err(&[bad]);
             assert_eq!(e.lines().count(), 1, "{bad}: {e}");
         }
+    }
+
+    #[test]
+    fn the_pipeline_section_is_optional_and_checked() {
+        let s = Scenario::from_toml(PAPER, &[]).unwrap();
+        assert_eq!(s.pipeline, PipelineSection::default());
+        assert!(!s.realtime());
+        assert_eq!(s.frames_in_flight(), 2, "lock-step holds h frames");
+        let rt = include_str!("../../../configs/paper-ring-realtime.toml");
+        let s = Scenario::from_toml(rt, &[]).unwrap();
+        assert!(s.realtime());
+        assert_eq!(s.pipeline.latency.delay_ms, 40.0);
+        // 40 ms at a 20 ms camera period: 2 frames wait, plus the one arriving.
+        assert_eq!(s.frames_in_flight(), 3);
+        // (40 + 0 + 20) / 20 + 1 ticks at most between a frame's tick and its use.
+        assert_eq!(s.realtime_delay_ticks(), 4);
+        for (o, want) in [
+            ("pipeline.mode=\"fast\"", "pipeline.mode"),
+            ("pipeline.period_ms=0", "pipeline.period_ms = 0"),
+            (
+                "pipeline.camera_phase_ms=20",
+                "pipeline.camera_phase_ms = 20",
+            ),
+            ("pipeline.latency.drop=1", "pipeline.latency.drop = 1"),
+            (
+                "pipeline.latency.jitter_ms=50",
+                "jitter_ms = 50 is out of range: allowed 0 ≤ ms ≤ delay_ms = 40",
+            ),
+            ("pipeline.wait=\"poll\"", "pipeline.wait"),
+            ("pipeline.latency.delays_ms=3", "pipeline.latency"),
+        ] {
+            let e = err(&[o]);
+            assert!(e.contains(want), "{o}: {e}");
+        }
+        let e = Scenario::from_toml(rt, &["pipeline.latency.delay_ms=400".to_owned()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("compensation.max_delay_ticks = 16") && e.contains("≥ 22"),
+            "{e}"
+        );
     }
 
     #[test]

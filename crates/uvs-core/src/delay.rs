@@ -627,6 +627,18 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         odometry: &OdometryReading<N>,
         true_jacobian: Option<&SMatrix<f64, M, N>>,
     ) -> Estimate<M, N> {
+        self.step_frames(frame, odometry, true_jacobian)
+    }
+
+    /// One tick that takes every frame that arrived since the last one, oldest first (in real
+    /// time several can arrive within a tick; each is one (Δf, Δp) pair for the base estimator
+    /// and one observation of the target). Frames not newer than the last taken are ignored.
+    pub fn step_frames<'a>(
+        &mut self,
+        frames: impl IntoIterator<Item = &'a FrameFeatures<M>>,
+        odometry: &OdometryReading<N>,
+        true_jacobian: Option<&SMatrix<f64, M, N>>,
+    ) -> Estimate<M, N> {
         let k = odometry.seq;
         if crate::all_finite(&odometry.position) {
             self.odometry.push(*odometry);
@@ -638,11 +650,11 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         {
             *start = Some(k);
         }
-        if let Some(frame) = frame
-            && self.last_seq.is_none_or(|s| frame.seq > s)
-        {
-            self.ingest(frame, k);
-            self.last_seq = Some(frame.seq);
+        for frame in frames {
+            if self.last_seq.is_none_or(|s| frame.seq > s) {
+                self.ingest(frame, k);
+                self.last_seq = Some(frame.seq);
+            }
         }
         let phase = self.advance_init(k);
         self.estimate(k, phase, true_jacobian)

@@ -174,9 +174,9 @@ pub fn cell(v: Option<f64>, decimals: usize) -> String {
 }
 
 /// The summary table printed on stdout.
-pub fn summary_table(delay: usize, seeds: u64, methods: &[(String, MethodSummary)]) -> String {
+pub fn summary_table(delay: &str, seeds: u64, methods: &[(String, MethodSummary)]) -> String {
     let mut s = format!(
-        "delay h = {delay} ticks, {seeds} seeds (medians)\n{:<12} {:>10} {:>10} {:>7} {:>10} {:>8} {:>9} {:>9}\n",
+        "{delay}, {seeds} seeds (medians)\n{:<12} {:>10} {:>10} {:>7} {:>10} {:>8} {:>9} {:>9}\n",
         "method", "steady_mm", "steady_px", "reach", "peak_mm", "settle", "J_relerr", "diverged"
     );
     for (name, m) in methods {
@@ -196,9 +196,75 @@ pub fn summary_table(delay: usize, seeds: u64, methods: &[(String, MethodSummary
     s
 }
 
+/// How old the frames the estimator took were, as measured from the samples' stamps.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FrameDelaySummary {
+    /// Ticks that took a new frame (the newest of them, when several arrived in one tick).
+    pub frames: usize,
+    /// Ticks between a frame's own tick and the tick that took it: mean, min, max.
+    pub lag_ticks_mean: f64,
+    /// Smallest lag, ticks.
+    pub lag_ticks_min: u64,
+    /// Largest lag, ticks.
+    pub lag_ticks_max: u64,
+    /// From capture to the estimator, ms: smallest.
+    pub age_ms_min: f64,
+    /// Median, ms.
+    pub age_ms_p50: f64,
+    /// 99th percentile (nearest rank), ms.
+    pub age_ms_p99: f64,
+    /// Mean, ms.
+    pub age_ms_mean: f64,
+    /// Largest, ms.
+    pub age_ms_max: f64,
+}
+
+/// Summarises (lag in ticks, age in ns) pairs; `None` when there are none.
+pub fn summarize_frame_delays(
+    delays: impl IntoIterator<Item = (u64, u64)>,
+) -> Option<FrameDelaySummary> {
+    let (lags, mut ages): (Vec<u64>, Vec<f64>) = delays
+        .into_iter()
+        .map(|(lag, age)| (lag, age as f64 / 1e6))
+        .unzip();
+    if lags.is_empty() {
+        return None;
+    }
+    ages.sort_by(f64::total_cmp);
+    let n = ages.len();
+    let rank = |q: f64| ages[((q * n as f64).ceil() as usize).clamp(1, n) - 1];
+    Some(FrameDelaySummary {
+        frames: n,
+        lag_ticks_mean: lags.iter().sum::<u64>() as f64 / n as f64,
+        lag_ticks_min: lags.iter().copied().min().unwrap_or(0),
+        lag_ticks_max: lags.iter().copied().max().unwrap_or(0),
+        age_ms_min: ages[0],
+        age_ms_p50: rank(0.5),
+        age_ms_p99: rank(0.99),
+        age_ms_mean: ages.iter().sum::<f64>() / n as f64,
+        age_ms_max: ages[n - 1],
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn frame_delays_summarise_lags_and_ages() {
+        assert_eq!(summarize_frame_delays([]), None);
+        // 100 frames: lag 2 except one of 3; ages 1..=100 ms.
+        let d =
+            summarize_frame_delays((1..=100u64).map(|i| (2 + u64::from(i == 50), i * 1_000_000)))
+                .expect("frames");
+        assert_eq!(d.frames, 100);
+        assert!((d.lag_ticks_mean - 2.01).abs() < 1e-12);
+        assert_eq!((d.lag_ticks_min, d.lag_ticks_max), (2, 3));
+        assert_eq!((d.age_ms_min, d.age_ms_p50), (1.0, 50.0));
+        assert_eq!(d.age_ms_p99, 99.0);
+        assert_eq!(d.age_ms_max, 100.0);
+        assert!((d.age_ms_mean - 50.5).abs() < 1e-12);
+    }
 
     fn run(rms: f64, reach: Option<usize>, diverged: bool) -> RunSummary {
         RunSummary {

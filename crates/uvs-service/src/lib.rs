@@ -11,6 +11,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
+pub use uvs_bus::Flow;
 use uvs_bus::{Bus, Publisher, Qos, Subscriber, WaitMode};
 use uvs_config::Scenario;
 use uvs_core::delay::Method;
@@ -25,9 +26,10 @@ pub struct ServiceArgs {
     /// The run prefix (isolates this run's shared memory from every other).
     #[arg(long)]
     pub prefix: String,
-    /// `block` on events (default) or `spin` (for latency measurements).
-    #[arg(long, default_value = "block")]
-    pub wait: String,
+    /// `block` on events or `spin` (for latency measurements); default: the config's
+    /// `pipeline.wait`.
+    #[arg(long)]
+    pub wait: Option<String>,
     /// A config override, as for `uvs sim` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
@@ -71,23 +73,73 @@ pub const IDLE_WAKE: std::time::Duration = std::time::Duration::from_millis(200)
 
 impl Service {
     /// The service's wait loop over the control topic and its `inputs`: control events and input
-    /// wake-ups both go to `on`; returns on `EXIT`, SIGINT/SIGTERM or an error.
+    /// wake-ups both go to `on`, which returns [`Flow::Continue`], or [`Flow::WakeIn`] to be
+    /// called again after that long at the latest (a clocked stage's next tick); returns on
+    /// `EXIT`, SIGINT/SIGTERM or an error.
     pub fn serve(
         &self,
         inputs: &[&uvs_bus::Wakeup],
-        mut on: impl FnMut(Wake<'_>) -> Result<()>,
+        mut on: impl FnMut(Wake<'_>) -> Result<Flow>,
     ) -> Result<()> {
         let mut listeners = vec![self.protocol.control().listener()];
         listeners.extend_from_slice(inputs);
         uvs_bus::serve::<anyhow::Error>(&listeners, self.wait, IDLE_WAKE, || {
-            if self.protocol.poll(|event| on(Wake::Control(event)))? == uvs_bus::Flow::Stop {
-                return Ok(uvs_bus::Flow::Stop);
+            let mut stop = false;
+            if self.protocol.poll(|event| {
+                stop |= on(Wake::Control(event))? == Flow::Stop;
+                Ok(())
+            })? == Flow::Stop
+                || stop
+            {
+                return Ok(Flow::Stop);
             }
-            on(Wake::Inputs)?;
-            Ok(uvs_bus::Flow::Continue)
+            on(Wake::Inputs)
         })?;
         Ok(())
     }
+}
+
+/// A drift-free periodic clock for the real-time stages: tick i is due at `start + i × period`
+/// (CLOCK_MONOTONIC ns). A late tick is taken at once; the schedule does not slip.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Ticker {
+    start_ns: u64,
+    period_ns: u64,
+    next: u64,
+}
+
+impl Ticker {
+    /// A clock whose tick 0 is due at `start_ns`.
+    pub fn new(start_ns: u64, period: std::time::Duration) -> Self {
+        Self {
+            start_ns,
+            period_ns: (period.as_nanos() as u64).max(1),
+            next: 0,
+        }
+    }
+
+    /// When the next tick is due.
+    pub fn due_ns(&self) -> u64 {
+        self.start_ns + self.next * self.period_ns
+    }
+
+    /// If the next tick is due at `now_ns`, takes it and returns its index.
+    pub fn take(&mut self, now_ns: u64) -> Option<u64> {
+        (now_ns >= self.due_ns()).then(|| {
+            self.next += 1;
+            self.next - 1
+        })
+    }
+
+    /// How long after `now_ns` the next tick is due (zero if it is late).
+    pub fn wait(&self, now_ns: u64) -> std::time::Duration {
+        std::time::Duration::from_nanos(self.due_ns().saturating_sub(now_ns))
+    }
+}
+
+/// A duration in ms from the config, as a [`std::time::Duration`].
+pub fn millis(ms: f64) -> std::time::Duration {
+    std::time::Duration::from_secs_f64(ms.max(0.0) / 1000.0)
 }
 
 /// Logging to stderr, filtered by `RUST_LOG` (default `warn`).
@@ -112,10 +164,14 @@ pub fn start(args: &ServiceArgs, stage: StageId, name: &str) -> Result<Service> 
     }
     let scenario =
         Scenario::load(&args.config, &args.set).map_err(|e| UsageError(e.to_string()))?;
-    let wait = match args.wait.as_str() {
-        "block" => WaitMode::Block,
-        "spin" => WaitMode::Spin,
-        other => {
+    let wait = match args.wait.as_deref() {
+        None => match scenario.pipeline.wait {
+            uvs_config::WaitStrategy::Block => WaitMode::Block,
+            uvs_config::WaitStrategy::Spin => WaitMode::Spin,
+        },
+        Some("block") => WaitMode::Block,
+        Some("spin") => WaitMode::Spin,
+        Some(other) => {
             return Err(UsageError(format!("--wait {other}: allowed block, spin")).into());
         }
     };
@@ -262,18 +318,21 @@ impl Protocol {
 
 /// Queue sizes of the pipeline's data topics, from the config. A lock-step stage queues at most
 /// one sample per input; the recorder may lag behind the pipeline, so the queues hold a few more,
-/// and when one is full the publisher waits: in lock-step no sample is ever lost. A frame held by
-/// the latency stage stays borrowed for h ticks.
+/// and when one is full the publisher waits: no sample is ever lost. In real time a publisher
+/// never waits (a stalled consumer must not stop the robot): a full queue drops its oldest
+/// sample, and the queues hold 64 (over a second at 50 Hz) so that the recorder keeps up. A sample held by the latency
+/// stage stays borrowed while it waits ([`Scenario::frames_in_flight`]).
 pub fn data_qos(scenario: &Scenario) -> Qos {
-    let h = scenario.delay();
+    let h = scenario.frames_in_flight();
+    let realtime = scenario.realtime();
     Qos {
-        buffer: 8,
+        buffer: if realtime { 64 } else { 8 },
         borrowed: h + 2,
         history: 0,
         loans: 2,
         subscribers: 4,
         publishers: 2,
-        overflow: false,
+        overflow: realtime,
     }
 }
 
@@ -281,7 +340,7 @@ pub fn data_qos(scenario: &Scenario) -> Qos {
 /// queued per subscriber, and the latency stage holds h frames borrowed while they wait. The
 /// shared memory of a frame topic is (subscribers × (buffer + borrowed) + loans) frames.
 pub fn frame_qos(scenario: &Scenario) -> Qos {
-    let h = scenario.delay();
+    let h = scenario.frames_in_flight();
     Qos {
         buffer: 2,
         borrowed: h + 2,
@@ -289,6 +348,6 @@ pub fn frame_qos(scenario: &Scenario) -> Qos {
         loans: 2,
         subscribers: 2,
         publishers: 1,
-        overflow: false,
+        overflow: scenario.realtime(),
     }
 }

@@ -1,17 +1,32 @@
-//! The service host of the camera stage (binary `uvs-camera`, or `uvs service camera`): the simulated camera. For each ground-truth sample of tick k it renders frame k
-//! directly into a loaned shared-memory slice (`features = "image"`), or projects the markers and
-//! adds pixel noise (`features = "direct"`), stamps the capture time and publishes.
+//! The service host of the camera stage (binary `uvs-camera`, or `uvs service camera`): the
+//! simulated camera. It renders the scene directly into a loaned shared-memory slice
+//! (`features = "image"`), or projects the markers and adds pixel noise (`features = "direct"`),
+//! stamps the capture time and publishes. A frame's sequence number is the tick of the robot
+//! pose it shows, which is what the estimator aligns odometry by.
+//!
+//! * Lock-step: one frame for each ground-truth sample, frame k of tick k.
+//! * Real time: on its own clock of `pipeline.camera_period_ms`, starting
+//!   `pipeline.camera_phase_ms` after the run's first pose, each frame shows the newest pose.
 
 use crate::{DirectCamera, ImageCamera};
 use anyhow::Result;
 use uvs_config::FeatureSource;
 use uvs_core::Vec2;
 use uvs_msg::{FrameHeader, Header, StageId, Truth, monotonic_ns, topic};
-use uvs_service::{RunEvent, ServiceArgs, Wake, start};
+use uvs_service::{Flow, RunEvent, ServiceArgs, Ticker, Wake, millis, start};
 
 enum Eye {
     Direct(Box<DirectCamera>),
     Image(Box<ImageCamera>),
+}
+
+struct Run {
+    run: u64,
+    eye: Eye,
+    /// Real time: the newest pose, and when it arrived.
+    scene: Option<(Truth, u64)>,
+    /// Real time: the camera's clock, from the run's first pose to its last.
+    clock: Option<Ticker>,
 }
 
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
@@ -39,7 +54,44 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             ),
         ),
     };
-    let mut current: Option<(u64, Eye)> = None;
+    let steps = s.run.steps;
+    let period = millis(s.pipeline.camera_period_ms);
+    let phase = millis(s.pipeline.camera_phase_ms);
+    let capture = |run: u64, eye: &mut Eye, t: &Truth, recv_ns: u64| -> Result<()> {
+        let k = t.header.tick;
+        let mut header = Header::new(k);
+        header.frame_seq = k;
+        header.capture_ns = monotonic_ns();
+        let (robot, target) = (Vec2::from(t.robot), Vec2::from(t.target));
+        match eye {
+            Eye::Direct(cam) => {
+                let seen = cam.observe(k, &robot, &target);
+                header.push_hop(StageId::Camera, recv_ns, monotonic_ns());
+                if let Some(p) = &observed {
+                    p.send(uvs_msg::Features::from_frame(header, run, Some(&seen)))?;
+                }
+            }
+            Eye::Image(cam) => {
+                let Some(p) = &frames else { return Ok(()) };
+                let mut loan = p.loan(frame_len)?;
+                cam.capture(&robot, &target, loan.payload_mut())?;
+                header.push_hop(StageId::Camera, recv_ns, monotonic_ns());
+                *loan.user_header_mut() = FrameHeader {
+                    header,
+                    run,
+                    width: geometry.width,
+                    height: geometry.height,
+                    stride: geometry.stride,
+                    format: FrameHeader::format_code(geometry.format),
+                    valid: 1,
+                    reserved: 0,
+                };
+                p.send(loan)?;
+            }
+        }
+        Ok(())
+    };
+    let mut current: Option<Run> = None;
     svc.serve(&[truth.listener()], |wake| {
         if let Wake::Control(event) = wake {
             if let RunEvent::Start { run, seed, .. } = *event {
@@ -58,50 +110,46 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                         seed,
                     ))),
                 };
-                current = Some((run, eye));
+                current = Some(Run {
+                    run,
+                    eye,
+                    scene: None,
+                    clock: None,
+                });
             }
-            return Ok(());
+            return Ok(Flow::Continue);
         }
+        let Some(r) = current.as_mut() else {
+            while truth.receive()?.is_some() {}
+            return Ok(Flow::Continue);
+        };
         while let Some(t) = truth.receive()? {
             let recv_ns = monotonic_ns();
-            let Some((run, eye)) = current.as_mut() else {
-                continue;
-            };
-            if t.run != *run {
+            if t.run != r.run {
                 continue;
             }
-            let k = t.header.tick;
-            let mut header = Header::new(k);
-            header.frame_seq = k;
-            header.capture_ns = recv_ns;
-            let (robot, target) = (Vec2::from(t.robot), Vec2::from(t.target));
-            match eye {
-                Eye::Direct(cam) => {
-                    let seen = cam.observe(k, &robot, &target);
-                    header.push_hop(StageId::Camera, recv_ns, monotonic_ns());
-                    if let Some(p) = &observed {
-                        p.send(uvs_msg::Features::from_frame(header, *run, Some(&seen)))?;
-                    }
-                }
-                Eye::Image(cam) => {
-                    let Some(p) = &frames else { continue };
-                    let mut loan = p.loan(frame_len)?;
-                    cam.capture(&robot, &target, loan.payload_mut())?;
-                    header.push_hop(StageId::Camera, recv_ns, monotonic_ns());
-                    *loan.user_header_mut() = FrameHeader {
-                        header,
-                        run: *run,
-                        width: geometry.width,
-                        height: geometry.height,
-                        stride: geometry.stride,
-                        format: FrameHeader::format_code(geometry.format),
-                        valid: 1,
-                        reserved: 0,
-                    };
-                    p.send(loan)?;
-                }
+            if !s.realtime() {
+                capture(r.run, &mut r.eye, &t, recv_ns)?;
+                continue;
             }
+            // Real time: the newest pose is the scene; the camera's own clock starts with the
+            // run's first pose.
+            if r.scene.is_none() {
+                r.clock = Some(Ticker::new(recv_ns + phase.as_nanos() as u64, period));
+            }
+            r.scene = Some((t, recv_ns));
         }
-        Ok(())
+        let (Some(mut clock), Some((t, recv_ns))) = (r.clock, r.scene) else {
+            return Ok(Flow::Continue);
+        };
+        if clock.take(monotonic_ns()).is_some() {
+            capture(r.run, &mut r.eye, &t, recv_ns)?;
+            // Nothing moves after the run's last tick.
+            r.clock = (t.header.tick + 1 < steps).then_some(clock);
+        }
+        Ok(match r.clock {
+            Some(c) => Flow::WakeIn(c.wait(monotonic_ns())),
+            None => Flow::Continue,
+        })
     })
 }

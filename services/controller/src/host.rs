@@ -3,7 +3,7 @@
 use crate::ControllerStage;
 use anyhow::Result;
 use uvs_msg::{CommandMsg, EstimateMsg, StageId, monotonic_ns, topic};
-use uvs_service::{RunEvent, ServiceArgs, Wake, start};
+use uvs_service::{Flow, RunEvent, ServiceArgs, Wake, start};
 
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
 pub fn run(args: &ServiceArgs) -> Result<()> {
@@ -18,7 +18,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             if let RunEvent::Start { run: r, .. } = *event {
                 run = Some(r);
             }
-            return Ok(());
+            return Ok(Flow::Continue);
         }
         while let Some(e) = estimates.receive()? {
             let recv_ns = monotonic_ns();
@@ -34,6 +34,6 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 dp: [cmd.dp.x, cmd.dp.y],
             })?;
         }
-        Ok(())
+        Ok(Flow::Continue)
     })
 }

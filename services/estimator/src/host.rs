@@ -1,13 +1,18 @@
-//! The service host of the estimator stage (binary `uvs-estimator`, or `uvs service estimator`): features + odometry of tick k → estimate of tick k (Ĵ, the predicted robot
-//! and target image positions, and which frame it used), with the method and base estimator of
-//! the config. The `oracle` method alone also reads ground truth.
+//! The service host of the estimator stage (binary `uvs-estimator`, or `uvs service estimator`):
+//! features + odometry → estimate (Ĵ, the predicted robot and target image positions, and which
+//! frame it used), with the method and base estimator of the config. The `oracle` method alone
+//! also reads ground truth.
+//!
+//! * Lock-step: features of tick k + odometry of tick k → estimate of tick k.
+//! * Real time: each odometry tick → its estimate, with the newest features that have arrived
+//!   (the compensator aligns them by their frame sequence number, however old they are).
 
 use crate::EstimatorStage;
 use anyhow::Result;
 use uvs_core::Vec2;
-use uvs_core::delay::Method;
+use uvs_core::delay::{FrameFeatures, Method};
 use uvs_msg::{EstimateMsg, Features, NO_FRAME, Odometry, StageId, Truth, monotonic_ns, topic};
-use uvs_service::{RunEvent, ServiceArgs, Wake, start};
+use uvs_service::{Flow, RunEvent, ServiceArgs, Wake, start};
 
 struct Run {
     run: u64,
@@ -17,7 +22,12 @@ struct Run {
     features: Option<Features>,
     odometry: Option<Odometry>,
     truth: Option<Truth>,
+    /// Real time: the frames that arrived since the last tick, oldest first.
+    pending: Vec<FrameFeatures<2>>,
 }
+
+/// Real time: most frames taken in one tick (older ones beyond are skipped).
+const MAX_PENDING: usize = 16;
 
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
 pub fn run(args: &ServiceArgs) -> Result<()> {
@@ -29,6 +39,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let odometry = svc.bus.subscriber::<Odometry>(topic::ODOMETRY, &qos)?;
     let truth = svc.bus.subscriber::<Truth>(topic::TRUTH, &qos)?;
     let estimates = svc.bus.publisher::<EstimateMsg>(topic::ESTIMATE, &qos)?;
+    let realtime = s.realtime();
     let mut current: Option<Run> = None;
     svc.serve(
         &[features.listener(), odometry.listener(), truth.listener()],
@@ -43,30 +54,78 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                         features: None,
                         odometry: None,
                         truth: None,
+                        pending: Vec::with_capacity(MAX_PENDING),
                     });
                 }
-                return Ok(());
+                return Ok(Flow::Continue);
             }
             let Some(r) = current.as_mut() else {
                 while features.receive()?.is_some()
                     || odometry.receive()?.is_some()
                     || truth.receive()?.is_some()
                 {}
-                return Ok(());
+                return Ok(Flow::Continue);
             };
             while let Some(f) = features.receive()? {
-                if f.run == r.run {
-                    r.features = Some(f);
+                if f.run != r.run {
+                    continue;
                 }
-            }
-            while let Some(o) = odometry.receive()? {
-                if o.run == r.run {
-                    r.odometry = Some(o);
+                if realtime {
+                    // Real time: every frame since the last tick is taken, in order; the
+                    // newest one's header goes on with the estimate.
+                    if let Some(frame) = f.to_frame() {
+                        if r.pending.len() == MAX_PENDING {
+                            r.pending.remove(0);
+                        }
+                        r.pending.push(frame);
+                    }
+                    if r.features
+                        .is_none_or(|old| f.header.frame() >= old.header.frame())
+                    {
+                        r.features = Some(f);
+                    }
+                } else {
+                    r.features = Some(f);
                 }
             }
             while let Some(t) = truth.receive()? {
                 if t.run == r.run {
                     r.truth = Some(t);
+                }
+            }
+            if realtime {
+                // Real time: every odometry tick, in order, with the newest features there are.
+                // (The odometry service sends a tick's truth before its odometry.)
+                while let Some(o) = odometry.receive()? {
+                    if o.run != r.run || o.header.tick < r.next_tick {
+                        continue;
+                    }
+                    let true_j = if r.method.is_oracle() {
+                        let Some(t) = r.truth.filter(|t| t.header.tick == o.header.tick) else {
+                            tracing::warn!(tick = o.header.tick, "oracle: no truth for this tick");
+                            continue;
+                        };
+                        camera.plane_jacobian(&Vec2::from(t.robot))
+                    } else {
+                        None
+                    };
+                    let recv_ns = monotonic_ns();
+                    let est = r
+                        .stage
+                        .step_frames(&r.pending, &o.reading(), true_j.as_ref());
+                    r.pending.clear();
+                    let mut header = r.features.map(|f| f.header).unwrap_or_default();
+                    header.tick = o.header.tick;
+                    header.frame_seq = est.frame_seq.unwrap_or(NO_FRAME);
+                    header.push_hop(StageId::Estimator, recv_ns, monotonic_ns());
+                    estimates.send(EstimateMsg::pack(header, r.run, &est))?;
+                    r.next_tick = o.header.tick + 1;
+                }
+                return Ok(Flow::Continue);
+            }
+            while let Some(o) = odometry.receive()? {
+                if o.run == r.run {
+                    r.odometry = Some(o);
                 }
             }
             let k = r.next_tick;
@@ -75,11 +134,11 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 r.features.filter(|f| at_k(&f.header)),
                 r.odometry.filter(|o| at_k(&o.header)),
             ) else {
-                return Ok(());
+                return Ok(Flow::Continue);
             };
             let true_j = if r.method.is_oracle() {
                 let Some(t) = r.truth.filter(|t| at_k(&t.header)) else {
-                    return Ok(());
+                    return Ok(Flow::Continue);
                 };
                 camera.plane_jacobian(&Vec2::from(t.robot))
             } else {
@@ -95,7 +154,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             header.push_hop(StageId::Estimator, recv_ns, monotonic_ns());
             estimates.send(EstimateMsg::pack(header, r.run, &est))?;
             r.next_tick += 1;
-            Ok(())
+            Ok(Flow::Continue)
         },
     )
 }

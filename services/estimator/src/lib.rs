@@ -37,4 +37,16 @@ impl EstimatorStage {
     ) -> Estimate<2, 2> {
         self.compensator.step(frame, odometry, true_jacobian)
     }
+
+    /// One real-time tick: every frame that arrived since the last tick (oldest first), this
+    /// tick's odometry, and the true Jacobian for the `oracle` method only.
+    pub fn step_frames<'a>(
+        &mut self,
+        frames: impl IntoIterator<Item = &'a FrameFeatures<2>>,
+        odometry: &OdometryReading<2>,
+        true_jacobian: Option<&Mat2>,
+    ) -> Estimate<2, 2> {
+        self.compensator
+            .step_frames(frames, odometry, true_jacobian)
+    }
 }

@@ -8,7 +8,7 @@ use anyhow::Result;
 use uvs_config::FeatureSource;
 use uvs_core::delay::FrameFeatures;
 use uvs_msg::{Features, StageId, monotonic_ns, topic};
-use uvs_service::{RunEvent, ServiceArgs, Wake, start};
+use uvs_service::{Flow, RunEvent, ServiceArgs, Wake, start};
 
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
 pub fn run(args: &ServiceArgs) -> Result<()> {
@@ -41,7 +41,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             if let RunEvent::Start { run: r, .. } = *event {
                 run = Some(r);
             }
-            return Ok(());
+            return Ok(Flow::Continue);
         }
         if let Some(d) = &direct {
             while let Some(mut f) = d.receive()? {
@@ -104,6 +104,6 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 out.send(f)?;
             }
         }
-        Ok(())
+        Ok(Flow::Continue)
     })
 }

@@ -1,15 +1,82 @@
-//! The service host of the latency stage (binary `uvs-latency`, or `uvs service latency`): the network camera's delay, injectable on the camera → features edge. In
-//! lock-step it republishes the input of tick k − h as the output of tick k (and "no frame yet"
-//! for the first h ticks). Frames wait in shared memory, borrowed from the camera's publisher;
-//! republishing copies each frame once into this stage's own loaned slice (iceoryx2 cannot
-//! forward a sample of one service into another).
+//! The service host of the latency stage (binary `uvs-latency`, or `uvs service latency`): the
+//! network camera's delay on the camera → features edge.
+//!
+//! * Lock-step: republishes the input of tick k − h as the output of tick k ("no frame yet" for
+//!   the first h ticks).
+//! * Real time: releases each input `pipeline.latency.delay_ms` after its capture time, with the
+//!   configured jitter and drops (seeded by the run), waking exactly when the next one is due.
+//!
+//! Frames wait in shared memory, borrowed from the camera's publisher; republishing copies each
+//! frame once into this stage's own loaned slice (iceoryx2 cannot forward a sample of one service
+//! into another). The `oracle` method's camera is undelayed.
 
-use crate::DelayLine;
+use crate::{Admission, DelayLine, TimedDelay, TimedDelayLine};
 use anyhow::Result;
-use uvs_bus::FrameSample;
+use uvs_bus::{FramePublisher, FrameSample, Publisher};
 use uvs_config::FeatureSource;
 use uvs_msg::{Features, FrameHeader, Header, StageId, monotonic_ns, topic};
-use uvs_service::{RunEvent, ServiceArgs, Wake, start};
+use uvs_service::{Flow, RunEvent, ServiceArgs, Wake, millis, start};
+
+/// The delay of one run, lock-step or timed.
+enum Line<T> {
+    Ticks(DelayLine<T>),
+    /// Each sample with the time it arrived.
+    Timed(Box<TimedDelayLine<(u64, T)>>),
+}
+
+impl<T> Line<T> {
+    fn wake(&self, now: u64) -> Flow {
+        match self {
+            Line::Timed(l) => match l.next_due() {
+                Some(due) => Flow::WakeIn(std::time::Duration::from_nanos(due.saturating_sub(now))),
+                None => Flow::Continue,
+            },
+            Line::Ticks(_) => Flow::Continue,
+        }
+    }
+}
+
+/// Republishes one frame (or "no frame yet") as the output of tick `tick`.
+fn send_frame(
+    out: &FramePublisher,
+    frame: Option<&FrameSample>,
+    mut header: FrameHeader,
+    tick: u64,
+    recv_ns: u64,
+) -> Result<()> {
+    header.header.tick = tick;
+    let mut loan = match frame {
+        Some(f) => {
+            let copy_start = monotonic_ns();
+            let loan = out.loan_copy(f.payload())?;
+            tracing::debug!(
+                bytes = f.payload().len(),
+                loan_and_copy_ns = monotonic_ns() - copy_start,
+                "frame forwarded"
+            );
+            loan
+        }
+        None => out.loan(0)?,
+    };
+    header
+        .header
+        .push_hop(StageId::Latency, recv_ns, monotonic_ns());
+    *loan.user_header_mut() = header;
+    out.send(loan)?;
+    Ok(())
+}
+
+fn send_features(
+    out: &Publisher<Features>,
+    mut f: Features,
+    tick: u64,
+    recv_ns: u64,
+) -> Result<()> {
+    f.header.tick = tick;
+    f.header.push_hop(StageId::Latency, recv_ns, monotonic_ns());
+    out.send(f)?;
+    Ok(())
+}
 
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
 pub fn run(args: &ServiceArgs) -> Result<()> {
@@ -44,21 +111,47 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     } else {
         (None, None)
     };
+    let timed = {
+        let l = &s.pipeline.latency;
+        TimedDelay {
+            delay_ns: millis(l.delay_ms).as_nanos() as u64,
+            jitter_ns: millis(l.jitter_ms).as_nanos() as u64,
+            drop: l.drop,
+        }
+    };
+    let in_flight = s.frames_in_flight() + 1;
     let mut run = None;
-    let mut features_line: DelayLine<Features> = DelayLine::new(0);
-    let mut frames_line: DelayLine<FrameSample> = DelayLine::new(0);
+    let mut features_line: Line<Features> = Line::Ticks(DelayLine::new(0));
+    let mut frames_line: Line<FrameSample> = Line::Ticks(DelayLine::new(0));
     let mut listeners = Vec::new();
     listeners.extend(feat_in.as_ref().map(|x| x.listener()));
     listeners.extend(frame_in.as_ref().map(|x| x.listener()));
     svc.serve(&listeners, |wake| {
         if let Wake::Control(event) = wake {
-            if let RunEvent::Start { run: r, method, .. } = *event {
-                let h = if method.is_oracle() { 0 } else { s.delay() };
-                features_line = DelayLine::new(h);
-                frames_line = DelayLine::new(h);
+            if let RunEvent::Start {
+                run: r,
+                method,
+                seed,
+            } = *event
+            {
+                if s.realtime() {
+                    let delay = if method.is_oracle() {
+                        TimedDelay::NONE
+                    } else {
+                        timed
+                    };
+                    features_line =
+                        Line::Timed(Box::new(TimedDelayLine::new(delay, seed, in_flight)));
+                    frames_line =
+                        Line::Timed(Box::new(TimedDelayLine::new(delay, seed, in_flight)));
+                } else {
+                    let h = if method.is_oracle() { 0 } else { s.delay() };
+                    features_line = Line::Ticks(DelayLine::new(h));
+                    frames_line = Line::Ticks(DelayLine::new(h));
+                }
                 run = Some(r);
             }
-            return Ok(());
+            return Ok(Flow::Continue);
         }
         if let (Some(input), Some(output)) = (&feat_in, &feat_out) {
             while let Some(f) = input.receive()? {
@@ -67,14 +160,24 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     continue;
                 }
                 let k = f.header.tick;
-                let mut out = match features_line.push(f) {
-                    Some(old) => old,
-                    None => Features::from_frame(Header::new(k), f.run, None),
-                };
-                out.header.tick = k;
-                out.header
-                    .push_hop(StageId::Latency, recv_ns, monotonic_ns());
-                output.send(out)?;
+                match &mut features_line {
+                    Line::Ticks(line) => {
+                        let out = line
+                            .push(f)
+                            .unwrap_or_else(|| Features::from_frame(Header::new(k), f.run, None));
+                        send_features(output, out, k, recv_ns)?;
+                    }
+                    Line::Timed(line) => {
+                        if line.push((recv_ns, f), f.header.capture_ns) == Admission::Dropped {
+                            tracing::debug!(seq = k, "features dropped");
+                        }
+                    }
+                }
+            }
+            if let Line::Timed(line) = &mut features_line {
+                while let Some((recv_ns, f)) = line.pop_due(monotonic_ns()) {
+                    send_features(output, f, f.header.tick, recv_ns)?;
+                }
             }
         }
         if let (Some(input), Some(output)) = (&frame_in, &frame_out) {
@@ -85,43 +188,42 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     continue;
                 }
                 let k = h.header.tick;
-                let (mut header, payload_len) = match frames_line.push(frame) {
-                    Some(old) => {
-                        let oh = *old.user_header();
-                        let copy_start = monotonic_ns();
-                        let mut loan = output.loan_copy(old.payload())?;
-                        tracing::debug!(
-                            bytes = old.payload().len(),
-                            loan_and_copy_ns = monotonic_ns() - copy_start,
-                            "frame forwarded"
-                        );
-                        let mut header = oh;
-                        header.header.tick = k;
-                        header
-                            .header
-                            .push_hop(StageId::Latency, recv_ns, monotonic_ns());
-                        *loan.user_header_mut() = header;
-                        output.send(loan)?;
-                        continue;
+                match &mut frames_line {
+                    Line::Ticks(line) => match line.push(frame) {
+                        Some(old) => {
+                            let oh = *old.user_header();
+                            send_frame(output, Some(&old), oh, k, recv_ns)?;
+                        }
+                        None => {
+                            let empty = FrameHeader {
+                                header: Header::new(k),
+                                run: h.run,
+                                valid: 0,
+                                ..Default::default()
+                            };
+                            send_frame(output, None, empty, k, recv_ns)?;
+                        }
+                    },
+                    Line::Timed(line) => {
+                        if line.push((recv_ns, frame), h.header.capture_ns) == Admission::Dropped {
+                            tracing::debug!(seq = k, "frame dropped");
+                        }
                     }
-                    None => (
-                        FrameHeader {
-                            header: Header::new(k),
-                            run: h.run,
-                            valid: 0,
-                            ..Default::default()
-                        },
-                        0,
-                    ),
-                };
-                header
-                    .header
-                    .push_hop(StageId::Latency, recv_ns, monotonic_ns());
-                let mut loan = output.loan(payload_len)?;
-                *loan.user_header_mut() = header;
-                output.send(loan)?;
+                }
+            }
+            if let Line::Timed(line) = &mut frames_line {
+                while let Some((recv_ns, old)) = line.pop_due(monotonic_ns()) {
+                    // The hop spans the wait: from the frame's arrival to its release.
+                    let oh = *old.user_header();
+                    send_frame(output, Some(&old), oh, oh.header.tick, recv_ns)?;
+                }
             }
         }
-        Ok(())
+        let now = monotonic_ns();
+        Ok(match (&features_line, &frames_line) {
+            (Line::Timed(_), _) if feat_in.is_some() => features_line.wake(now),
+            (_, Line::Timed(_)) if frame_in.is_some() => frames_line.wake(now),
+            _ => Flow::Continue,
+        })
     })
 }

@@ -1,11 +1,16 @@
 //! The latency stage: models the network camera by holding samples back.
 //!
-//! In lock-step mode it delays by exactly h ticks: the sample pushed at tick k comes out at tick
-//! k + h, and for the first h ticks it emits "no frame yet" (`None`), so nothing downstream waits.
+//! * [`DelayLine`], lock-step: delays by exactly h ticks: the sample pushed at tick k comes out at
+//!   tick k + h, and for the first h ticks it emits "no frame yet" (`None`), so nothing downstream
+//!   waits.
+//! * [`TimedDelayLine`], real time: releases each sample a duration after its capture, with a
+//!   seeded uniform jitter and drop probability, in capture order (a network stream does not
+//!   reorder frames). It is given the times; it never reads a clock.
 
 pub mod host;
 
 use std::collections::VecDeque;
+use uvs_sim::rng::{SimRng, Stream};
 
 /// A fixed delay of h ticks. Holds at most h samples; allocates once.
 #[derive(Debug, Clone)]
@@ -49,9 +54,196 @@ impl<T> DelayLine<T> {
     }
 }
 
+/// The network camera's delay in real time: `delay_ns` after capture, ± a uniform jitter of
+/// `jitter_ns`, lost with probability `drop`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimedDelay {
+    /// Delay from capture to release, ns.
+    pub delay_ns: u64,
+    /// Half-width of the uniform jitter, ns (≤ `delay_ns`).
+    pub jitter_ns: u64,
+    /// Probability that a sample is lost, in [0, 1).
+    pub drop: f64,
+}
+
+impl TimedDelay {
+    /// No delay, no jitter, no drops (the oracle's undelayed camera).
+    pub const NONE: Self = Self {
+        delay_ns: 0,
+        jitter_ns: 0,
+        drop: 0.0,
+    };
+}
+
+/// What [`TimedDelayLine::push`] did with a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Admission {
+    /// Held; released at this time (CLOCK_MONOTONIC ns).
+    Due(u64),
+    /// Lost (drawn with probability `drop`).
+    Dropped,
+}
+
+/// A real-time delay line over samples stamped with their capture time.
+///
+/// Every sample draws two numbers from the run's `Latency` stream (drop, then jitter), held or
+/// not, so the same seed loses the same frames whatever the timing. A sample is due at
+/// max(capture + delay + jitter, the previous sample's due time): never before the one ahead.
+#[derive(Debug, Clone)]
+pub struct TimedDelayLine<T> {
+    delay: TimedDelay,
+    rng: SimRng,
+    queue: VecDeque<(u64, T)>,
+    last_due: u64,
+    dropped: u64,
+}
+
+impl<T> TimedDelayLine<T> {
+    /// A line with `delay`, its draws seeded by `seed`, room for `capacity` samples in flight.
+    pub fn new(delay: TimedDelay, seed: u64, capacity: usize) -> Self {
+        Self {
+            delay,
+            rng: SimRng::new(seed, Stream::Latency),
+            queue: VecDeque::with_capacity(capacity.max(1)),
+            last_due: 0,
+            dropped: 0,
+        }
+    }
+
+    /// Takes a sample captured at `capture_ns`.
+    pub fn push(&mut self, sample: T, capture_ns: u64) -> Admission {
+        let lost = self.rng.uniform() < self.delay.drop;
+        let u = self.rng.uniform();
+        if lost {
+            self.dropped += 1;
+            return Admission::Dropped;
+        }
+        let j = self.delay.jitter_ns as f64;
+        let jitter = ((2.0 * u - 1.0) * j).round() as i64;
+        let due = (capture_ns + self.delay.delay_ns).saturating_add_signed(jitter);
+        let due = due.max(self.last_due);
+        self.last_due = due;
+        self.queue.push_back((due, sample));
+        Admission::Due(due)
+    }
+
+    /// The oldest sample if it is due at `now_ns`.
+    pub fn pop_due(&mut self, now_ns: u64) -> Option<T> {
+        match self.queue.front() {
+            Some((due, _)) if *due <= now_ns => self.queue.pop_front().map(|(_, s)| s),
+            _ => None,
+        }
+    }
+
+    /// When the next held sample is due.
+    pub fn next_due(&self) -> Option<u64> {
+        self.queue.front().map(|(due, _)| *due)
+    }
+
+    /// Samples held.
+    pub fn len(&self) -> usize {
+        self.queue.len()
+    }
+
+    /// True when nothing is held.
+    pub fn is_empty(&self) -> bool {
+        self.queue.is_empty()
+    }
+
+    /// Samples lost so far.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn releases_each_sample_its_delay_after_capture() {
+        let delay = TimedDelay {
+            delay_ns: 40 * MS,
+            ..TimedDelay::NONE
+        };
+        let mut line = TimedDelayLine::new(delay, 1, 4);
+        for i in 0..3u64 {
+            assert_eq!(
+                line.push(i, i * 20 * MS),
+                Admission::Due(i * 20 * MS + 40 * MS)
+            );
+        }
+        assert_eq!(line.pop_due(40 * MS - 1), None);
+        assert_eq!(line.pop_due(40 * MS), Some(0));
+        assert_eq!(line.pop_due(59 * MS), None);
+        assert_eq!(line.next_due(), Some(60 * MS));
+        assert_eq!(line.pop_due(200 * MS), Some(1));
+        assert_eq!(line.pop_due(200 * MS), Some(2));
+        assert!(line.is_empty());
+    }
+
+    #[test]
+    fn drops_about_the_configured_fraction_and_repeats_with_the_seed() {
+        let delay = TimedDelay {
+            delay_ns: 10 * MS,
+            jitter_ns: 5 * MS,
+            drop: 0.1,
+        };
+        let run = |seed| {
+            let mut line = TimedDelayLine::new(delay, seed, 4);
+            let dues: Vec<Admission> = (0..10_000u64)
+                .map(|i| {
+                    let a = line.push(i, i * MS);
+                    while line.pop_due(u64::MAX).is_some() {}
+                    a
+                })
+                .collect();
+            (dues, line.dropped())
+        };
+        let (a, dropped) = run(7);
+        assert!(
+            (900..1100).contains(&dropped),
+            "{dropped} of 10000 dropped at p = 0.1"
+        );
+        assert_eq!(a, run(7).0, "same seed, same losses and jitter");
+        assert_ne!(a, run(8).0);
+    }
+
+    proptest! {
+        /// Jittered releases stay within delay ± jitter of capture (or wait for the sample
+        /// ahead) and come out in capture order.
+        #[test]
+        fn jitter_is_bounded_and_order_is_kept(
+            delay_ms in 0u64..100,
+            jitter_frac in 0.0f64..=1.0,
+            gaps in proptest::collection::vec(0u64..30, 1..200),
+            seed in 0u64..1000,
+        ) {
+            let jitter_ns = (delay_ms as f64 * jitter_frac) as u64 * MS;
+            let delay = TimedDelay { delay_ns: delay_ms * MS, jitter_ns, drop: 0.0 };
+            let mut line = TimedDelayLine::new(delay, seed, 8);
+            let mut capture = 0u64;
+            let mut last = 0u64;
+            for (i, g) in gaps.iter().enumerate() {
+                capture += g * MS;
+                let Admission::Due(due) = line.push(i, capture) else {
+                    panic!("no drops configured");
+                };
+                prop_assert!(due >= last);
+                prop_assert!(due <= capture + delay_ms * MS + jitter_ns);
+                prop_assert!(due + jitter_ns >= capture + delay_ms * MS);
+                last = due;
+            }
+            let mut out = Vec::new();
+            while let Some(s) = line.pop_due(u64::MAX) {
+                out.push(s);
+            }
+            prop_assert_eq!(out, (0..gaps.len()).collect::<Vec<_>>());
+        }
+    }
 
     #[test]
     fn delays_by_exactly_h_ticks() {

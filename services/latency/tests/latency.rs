@@ -130,3 +130,86 @@ fn direct_features_are_delayed_too_and_the_oracle_gets_them_undelayed() {
     drop((out, input));
     finish(h);
 }
+
+#[test]
+fn real_time_releases_each_sample_its_delay_after_capture_and_drops_what_the_seed_says() {
+    use uvs_latency::{Admission, TimedDelay, TimedDelayLine};
+    let h = Harness::start(
+        env!("CARGO_BIN_EXE_uvs-latency"),
+        "latr",
+        &[
+            "pipeline.mode=\"realtime\"",
+            "pipeline.latency.delay_ms=30",
+            "pipeline.latency.jitter_ms=5",
+            "pipeline.latency.drop=0.25",
+        ],
+    );
+    let qos = uvs_service::data_qos(&h.scenario);
+    let out = h
+        .bus
+        .subscriber::<Features>(topic::OBSERVED_DELAYED, &qos)
+        .expect("sub");
+    let input = h
+        .bus
+        .publisher::<Features>(topic::OBSERVED, &qos)
+        .expect("pub");
+    let seed = 9;
+    h.begin(0, Method::Paper, seed);
+    // The same line in process, with the same seed, says which samples come out and when.
+    let ms = 1_000_000u64;
+    let mut model = TimedDelayLine::new(
+        TimedDelay {
+            delay_ns: 30 * ms,
+            jitter_ns: 5 * ms,
+            drop: 0.25,
+        },
+        seed,
+        64,
+    );
+    let n = 40u64;
+    let mut due = Vec::new();
+    for k in 0..n {
+        let mut header = Header::new(k);
+        header.frame_seq = k;
+        header.capture_ns = uvs_msg::monotonic_ns();
+        if let Admission::Due(t) = model.push(k, header.capture_ns) {
+            due.push((k, t));
+        }
+        let f = uvs_core::delay::FrameFeatures {
+            seq: k,
+            robot: Some(uvs_core::Vec2::new(k as f64, 0.5)),
+            target: None,
+        };
+        input
+            .send(Features::from_frame(header, 0, Some(&f)))
+            .expect("send");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let mut got = Vec::new();
+    while got.len() < due.len() {
+        let f = h.recv(&out);
+        let hop = *f.header.hops().last().expect("a latency hop");
+        assert_eq!(hop.stage, uvs_msg::StageId::Latency as u32);
+        got.push((f.header.frame().expect("a frame"), hop.publish_ns));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    assert!(
+        out.receive().expect("receive").is_none(),
+        "more than admitted"
+    );
+    let dropped = n as usize - due.len();
+    assert!(
+        (2..=20).contains(&dropped),
+        "{dropped} of {n} dropped at p = 0.25"
+    );
+    for ((seq, released), (want_seq, due_ns)) in got.iter().zip(&due) {
+        assert_eq!(seq, want_seq, "the seed decides which samples are lost");
+        assert!(
+            released >= due_ns,
+            "seq {seq} released {} ns before it was due",
+            due_ns - released
+        );
+    }
+    drop((out, input));
+    finish(h);
+}

@@ -1,12 +1,18 @@
-//! The service host of the odometry stage (binary `uvs-odometry`, or `uvs service odometry`): hosts the robot plant. It is the pipeline's clock in lock-step: on `GO` it
-//! publishes tick 0 (odometry to the estimator, ground truth to the camera and the recorder),
-//! and each command of tick k moves the plant and publishes tick k + 1.
+//! The service host of the odometry stage (binary `uvs-odometry`, or `uvs service odometry`):
+//! hosts the robot plant and is the pipeline's clock.
+//!
+//! * Lock-step: on `GO` it publishes tick 0 (odometry to the estimator, ground truth to the
+//!   camera and the recorder), and each command of tick k moves the plant and publishes tick
+//!   k + 1.
+//! * Real time: on `GO` it publishes tick 0 and starts a clock of `pipeline.period_ms`; at each
+//!   tick it applies the command computed for the previous tick (none if it came late: the
+//!   robot then stands still for that period, counted and logged) and publishes the new tick.
 
 use crate::OdometryStage;
 use anyhow::Result;
 use uvs_bus::BusError;
 use uvs_msg::{CommandMsg, Header, Odometry, StageId, Truth, monotonic_ns, topic};
-use uvs_service::{RunEvent, ServiceArgs, Wake, start};
+use uvs_service::{Flow, RunEvent, ServiceArgs, Ticker, Wake, millis, start};
 use uvs_sim::path::TargetPath;
 use uvs_sim::plant::AnyPlant;
 
@@ -14,16 +20,24 @@ struct Run {
     run: u64,
     stage: OdometryStage<AnyPlant>,
     path: TargetPath,
+    /// Real time: the clock, from `GO` until the last tick.
+    clock: Option<Ticker>,
+    /// Real time: the command for the current tick, once it has arrived.
+    command: Option<[f64; 2]>,
+    /// Real time: ticks whose command came too late.
+    late: u64,
 }
 
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
 pub fn run(args: &ServiceArgs) -> Result<()> {
     let svc = start(args, StageId::Odometry, "odometry")?;
-    let qos = uvs_service::data_qos(&svc.scenario);
+    let s = &svc.scenario;
+    let qos = uvs_service::data_qos(s);
     let truth = svc.bus.publisher::<Truth>(topic::TRUTH, &qos)?;
     let odometry = svc.bus.publisher::<Odometry>(topic::ODOMETRY, &qos)?;
     let commands = svc.bus.subscriber::<CommandMsg>(topic::COMMAND, &qos)?;
-    let steps = svc.scenario.run.steps;
+    let steps = s.run.steps;
+    let period = millis(s.pipeline.period_ms);
     let mut current: Option<Run> = None;
     let publish = |r: &Run, recv_ns: u64| -> Result<(), BusError> {
         let k = r.stage.tick();
@@ -49,26 +63,42 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         if let Wake::Control(event) = wake {
             match *event {
                 RunEvent::Start { run, seed, .. } => {
-                    let plant = svc.scenario.robot.plant.build(svc.scenario.robot_start());
+                    let plant = s.robot.plant.build(s.robot_start());
                     current = Some(Run {
                         run,
-                        stage: OdometryStage::new(plant, svc.scenario.odometry_noise(), seed),
-                        path: svc.scenario.target_path(),
+                        stage: OdometryStage::new(plant, s.odometry_noise(), seed),
+                        path: s.target_path(),
+                        clock: None,
+                        command: None,
+                        late: 0,
                     });
                 }
                 RunEvent::Go { run } => {
-                    if let Some(r) = current.as_ref().filter(|r| r.run == run) {
-                        publish(r, monotonic_ns())?;
+                    if let Some(r) = current.as_mut().filter(|r| r.run == run) {
+                        let now = monotonic_ns();
+                        publish(r, now)?;
+                        if s.realtime() && steps > 1 {
+                            let mut clock = Ticker::new(now, period);
+                            clock.take(now);
+                            r.clock = Some(clock);
+                        }
                     }
                 }
                 RunEvent::Exit => {}
             }
-            return Ok(());
+            return Ok(Flow::Continue);
         }
+        let Some(r) = current.as_mut() else {
+            while commands.receive()?.is_some() {}
+            return Ok(Flow::Continue);
+        };
         while let Some(cmd) = commands.receive()? {
             let recv_ns = monotonic_ns();
-            let Some(r) = current.as_mut() else { continue };
             if cmd.run != r.run || cmd.header.tick != r.stage.tick() {
+                continue;
+            }
+            if s.realtime() {
+                r.command = Some(cmd.dp);
                 continue;
             }
             r.stage.apply(&uvs_core::Vec2::from(cmd.dp));
@@ -76,6 +106,28 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 publish(r, recv_ns)?;
             }
         }
-        Ok(())
+        let Some(mut clock) = r.clock else {
+            return Ok(Flow::Continue);
+        };
+        let now = monotonic_ns();
+        if clock.take(now).is_some() {
+            r.clock = Some(clock);
+            let dp = r.command.take().unwrap_or_else(|| {
+                r.late += 1;
+                tracing::warn!(
+                    tick = r.stage.tick(),
+                    late = r.late,
+                    "no command for this tick in time: the robot stands still"
+                );
+                [0.0, 0.0]
+            });
+            r.stage.apply(&uvs_core::Vec2::from(dp));
+            publish(r, now)?;
+            if r.stage.tick() + 1 >= steps {
+                r.clock = None;
+                return Ok(Flow::Continue);
+            }
+        }
+        Ok(Flow::WakeIn(clock.wait(monotonic_ns())))
     })
 }

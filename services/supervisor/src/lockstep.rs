@@ -50,6 +50,17 @@ pub struct RunRecord {
     pub errors: Vec<StepErrors>,
     /// The run's figures.
     pub summary: RunSummary,
+    /// Each frame the estimator took, as measured on the bus (empty for `uvs sim`).
+    pub frames: Vec<FrameDelay>,
+}
+
+/// How old a frame was when the estimator took it, measured from the samples' stamps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameDelay {
+    /// The tick that took it minus the frame's own tick.
+    pub lag_ticks: u64,
+    /// From its capture to the estimator's receipt of the tick that took it, ns.
+    pub age_ns: u64,
 }
 
 enum Eye {
@@ -240,6 +251,7 @@ pub fn run_lockstep(
     }
     let summary = summarize(&errors, &scenario.metrics);
     Ok(RunRecord {
+        frames: Vec::new(),
         method,
         seed,
         rows,

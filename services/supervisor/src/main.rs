@@ -13,7 +13,9 @@ use std::process::ExitCode;
 use uvs_config::{ConfigError, Scenario};
 use uvs_core::delay::Method;
 use uvs_supervisor::lockstep::{SimError, run_batch};
-use uvs_supervisor::output::{SweepRow, method_summaries, write_sim, write_sweep};
+use uvs_supervisor::output::{
+    SweepRow, delay_table, measured_delays, method_summaries, write_sim, write_sweep,
+};
 use uvs_supervisor::pipeline::{Launch, ServiceExe, current_exe, run_pipeline};
 
 #[derive(Parser)]
@@ -302,7 +304,19 @@ fn run(args: RunArgs) -> Result<()> {
         .out
         .unwrap_or_else(|| default_out(&args.common.config, "-run"));
     let table = write_sim(&out, &scenario, &methods, &records)?;
+    if scenario.realtime() {
+        let p = &scenario.pipeline;
+        println!(
+            "real time: robot period {} ms, camera period {} ms, camera delay {} ms ± {} ms, drop {}",
+            p.period_ms,
+            p.camera_period_ms,
+            p.latency.delay_ms,
+            p.latency.jitter_ms,
+            p.latency.drop
+        );
+    }
     print!("{table}");
+    print!("{}", delay_table(&measured_delays(&methods, &records)));
     println!(
         "{} runs through the pipeline in {:.2} s; wrote {}/{{steps.csv,summary.json,trajectory.svg,error.svg}}",
         records.len(),

@@ -10,7 +10,10 @@ use uvs_config::Scenario;
 use uvs_core::delay::Method;
 use uvs_core::metrics::median;
 use uvs_report::plot::{series_svg, trajectory_svg};
-use uvs_report::{MethodSummary, summarize_runs, summary_table, write_steps_csv};
+use uvs_report::{
+    FrameDelaySummary, MethodSummary, summarize_frame_delays, summarize_runs, summary_table,
+    write_steps_csv,
+};
 
 /// Per-method summaries of a batch, in method order.
 pub fn method_summaries(methods: &[Method], records: &[RunRecord]) -> Vec<(String, MethodSummary)> {
@@ -30,9 +33,55 @@ pub fn method_summaries(methods: &[Method], records: &[RunRecord]) -> Vec<(Strin
 #[derive(Serialize)]
 struct SummaryFile<'a> {
     config: &'a Scenario,
+    mode: uvs_config::PipelineMode,
     delay_ticks: usize,
     seeds: u64,
     methods: serde_json::Map<String, serde_json::Value>,
+    /// Per method: how old the frames the estimator took were, measured on the bus from their
+    /// capture times (`uvs run` only).
+    #[serde(skip_serializing_if = "serde_json::Map::is_empty")]
+    measured_delay: serde_json::Map<String, serde_json::Value>,
+}
+
+/// Per method, the measured delay of the frames the estimator took (`uvs run` only).
+pub fn measured_delays(
+    methods: &[Method],
+    records: &[RunRecord],
+) -> Vec<(String, FrameDelaySummary)> {
+    methods
+        .iter()
+        .filter_map(|&m| {
+            let d = summarize_frame_delays(
+                records
+                    .iter()
+                    .filter(|r| r.method == m)
+                    .flat_map(|r| r.frames.iter().map(|f| (f.lag_ticks, f.age_ns))),
+            )?;
+            Some((m.name().to_owned(), d))
+        })
+        .collect()
+}
+
+/// The measured delays as a table.
+pub fn delay_table(delays: &[(String, FrameDelaySummary)]) -> String {
+    let mut s = format!(
+        "frames as the estimator took them (measured from capture times)\n{:<12} {:>7} {:>15} {:>9} {:>9} {:>9}\n",
+        "method", "frames", "lag_ticks", "age_p50", "age_p99", "age_max"
+    );
+    for (name, d) in delays {
+        s += &format!(
+            "{:<12} {:>7} {:>7.2} [{}, {}] {:>6.2} ms {:>6.2} ms {:>6.2} ms\n",
+            name,
+            d.frames,
+            d.lag_ticks_mean,
+            d.lag_ticks_min,
+            d.lag_ticks_max,
+            d.age_ms_p50,
+            d.age_ms_p99,
+            d.age_ms_max
+        );
+    }
+    s
 }
 
 /// Writes `steps.csv`, `summary.json`, `trajectory.svg` and `error.svg` into `dir` and returns
@@ -51,8 +100,14 @@ pub fn write_sim(
     write_steps_csv(&mut out, records.iter().flat_map(|r| r.rows.iter()))?;
     out.flush()?;
     let summaries = method_summaries(methods, records);
+    let delays = measured_delays(methods, records);
     let file = SummaryFile {
         config: scenario,
+        mode: scenario.pipeline.mode,
+        measured_delay: delays
+            .iter()
+            .map(|(m, d)| Ok((m.clone(), serde_json::to_value(d)?)))
+            .collect::<Result<_, serde_json::Error>>()?,
         delay_ticks: scenario.delay(),
         seeds: scenario.run.seeds,
         methods: summaries
@@ -131,11 +186,17 @@ pub fn write_sim(
         &steps,
         &errors,
     )?;
-    Ok(summary_table(
-        scenario.delay(),
-        scenario.run.seeds,
-        &summaries,
-    ))
+    let delay = if scenario.realtime() {
+        let p = &scenario.pipeline;
+        format!(
+            "real time, camera delay {} ms = {:.2} robot periods",
+            p.latency.delay_ms,
+            p.latency.delay_ms / p.period_ms
+        )
+    } else {
+        format!("delay h = {} ticks", scenario.delay())
+    };
+    Ok(summary_table(&delay, scenario.run.seeds, &summaries))
 }
 
 /// One row of `sweep.json` / `sweep.csv`.

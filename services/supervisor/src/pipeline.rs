@@ -9,7 +9,7 @@
 //! message naming it and its status. At the end it sends `EXIT`, waits for the children
 //! (SIGTERM, then SIGKILL after a timeout) and removes the prefix's files.
 
-use crate::lockstep::{RunRecord, StepInputs, record_step};
+use crate::lockstep::{FrameDelay, RunRecord, StepInputs, record_step};
 use anyhow::{Context, Result, bail};
 use std::collections::BTreeMap;
 use std::os::unix::process::CommandExt;
@@ -218,13 +218,38 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
             let ticks = record_run(&ports, &mut children, scenario, run)?;
             let mut rows = Vec::with_capacity(ticks.len());
             let mut errors = Vec::with_capacity(ticks.len());
+            let mut frames = Vec::new();
+            let mut last_seq = None;
             for (k, p) in ticks.iter().enumerate() {
-                let (Some(t), Some(f), Some(e), Some(c)) =
-                    (p.truth, p.features, p.estimate, p.command)
-                else {
+                let (Some(t), Some(e), Some(c)) = (p.truth, p.estimate, p.command) else {
                     bail!("run {run}: tick {k} incomplete");
                 };
-                let delivered = f.to_frame();
+                // Lock-step: the features of tick k. Real time: the frame the estimator took at
+                // tick k, if it took a new one (features are filed under their frame's tick).
+                let features = if scenario.realtime() {
+                    let seq = e.header.frame().filter(|&s| Some(s) != last_seq);
+                    last_seq = e.header.frame();
+                    seq.and_then(|s| ticks.get(s as usize))
+                        .and_then(|p| p.features)
+                } else {
+                    match p.features {
+                        Some(f) => Some(f),
+                        None => bail!("run {run}: tick {k} incomplete"),
+                    }
+                };
+                let delivered = features.and_then(|f| f.to_frame());
+                if let (Some(seq), Some(hop)) = (
+                    delivered.as_ref().map(|d| d.seq),
+                    e.header
+                        .hops()
+                        .iter()
+                        .find(|h| h.stage == StageId::Estimator as u32),
+                ) {
+                    frames.push(FrameDelay {
+                        lag_ticks: (k as u64).saturating_sub(seq),
+                        age_ns: hop.recv_ns.saturating_sub(e.header.capture_ns),
+                    });
+                }
                 let estimate = e.unpack();
                 let (err, row) = record_step(
                     &camera,
@@ -244,6 +269,7 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
             }
             let summary = summarize(&errors, &scenario.metrics);
             records.push(RunRecord {
+                frames,
                 method,
                 seed,
                 rows,
@@ -351,6 +377,7 @@ fn record_run(
     run: u64,
 ) -> Result<Vec<Partial>> {
     let steps = scenario.run.steps as usize;
+    let realtime = scenario.realtime();
     let mut ticks = vec![Partial::default(); steps];
     let mut complete = 0usize;
     let mut failure = None;
@@ -384,7 +411,7 @@ fn record_run(
             while complete < steps && {
                 let p = &ticks[complete];
                 p.truth.is_some()
-                    && p.features.is_some()
+                    && (realtime || p.features.is_some())
                     && p.estimate.is_some()
                     && p.command.is_some()
             } {

@@ -39,7 +39,7 @@ fn a_hosted_stage_allocates_only_inside_iceoryx2() {
     let args = uvs_service::ServiceArgs {
         config: config.into(),
         prefix: prefix.clone(),
-        wait: "block".into(),
+        wait: None,
         set: Vec::new(),
     };
     let host =

@@ -1,10 +1,17 @@
-//! What the `uvs` command's tests share.
+//! What the `uvs` command's tests share (each test binary uses part of it).
+#![allow(dead_code)]
 
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
 /// The repository's paper config.
 pub const CONFIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/paper-ring.toml");
+
+/// The repository's real-time paper config.
+pub const REALTIME: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../configs/paper-ring-realtime.toml"
+);
 
 /// Runs `uvs` with `args` and collects its output.
 pub fn uvs(args: &[&str]) -> Output {

@@ -1,0 +1,104 @@
+//! End to end in real time: `uvs run configs/paper-ring-realtime.toml` (20 ms robot period,
+//! camera on its own 20 ms clock, frames delivered 40 ms after capture) keeps the paper's
+//! ordering, and the delay the run measures from the frames' capture times is what the latency
+//! stage was told to inject, with jitter and drops too. Behaviour only: no wall-time limits are asserted.
+
+mod common;
+
+use common::{REALTIME, tmp, uvs};
+
+fn run(prefix: &str, extra: &[&str]) -> serde_json::Value {
+    let out = tmp(prefix);
+    let mut args = vec!["run", REALTIME, "--prefix", prefix];
+    args.extend_from_slice(extra);
+    args.extend_from_slice(&["--out", out.to_str().expect("utf-8")]);
+    let o = uvs(&args);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        uvs_bus::run_files(prefix).is_empty(),
+        "left behind: {:?}",
+        uvs_bus::run_files(prefix)
+    );
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    let _ = std::fs::remove_dir_all(&out);
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
+
+fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
+    let mut x = v;
+    for p in path {
+        x = &x[*p];
+    }
+    x.as_f64()
+        .unwrap_or_else(|| panic!("{} is not a number: {x}", path.join(".")))
+}
+
+#[test]
+fn real_time_keeps_the_papers_ordering_and_measures_the_injected_delay() {
+    let s = run(
+        &format!("rt{}", std::process::id()),
+        &[
+            "--seeds",
+            "2",
+            "--method",
+            "traditional",
+            "--method",
+            "paper",
+        ],
+    );
+    assert_eq!(s["mode"], "realtime");
+    let paper = num(&s, &["methods", "paper", "steady_rms_mm"]);
+    let traditional = num(&s, &["methods", "traditional", "steady_rms_mm"]);
+    assert!(
+        paper < 20.0 && paper * 5.0 < traditional,
+        "paper {paper} mm vs traditional {traditional} mm"
+    );
+    for m in ["paper", "traditional"] {
+        let d = &s["measured_delay"][m];
+        // Frames are released 40 ms after capture: none can be younger when taken, and the
+        // estimator takes one on (nearly) every 20 ms tick of the 100-tick runs.
+        let min = num(d, &["age_ms_min"]);
+        assert!(min >= 40.0, "{m}: a frame taken {min} ms after capture");
+        let lag = num(d, &["lag_ticks_min"]);
+        assert!(lag >= 2.0, "{m}: lag {lag} ticks < 2");
+        let frames = num(d, &["frames"]);
+        assert!(
+            (150.0..=200.0).contains(&frames),
+            "{m}: {frames} ticks took a frame in 2 x 100"
+        );
+    }
+}
+
+#[test]
+fn jitter_and_drops_still_servo() {
+    // Direct features: the test binaries are debug builds, which render and extract a 640×480
+    // frame too slowly for a 20 ms period (release builds keep up: see README).
+    let s = run(
+        &format!("rtj{}", std::process::id()),
+        &[
+            "--seeds",
+            "1",
+            "--method",
+            "paper",
+            "--set",
+            "pipeline.latency.jitter_ms=10",
+            "--set",
+            "pipeline.latency.drop=0.2",
+        ],
+    );
+    let paper = num(&s, &["methods", "paper", "steady_rms_mm"]);
+    assert!(paper < 20.0, "paper {paper} mm with jitter and drops");
+    let d = &s["measured_delay"]["paper"];
+    assert!(num(d, &["age_ms_min"]) >= 30.0, "40 ms - 10 ms jitter");
+    let frames = num(d, &["frames"]);
+    assert!(
+        frames < 90.0,
+        "{frames} of 100 ticks took a new frame with 20 % dropped"
+    );
+    assert!(num(d, &["lag_ticks_max"]) > num(d, &["lag_ticks_min"]));
+}
