@@ -37,12 +37,33 @@ enum Command {
     Sweep(SweepArgs),
     /// Run a scenario as a multi-process pipeline over iceoryx2 shared memory.
     Run(RunArgs),
+    /// Measure the pipeline (`uvs bench idle`).
+    #[command(subcommand)]
+    Bench(BenchCommand),
     /// Run one pipeline service in this process (what `uvs run` starts).
     Service {
         /// odometry, camera, latency, features, estimator or controller.
         name: String,
         #[command(flatten)]
         args: uvs_service::ServiceArgs,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// CPU use of a real-time pipeline while it runs and while its camera is paused (SIGSTOP).
+    Idle {
+        /// The pipeline config (run in real time).
+        config: PathBuf,
+        /// Length of each measuring window, s.
+        #[arg(long, default_value_t = 10.0)]
+        duration: f64,
+        /// Override a config key (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Also write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
     },
 }
 
@@ -326,6 +347,36 @@ fn run(args: RunArgs) -> Result<()> {
     Ok(())
 }
 
+fn bench(cmd: BenchCommand) -> Result<()> {
+    match cmd {
+        BenchCommand::Idle {
+            config,
+            duration,
+            set,
+            json,
+        } => {
+            if !(duration > 0.0 && duration <= 3600.0) {
+                return Err(
+                    UsageError(format!("--duration {duration}: allowed 0 < s ≤ 3600")).into(),
+                );
+            }
+            Scenario::load(&config, &set).map_err(|e| UsageError(e.to_string()))?;
+            let (exe, _) = current_exe()?;
+            let report = uvs_supervisor::bench::idle(
+                &exe,
+                &config,
+                &set,
+                std::time::Duration::from_secs_f64(duration),
+            )?;
+            print!("{}", report.table());
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
+            }
+            Ok(())
+        }
+    }
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -355,6 +406,7 @@ fn main() -> ExitCode {
         Command::Sim(a) => sim(a),
         Command::Sweep(a) => sweep(a),
         Command::Run(a) => run(a),
+        Command::Bench(b) => bench(b),
         Command::Service { .. } => Ok(()),
     };
     match result {
