@@ -191,9 +191,11 @@ impl Bus {
         &self.config
     }
 
+    /// The wake-up service of `topic`: one listener per subscriber, one notifier per publisher.
     fn event(
         &self,
         topic: &str,
+        qos: &Qos,
     ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, BusError> {
         let name = format!("{topic}/event");
         let service_name = try_ipc!(ServiceName::new(&name), "service name {name}")?;
@@ -201,8 +203,8 @@ impl Bus {
             self.node
                 .service_builder(&service_name)
                 .event()
-                .max_notifiers(8)
-                .max_listeners(8)
+                .max_notifiers(qos.publishers)
+                .max_listeners(qos.subscribers)
                 .open_or_create(),
             "open event service {name}"
         )
@@ -246,7 +248,7 @@ impl Bus {
             "publisher on {topic}"
         )?;
         let notifier = try_ipc!(
-            self.event(topic)?.notifier_builder().create(),
+            self.event(topic, qos)?.notifier_builder().create(),
             "notifier on {topic}"
         )?;
         Ok(Publisher {
@@ -271,7 +273,7 @@ impl Bus {
             "subscriber on {topic}"
         )?;
         let listener = try_ipc!(
-            self.event(topic)?.listener_builder().create(),
+            self.event(topic, qos)?.listener_builder().create(),
             "listener on {topic}"
         )?;
         Ok(Subscriber {
@@ -324,7 +326,7 @@ impl Bus {
             "frame publisher on {topic}"
         )?;
         let notifier = try_ipc!(
-            self.event(topic)?.notifier_builder().create(),
+            self.event(topic, qos)?.notifier_builder().create(),
             "notifier on {topic}"
         )?;
         Ok(FramePublisher {
@@ -345,7 +347,7 @@ impl Bus {
             "frame subscriber on {topic}"
         )?;
         let listener = try_ipc!(
-            self.event(topic)?.listener_builder().create(),
+            self.event(topic, qos)?.listener_builder().create(),
             "listener on {topic}"
         )?;
         Ok(FrameSubscriber {

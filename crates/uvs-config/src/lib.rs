@@ -296,8 +296,58 @@ impl Default for LatencySection {
     }
 }
 
+/// An edge of the pipeline a further latency stage can be injected on (real time). The camera
+/// edge's is `pipeline.latency`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Link {
+    /// Features → estimator.
+    Features,
+    /// Odometry → estimator (a robot reporting over a network).
+    Odometry,
+    /// Estimator → controller.
+    Estimate,
+    /// Controller → robot (commands over a network).
+    Command,
+}
+
+impl Link {
+    /// Every link, in pipeline order.
+    pub const ALL: [Link; 4] = [
+        Link::Features,
+        Link::Odometry,
+        Link::Estimate,
+        Link::Command,
+    ];
+
+    /// The link's name in the config and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Link::Features => "features",
+            Link::Odometry => "odometry",
+            Link::Estimate => "estimate",
+            Link::Command => "command",
+        }
+    }
+
+    /// A small code ≥ 1 that tells the link's latency stage apart from the camera edge's (0).
+    pub fn code(self) -> u32 {
+        self as u32 + 1
+    }
+}
+
+impl std::str::FromStr for Link {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Link::ALL
+            .into_iter()
+            .find(|l| l.name() == s)
+            .ok_or_else(|| format!("{s}: allowed features, odometry, estimate, command"))
+    }
+}
+
 /// `[pipeline]`: how `uvs run` runs the scenario. Optional; the defaults are lock-step.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PipelineSection {
     /// `lockstep` or `realtime`.
@@ -312,6 +362,9 @@ pub struct PipelineSection {
     pub latency: LatencySection,
     /// How every service waits: `block` (default) or `spin`.
     pub wait: WaitStrategy,
+    /// Real time: further latency stages, one per edge, e.g.
+    /// `links = { odometry = { delay_ms = 5.0 }, command = { delay_ms = 3.0, jitter_ms = 1.0 } }`.
+    pub links: std::collections::BTreeMap<Link, LatencySection>,
 }
 
 impl Default for PipelineSection {
@@ -323,6 +376,7 @@ impl Default for PipelineSection {
             camera_phase_ms: 1.0,
             latency: LatencySection::default(),
             wait: WaitStrategy::Block,
+            links: Default::default(),
         }
     }
 }
@@ -541,6 +595,26 @@ impl Scenario {
     }
 
     fn validate_pipeline(&self) -> Result<(), ConfigError> {
+        fn validate_latency(key: &str, l: &LatencySection) -> Result<(), ConfigError> {
+            if !(0.0..=10_000.0).contains(&l.delay_ms) {
+                return Err(range(
+                    &format!("{key}.delay_ms"),
+                    l.delay_ms,
+                    "0 ≤ ms ≤ 10000",
+                ));
+            }
+            if !(0.0..=l.delay_ms).contains(&l.jitter_ms) {
+                return Err(range(
+                    &format!("{key}.jitter_ms"),
+                    l.jitter_ms,
+                    &format!("0 ≤ ms ≤ delay_ms = {}", l.delay_ms),
+                ));
+            }
+            if !(0.0..1.0).contains(&l.drop) {
+                return Err(range(&format!("{key}.drop"), l.drop, "0 ≤ drop < 1"));
+            }
+            Ok(())
+        }
         let p = &self.pipeline;
         for (key, v) in [
             ("pipeline.period_ms", p.period_ms),
@@ -557,23 +631,16 @@ impl Scenario {
                 &format!("0 ≤ ms < camera_period_ms = {}", p.camera_period_ms),
             ));
         }
-        let l = &p.latency;
-        if !(0.0..=10_000.0).contains(&l.delay_ms) {
-            return Err(range(
-                "pipeline.latency.delay_ms",
-                l.delay_ms,
-                "0 ≤ ms ≤ 10000",
-            ));
+        validate_latency("pipeline.latency", &p.latency)?;
+        for (link, l) in &p.links {
+            validate_latency(&format!("pipeline.links.{}", link.name()), l)?;
         }
-        if !(0.0..=l.delay_ms).contains(&l.jitter_ms) {
+        if !p.links.is_empty() && p.mode != PipelineMode::Realtime {
             return Err(range(
-                "pipeline.latency.jitter_ms",
-                l.jitter_ms,
-                &format!("0 ≤ ms ≤ delay_ms = {}", l.delay_ms),
+                "pipeline.links",
+                format!("{} link(s)", p.links.len()),
+                "only with mode = \"realtime\" (lock-step delays the camera edge by run.delay_ticks)",
             ));
-        }
-        if !(0.0..1.0).contains(&l.drop) {
-            return Err(range("pipeline.latency.drop", l.drop, "0 ≤ drop < 1"));
         }
         if p.mode == PipelineMode::Realtime {
             let need = self.realtime_delay_ticks();
@@ -595,8 +662,24 @@ impl Scenario {
     /// jitter, one camera period of exposure phase, one tick of waiting for the next estimate).
     pub fn realtime_delay_ticks(&self) -> usize {
         let p = &self.pipeline;
-        let worst_ms = p.latency.delay_ms + p.latency.jitter_ms + p.camera_period_ms;
+        let link = |l: Link| p.links.get(&l).map_or(0.0, |l| l.delay_ms + l.jitter_ms);
+        let worst_ms =
+            p.latency.delay_ms + p.latency.jitter_ms + p.camera_period_ms + link(Link::Features);
         (worst_ms / p.period_ms).ceil() as usize + 1
+    }
+
+    /// Samples held by any latency stage at once (sizes the borrow limits): the camera edge's
+    /// [`Scenario::frames_in_flight`], or a link's samples within its longest delay.
+    pub fn samples_in_flight(&self) -> usize {
+        let p = &self.pipeline;
+        let links = p.links.iter().map(|(link, l)| {
+            let period = match link {
+                Link::Features => p.camera_period_ms,
+                _ => p.period_ms,
+            };
+            ((l.delay_ms + l.jitter_ms) / period).ceil() as usize + 1
+        });
+        links.fold(self.frames_in_flight(), usize::max)
     }
 
     /// Frames in flight in the latency stage at once (sizes its shared memory): lock-step h,
@@ -1067,6 +1150,29 @@ mod tests {
             ("pipeline.latency.delays_ms=3", "pipeline.latency"),
         ] {
             let e = err(&[o]);
+            assert!(e.contains(want), "{o}: {e}");
+        }
+        let e = err(&["pipeline.links={odometry={delay_ms=5.0}}"]);
+        assert!(
+            e.contains("pipeline.links") && e.contains("realtime"),
+            "{e}"
+        );
+        let links = |o: &str| Scenario::from_toml(rt, &[o.to_owned()]);
+        let s = links("pipeline.links={odometry={delay_ms=5.0},command={delay_ms=45.0}}").unwrap();
+        assert_eq!(s.pipeline.links[&Link::Odometry].delay_ms, 5.0);
+        assert_eq!(
+            s.samples_in_flight(),
+            4,
+            "45 ms of 20 ms commands: 3 held + 1"
+        );
+        for (o, want) in [
+            ("pipeline.links={wheel={delay_ms=1.0}}", "pipeline.links"),
+            (
+                "pipeline.links={command={delay_ms=1.0,drop=2.0}}",
+                "pipeline.links.command.drop = 2",
+            ),
+        ] {
+            let e = links(o).unwrap_err().to_string();
             assert!(e.contains(want), "{o}: {e}");
         }
         let e = Scenario::from_toml(rt, &["pipeline.latency.delay_ms=400".to_owned()])

@@ -37,7 +37,43 @@ pub mod topic {
     pub const ESTIMATE: &str = "uvs/estimate";
     /// Controller → odometry, recorder.
     pub const COMMAND: &str = "uvs/command";
+    /// [`FEATURES`] after a latency stage on that link (real time).
+    pub const FEATURES_DELAYED: &str = "uvs/features_delayed";
+    /// [`ODOMETRY`] after a latency stage on that link (real time).
+    pub const ODOMETRY_DELAYED: &str = "uvs/odometry_delayed";
+    /// [`ESTIMATE`] after a latency stage on that link (real time).
+    pub const ESTIMATE_DELAYED: &str = "uvs/estimate_delayed";
+    /// [`COMMAND`] after a latency stage on that link (real time).
+    pub const COMMAND_DELAYED: &str = "uvs/command_delayed";
 }
+
+/// A sample with a [`Header`] and a run index: what a latency stage can hold back.
+pub trait Stamped {
+    /// The header.
+    fn header(&self) -> &Header;
+    /// The header, to stamp.
+    fn header_mut(&mut self) -> &mut Header;
+    /// The run it belongs to.
+    fn run(&self) -> u64;
+}
+
+macro_rules! stamped {
+    ($($t:ty),*) => {$(
+        impl Stamped for $t {
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+            fn run(&self) -> u64 {
+                self.run
+            }
+        }
+    )*};
+}
+
+stamped!(Features, Odometry, EstimateMsg, CommandMsg);
 
 /// `frame_seq` of a sample that derives from no frame ("no frame yet").
 pub const NO_FRAME: u64 = u64::MAX;
@@ -191,8 +227,8 @@ pub const CONTROL_GO: u32 = 3;
 pub struct Ready {
     /// The [`StageId`] of the service, as u32.
     pub stage: u32,
-    /// Padding.
-    pub reserved: u32,
+    /// Which of several services of one stage (0; a latency stage on a link: the link's code).
+    pub instance: u32,
     /// The run it is ready for (`u64::MAX` before the first).
     pub run: u64,
 }

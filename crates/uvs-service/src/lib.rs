@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 pub use uvs_bus::Flow;
 use uvs_bus::{Bus, Publisher, Qos, Subscriber, WaitMode};
-use uvs_config::Scenario;
+use uvs_config::{Link, Scenario};
 use uvs_core::delay::Method;
 use uvs_msg::{Control, Ready, StageId, topic};
 
@@ -33,6 +33,10 @@ pub struct ServiceArgs {
     /// A config override, as for `uvs sim` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+    /// Latency stage only: the link it delays (features, odometry, estimate, command; default:
+    /// the camera edge).
+    #[arg(long)]
+    pub link: Option<String>,
 }
 
 /// A user error: printed as one line, exit status 2.
@@ -155,6 +159,16 @@ pub fn init_logging() {
 
 /// Loads the config, opens the node and the protocol ports.
 pub fn start(args: &ServiceArgs, stage: StageId, name: &str) -> Result<Service> {
+    start_instance(args, stage, 0, name)
+}
+
+/// [`start`] for one of several services of a stage (a latency stage on a link).
+pub fn start_instance(
+    args: &ServiceArgs,
+    stage: StageId,
+    instance: u32,
+    name: &str,
+) -> Result<Service> {
     init_logging();
     // Die with the supervisor: SIGTERM when the parent goes (the wait loop then exits cleanly).
     let parent = nix::unistd::getppid();
@@ -183,7 +197,7 @@ pub fn start(args: &ServiceArgs, stage: StageId, name: &str) -> Result<Service> 
         }
         Err(e) => return Err(anyhow::Error::new(e).context(format!("{name}: cannot open the bus"))),
     };
-    let protocol = Protocol::open(&bus, stage)?;
+    let protocol = Protocol::open(&bus, stage, instance)?;
     Ok(Service {
         scenario,
         bus,
@@ -225,6 +239,7 @@ pub fn control_qos() -> Qos {
 /// The run protocol's ports of one service.
 pub struct Protocol {
     stage: StageId,
+    instance: u32,
     control: Subscriber<Control>,
     ready: Publisher<Ready>,
 }
@@ -252,12 +267,13 @@ pub enum RunEvent {
 
 impl Protocol {
     /// Opens the control subscriber and the ready publisher, and announces the service.
-    pub fn open(bus: &Bus, stage: StageId) -> Result<Self> {
+    pub fn open(bus: &Bus, stage: StageId, instance: u32) -> Result<Self> {
         let qos = control_qos();
         let control = bus.subscriber::<Control>(topic::CONTROL, &qos)?;
         let ready = bus.publisher::<Ready>(topic::READY, &qos)?;
         let p = Self {
             stage,
+            instance,
             control,
             ready,
         };
@@ -274,7 +290,7 @@ impl Protocol {
     pub fn ready(&self, run: u64) -> Result<()> {
         self.ready.send(Ready {
             stage: self.stage as u32,
-            reserved: 0,
+            instance: self.instance,
             run,
         })?;
         Ok(())
@@ -323,7 +339,7 @@ impl Protocol {
 /// sample, and the queues hold 64 (over a second at 50 Hz) so that the recorder keeps up. A sample held by the latency
 /// stage stays borrowed while it waits ([`Scenario::frames_in_flight`]).
 pub fn data_qos(scenario: &Scenario) -> Qos {
-    let h = scenario.frames_in_flight();
+    let h = scenario.samples_in_flight();
     let realtime = scenario.realtime();
     Qos {
         buffer: if realtime { 64 } else { 8 },
@@ -333,6 +349,27 @@ pub fn data_qos(scenario: &Scenario) -> Qos {
         subscribers: 4,
         publishers: 2,
         overflow: realtime,
+    }
+}
+
+/// The topics a latency stage on `link` reads and writes.
+pub fn link_topics(link: Link) -> (&'static str, &'static str) {
+    match link {
+        Link::Features => (topic::FEATURES, topic::FEATURES_DELAYED),
+        Link::Odometry => (topic::ODOMETRY, topic::ODOMETRY_DELAYED),
+        Link::Estimate => (topic::ESTIMATE, topic::ESTIMATE_DELAYED),
+        Link::Command => (topic::COMMAND, topic::COMMAND_DELAYED),
+    }
+}
+
+/// The topic the consumer of `link` reads: the delayed one when the config puts a latency stage
+/// on the link.
+pub fn input_topic(scenario: &Scenario, link: Link) -> &'static str {
+    let (direct, delayed) = link_topics(link);
+    if scenario.pipeline.links.contains_key(&link) {
+        delayed
+    } else {
+        direct
     }
 }
 

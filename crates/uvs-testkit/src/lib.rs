@@ -37,6 +37,11 @@ impl Harness {
     /// Starts `binary` with the paper config plus `overrides`, and waits until it is ready.
     /// Create the test's subscribers with [`Harness::bus`] before calling [`Harness::begin`].
     pub fn start(binary: &str, tag: &str, overrides: &[&str]) -> Self {
+        Self::start_with_args(binary, tag, overrides, &[])
+    }
+
+    /// [`Harness::start`] with further command-line arguments for the service.
+    pub fn start_with_args(binary: &str, tag: &str, overrides: &[&str], args: &[&str]) -> Self {
         let prefix = unique_prefix(tag);
         let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
         let scenario = Scenario::load(Path::new(PAPER_CONFIG), &overrides).expect("valid scenario");
@@ -52,6 +57,7 @@ impl Harness {
         for o in &overrides {
             cmd.args(["--set", o]);
         }
+        cmd.args(args);
         let child = cmd.spawn().expect("service starts");
         let h = Self {
             bus,

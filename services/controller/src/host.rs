@@ -2,6 +2,7 @@
 
 use crate::ControllerStage;
 use anyhow::Result;
+use uvs_config::Link;
 use uvs_msg::{CommandMsg, EstimateMsg, StageId, monotonic_ns, topic};
 use uvs_service::{Flow, RunEvent, ServiceArgs, Wake, start};
 
@@ -9,7 +10,10 @@ use uvs_service::{Flow, RunEvent, ServiceArgs, Wake, start};
 pub fn run(args: &ServiceArgs) -> Result<()> {
     let svc = start(args, StageId::Controller, "controller")?;
     let qos = uvs_service::data_qos(&svc.scenario);
-    let estimates = svc.bus.subscriber::<EstimateMsg>(topic::ESTIMATE, &qos)?;
+    let estimates = svc.bus.subscriber::<EstimateMsg>(
+        uvs_service::input_topic(&svc.scenario, Link::Estimate),
+        &qos,
+    )?;
     let commands = svc.bus.publisher::<CommandMsg>(topic::COMMAND, &qos)?;
     let stage = ControllerStage::new(svc.scenario.controller);
     let mut run = None;

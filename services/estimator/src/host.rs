@@ -9,6 +9,7 @@
 
 use crate::EstimatorStage;
 use anyhow::Result;
+use uvs_config::Link;
 use uvs_core::Vec2;
 use uvs_core::delay::{FrameFeatures, Method};
 use uvs_msg::{EstimateMsg, Features, NO_FRAME, Odometry, StageId, Truth, monotonic_ns, topic};
@@ -35,8 +36,12 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let s = &svc.scenario;
     let qos = uvs_service::data_qos(s);
     let camera = s.camera_model()?;
-    let features = svc.bus.subscriber::<Features>(topic::FEATURES, &qos)?;
-    let odometry = svc.bus.subscriber::<Odometry>(topic::ODOMETRY, &qos)?;
+    let features = svc
+        .bus
+        .subscriber::<Features>(uvs_service::input_topic(s, Link::Features), &qos)?;
+    let odometry = svc
+        .bus
+        .subscriber::<Odometry>(uvs_service::input_topic(s, Link::Odometry), &qos)?;
     let truth = svc.bus.subscriber::<Truth>(topic::TRUTH, &qos)?;
     let estimates = svc.bus.publisher::<EstimateMsg>(topic::ESTIMATE, &qos)?;
     let realtime = s.realtime();

@@ -13,9 +13,9 @@
 use crate::{Admission, DelayLine, TimedDelay, TimedDelayLine};
 use anyhow::Result;
 use uvs_bus::{FramePublisher, FrameSample, Publisher};
-use uvs_config::FeatureSource;
-use uvs_msg::{Features, FrameHeader, Header, StageId, monotonic_ns, topic};
-use uvs_service::{Flow, RunEvent, ServiceArgs, Wake, millis, start};
+use uvs_config::{FeatureSource, Link};
+use uvs_msg::{Features, FrameHeader, Header, StageId, Stamped, monotonic_ns, topic};
+use uvs_service::{Flow, RunEvent, ServiceArgs, UsageError, Wake, millis, start, start_instance};
 
 /// The delay of one run, lock-step or timed.
 enum Line<T> {
@@ -78,8 +78,88 @@ fn send_features(
     Ok(())
 }
 
-/// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
+/// A latency stage on a link (real time only): holds each sample of the link's topic back by
+/// the link's delay from when its producer published it, with its jitter and drops, drawn from
+/// the run's seed mixed with the link's code (so links lose different samples).
+fn run_link<T>(args: &ServiceArgs, link: Link) -> Result<()>
+where
+    T: Stamped + std::fmt::Debug + Copy + uvs_msg::ZeroCopySend + 'static,
+{
+    let name = format!("latency-{}", link.name());
+    let svc = start_instance(args, StageId::Latency, link.code(), &name)?;
+    let s = &svc.scenario;
+    let Some(l) = s.pipeline.links.get(&link).copied() else {
+        return Err(UsageError(format!(
+            "--link {}: the config has no pipeline.links.{}",
+            link.name(),
+            link.name()
+        ))
+        .into());
+    };
+    let delay = TimedDelay {
+        delay_ns: millis(l.delay_ms).as_nanos() as u64,
+        jitter_ns: millis(l.jitter_ms).as_nanos() as u64,
+        drop: l.drop,
+    };
+    let qos = uvs_service::data_qos(s);
+    let (from, to) = uvs_service::link_topics(link);
+    let input = svc.bus.subscriber::<T>(from, &qos)?;
+    let output = svc.bus.publisher::<T>(to, &qos)?;
+    let capacity = s.samples_in_flight() + 1;
+    let mut current: Option<(u64, TimedDelayLine<(u64, T)>)> = None;
+    svc.serve(&[input.listener()], |wake| {
+        if let Wake::Control(event) = wake {
+            if let RunEvent::Start { run, seed, .. } = *event {
+                let seed = seed ^ (u64::from(link.code()) << 48);
+                current = Some((run, TimedDelayLine::new(delay, seed, capacity)));
+            }
+            return Ok(Flow::Continue);
+        }
+        let Some((run, line)) = current.as_mut() else {
+            while input.receive()?.is_some() {}
+            return Ok(Flow::Continue);
+        };
+        while let Some(x) = input.receive()? {
+            let recv_ns = monotonic_ns();
+            if x.run() != *run {
+                continue;
+            }
+            let h = x.header();
+            // The link's delay runs from when the producer published the sample.
+            let born = h.hops().last().map_or(recv_ns, |hop| hop.publish_ns);
+            if line.push((recv_ns, x), born) == Admission::Dropped {
+                tracing::debug!(tick = h.tick, link = link.name(), "sample dropped");
+            }
+        }
+        let now = monotonic_ns();
+        while let Some((recv_ns, mut x)) = line.pop_due(now) {
+            x.header_mut()
+                .push_hop(StageId::Latency, recv_ns, monotonic_ns());
+            output.send(x)?;
+        }
+        Ok(match line.next_due() {
+            Some(due) => Flow::WakeIn(std::time::Duration::from_nanos(
+                due.saturating_sub(monotonic_ns()),
+            )),
+            None => Flow::Continue,
+        })
+    })
+}
+
+/// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives: the camera
+/// edge's, or with `--link` one on that link.
 pub fn run(args: &ServiceArgs) -> Result<()> {
+    if let Some(name) = &args.link {
+        let link: Link = name
+            .parse()
+            .map_err(|e| UsageError(format!("--link {e}")))?;
+        return match link {
+            Link::Features => run_link::<Features>(args, link),
+            Link::Odometry => run_link::<uvs_msg::Odometry>(args, link),
+            Link::Estimate => run_link::<uvs_msg::EstimateMsg>(args, link),
+            Link::Command => run_link::<uvs_msg::CommandMsg>(args, link),
+        };
+    }
     let svc = start(args, StageId::Latency, "latency")?;
     let s = &svc.scenario;
     let qos = uvs_service::data_qos(s);

@@ -213,3 +213,52 @@ fn real_time_releases_each_sample_its_delay_after_capture_and_drops_what_the_see
     drop((out, input));
     finish(h);
 }
+
+#[test]
+fn a_latency_stage_on_the_command_link_holds_commands_back_from_their_publish_time() {
+    use uvs_msg::{CommandMsg, StageId};
+    let h = Harness::start_with_args(
+        env!("CARGO_BIN_EXE_uvs-latency"),
+        "latl",
+        &[
+            "pipeline.mode=\"realtime\"",
+            "pipeline.links={command={delay_ms=15.0}}",
+        ],
+        &["--link", "command"],
+    );
+    let qos = uvs_service::data_qos(&h.scenario);
+    let out = h
+        .bus
+        .subscriber::<CommandMsg>(topic::COMMAND_DELAYED, &qos)
+        .expect("sub");
+    let input = h
+        .bus
+        .publisher::<CommandMsg>(topic::COMMAND, &qos)
+        .expect("pub");
+    h.begin(0, Method::Paper, 1);
+    for k in 0..10u64 {
+        let mut header = Header::new(k);
+        let t = uvs_msg::monotonic_ns();
+        header.push_hop(StageId::Controller, t, t);
+        input
+            .send(CommandMsg {
+                header,
+                run: 0,
+                dp: [k as f64, -0.5],
+            })
+            .expect("send");
+        let got = h.recv(&out);
+        assert_eq!(got.header.tick, k, "in order, none lost");
+        assert_eq!(got.dp, [k as f64, -0.5], "payload unchanged");
+        let hops = got.header.hops();
+        assert_eq!(hops.len(), 2);
+        assert_eq!(hops[1].stage, StageId::Latency as u32);
+        assert!(
+            hops[1].publish_ns >= t + 15_000_000,
+            "released {} ns after its publish",
+            hops[1].publish_ns - t
+        );
+    }
+    drop((out, input));
+    finish(h);
+}

@@ -5,12 +5,14 @@
 //!   camera and the recorder), and each command of tick k moves the plant and publishes tick
 //!   k + 1.
 //! * Real time: on `GO` it publishes tick 0 and starts a clock of `pipeline.period_ms`; at each
-//!   tick it applies the command computed for the previous tick (none if it came late: the
-//!   robot then stands still for that period, counted and logged) and publishes the new tick.
+//!   tick it executes the newest command that arrived during the period (normally the one
+//!   computed for the previous tick; none: the robot stands still for the period) and publishes
+//!   the new tick.
 
 use crate::OdometryStage;
 use anyhow::Result;
 use uvs_bus::BusError;
+use uvs_config::Link;
 use uvs_msg::{CommandMsg, Header, Odometry, StageId, Truth, monotonic_ns, topic};
 use uvs_service::{Flow, RunEvent, ServiceArgs, Ticker, Wake, millis, start};
 use uvs_sim::path::TargetPath;
@@ -22,9 +24,9 @@ struct Run {
     path: TargetPath,
     /// Real time: the clock, from `GO` until the last tick.
     clock: Option<Ticker>,
-    /// Real time: the command for the current tick, once it has arrived.
+    /// Real time: the newest command not yet executed.
     command: Option<[f64; 2]>,
-    /// Real time: ticks whose command came too late.
+    /// Real time: commands that arrived after their tick had passed.
     late: u64,
 }
 
@@ -35,7 +37,9 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let qos = uvs_service::data_qos(s);
     let truth = svc.bus.publisher::<Truth>(topic::TRUTH, &qos)?;
     let odometry = svc.bus.publisher::<Odometry>(topic::ODOMETRY, &qos)?;
-    let commands = svc.bus.subscriber::<CommandMsg>(topic::COMMAND, &qos)?;
+    let commands = svc
+        .bus
+        .subscriber::<CommandMsg>(uvs_service::input_topic(s, Link::Command), &qos)?;
     let steps = s.run.steps;
     let period = millis(s.pipeline.period_ms);
     let mut current: Option<Run> = None;
@@ -94,11 +98,19 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         };
         while let Some(cmd) = commands.receive()? {
             let recv_ns = monotonic_ns();
-            if cmd.run != r.run || cmd.header.tick != r.stage.tick() {
+            if cmd.run != r.run {
                 continue;
             }
             if s.realtime() {
+                // The newest command is the one to execute; one computed for an earlier tick
+                // (a slow link) is still better than standing still.
+                if cmd.header.tick != r.stage.tick() {
+                    r.late += 1;
+                }
                 r.command = Some(cmd.dp);
+                continue;
+            }
+            if cmd.header.tick != r.stage.tick() {
                 continue;
             }
             r.stage.apply(&uvs_core::Vec2::from(cmd.dp));
@@ -113,17 +125,16 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         if clock.take(now).is_some() {
             r.clock = Some(clock);
             let dp = r.command.take().unwrap_or_else(|| {
-                r.late += 1;
-                tracing::warn!(
+                tracing::debug!(
                     tick = r.stage.tick(),
-                    late = r.late,
-                    "no command for this tick in time: the robot stands still"
+                    "no new command this period: the robot stands still"
                 );
                 [0.0, 0.0]
             });
             r.stage.apply(&uvs_core::Vec2::from(dp));
             publish(r, now)?;
             if r.stage.tick() + 1 >= steps {
+                tracing::info!(run = r.run, late_commands = r.late, "run done");
                 r.clock = None;
                 return Ok(Flow::Continue);
             }

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use uvs_bus::{Bus, Flow, Publisher, Subscriber, WaitMode, serve};
-use uvs_config::Scenario;
+use uvs_config::{Link, Scenario};
 use uvs_core::Vec2;
 use uvs_core::delay::Method;
 use uvs_core::metrics::summarize;
@@ -43,6 +43,40 @@ pub const SERVICES: [(&str, StageId); 6] = [
     ("estimator", StageId::Estimator),
     ("controller", StageId::Controller),
 ];
+
+/// One service process of a pipeline.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServiceSpec {
+    /// Its name: the stage's, or `latency-LINK` for a latency stage on a link.
+    pub name: String,
+    /// Its stage.
+    pub stage: StageId,
+    /// 0, or the link's code for a latency stage on a link.
+    pub instance: u32,
+    /// The link it delays (a further latency stage).
+    pub link: Option<Link>,
+}
+
+/// The services `scenario` runs, in start order: the six stages, then a latency stage for each
+/// of `pipeline.links`.
+pub fn services(scenario: &Scenario) -> Vec<ServiceSpec> {
+    let mut v: Vec<ServiceSpec> = SERVICES
+        .iter()
+        .map(|&(name, stage)| ServiceSpec {
+            name: name.to_owned(),
+            stage,
+            instance: 0,
+            link: None,
+        })
+        .collect();
+    v.extend(scenario.pipeline.links.keys().map(|&link| ServiceSpec {
+        name: format!("latency-{}", link.name()),
+        stage: StageId::Latency,
+        instance: link.code(),
+        link: Some(link),
+    }));
+    v
+}
 
 /// Which executables the services run as.
 #[derive(Debug, Clone)]
@@ -193,8 +227,15 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
         estimate: bus.subscriber::<EstimateMsg>(topic::ESTIMATE, &data)?,
         command: bus.subscriber::<CommandMsg>(topic::COMMAND, &data)?,
     };
-    let mut children = spawn(launch)?;
-    wait_ready(&ports, &mut children, u64::MAX, launch.ready_timeout)?;
+    let specs = services(scenario);
+    let mut children = spawn(launch, &specs)?;
+    wait_ready(
+        &ports,
+        &mut children,
+        &specs,
+        u64::MAX,
+        launch.ready_timeout,
+    )?;
     let camera = scenario.camera_model()?;
     let mut records = Vec::new();
     let mut run = 0u64;
@@ -208,7 +249,7 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
                 run,
                 seed,
             })?;
-            wait_ready(&ports, &mut children, run, launch.ready_timeout)?;
+            wait_ready(&ports, &mut children, &specs, run, launch.ready_timeout)?;
             ports.control.send(Control {
                 command: CONTROL_GO,
                 method: method_index,
@@ -289,9 +330,15 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
     Ok(records)
 }
 
-fn spawn(launch: &Launch) -> Result<Children> {
+fn spawn(launch: &Launch, specs: &[ServiceSpec]) -> Result<Children> {
     let mut children = Children { procs: Vec::new() };
-    for (name, _) in SERVICES {
+    for spec in specs {
+        // A latency stage on a link is the latency binary with --link.
+        let name = if spec.link.is_some() {
+            "latency"
+        } else {
+            spec.name.as_str()
+        };
         let mut cmd = match &launch.services {
             ServiceExe::SelfExe(exe) => {
                 let mut c = Command::new(exe);
@@ -319,6 +366,10 @@ fn spawn(launch: &Launch) -> Result<Children> {
         for o in &launch.overrides {
             cmd.arg("--set").arg(o);
         }
+        if let Some(link) = spec.link {
+            cmd.args(["--link", link.name()]);
+        }
+        let name = &spec.name;
         let child = cmd
             .spawn()
             .with_context(|| format!("cannot start service {name}"))?;
@@ -328,9 +379,18 @@ fn spawn(launch: &Launch) -> Result<Children> {
     Ok(children)
 }
 
-fn wait_ready(ports: &Ports, children: &mut Children, run: u64, timeout: Duration) -> Result<()> {
+fn wait_ready(
+    ports: &Ports,
+    children: &mut Children,
+    specs: &[ServiceSpec],
+    run: u64,
+    timeout: Duration,
+) -> Result<()> {
     let deadline = Instant::now() + timeout;
-    let mut ready: BTreeMap<u32, bool> = SERVICES.iter().map(|(_, s)| (*s as u32, false)).collect();
+    let mut ready: BTreeMap<(u32, u32), bool> = specs
+        .iter()
+        .map(|s| ((s.stage as u32, s.instance), false))
+        .collect();
     let mut failure = None;
     serve::<anyhow::Error>(
         &[ports.ready.listener()],
@@ -339,7 +399,7 @@ fn wait_ready(ports: &Ports, children: &mut Children, run: u64, timeout: Duratio
         || {
             while let Some(r) = ports.ready.receive()? {
                 if r.run == run {
-                    ready.insert(r.stage, true);
+                    ready.insert((r.stage, r.instance), true);
                 }
             }
             if ready.values().all(|&v| v) {
@@ -350,10 +410,10 @@ fn wait_ready(ports: &Ports, children: &mut Children, run: u64, timeout: Duratio
                 return Ok(Flow::Stop);
             }
             if Instant::now() > deadline {
-                let missing: Vec<&str> = SERVICES
+                let missing: Vec<&str> = specs
                     .iter()
-                    .filter(|(_, s)| !ready[&(*s as u32)])
-                    .map(|(n, _)| *n)
+                    .filter(|s| !ready[&(s.stage as u32, s.instance)])
+                    .map(|s| s.name.as_str())
                     .collect();
                 failure = Some(format!(
                     "services not ready after {timeout:?}: {}",

@@ -41,6 +41,7 @@ fn a_hosted_stage_allocates_only_inside_iceoryx2() {
         prefix: prefix.clone(),
         wait: None,
         set: Vec::new(),
+        link: None,
     };
     let host =
         std::thread::spawn(move || uvs_controller::host::run(&args).map_err(|e| e.to_string()));

@@ -102,3 +102,27 @@ fn jitter_and_drops_still_servo() {
     );
     assert!(num(d, &["lag_ticks_max"]) > num(d, &["lag_ticks_min"]));
 }
+
+#[test]
+fn latency_stages_on_further_links_add_their_delay() {
+    let prefix = format!("rtl{}", std::process::id());
+    let s = run(
+        &prefix,
+        &[
+            "--seeds",
+            "1",
+            "--method",
+            "paper",
+            "--set",
+            "pipeline.links={features={delay_ms=2.0},odometry={delay_ms=5.0},command={delay_ms=3.0,jitter_ms=1.0}}",
+        ],
+    );
+    let paper = num(&s, &["methods", "paper", "steady_rms_mm"]);
+    assert!(
+        paper < 20.0,
+        "paper {paper} mm with three more links delayed"
+    );
+    // The camera edge's 40 ms and the features link's 2 ms come before the estimator.
+    let min = num(&s["measured_delay"]["paper"], &["age_ms_min"]);
+    assert!(min >= 42.0, "a frame taken {min} ms after capture");
+}
