@@ -479,8 +479,9 @@ pub enum Stopped {
     Signal,
 }
 
-/// The wait loop of a service: wakes whenever one of `listeners` is notified, when the time the
-/// callback asked for ([`Flow::WakeIn`]) has come, and at the latest every `idle` when blocking,
+/// The wait loop of a service: wakes whenever one of `listeners` is notified (none: a loop driven
+/// by its timer), when the time the callback asked for ([`Flow::WakeIn`]) has come, and at the
+/// latest every `idle` when blocking,
 /// and calls `on_wake`, which drains the subscribers. In spin mode it never sleeps and calls
 /// `on_wake` continuously. Returns on [`Flow::Stop`], on SIGINT/SIGTERM, or on the callback's
 /// error.
@@ -520,6 +521,12 @@ pub fn serve<E: From<BusError>>(
                     "attach listener"
                 )?);
             }
+            // A loop woken by its timer only still needs one attachment to wait on.
+            let _interval = if listeners.is_empty() {
+                Some(try_ipc!(waitset.attach_interval(idle), "attach interval")?)
+            } else {
+                None
+            };
             loop {
                 let timeout = match flow {
                     Flow::Stop => return Ok(Stopped::Done),
@@ -536,8 +543,14 @@ pub fn serve<E: From<BusError>>(
                     timeout,
                 );
                 match try_ipc!(run, "wait")? {
-                    iceoryx2::waitset::WaitSetRunResult::TerminationRequest
-                    | iceoryx2::waitset::WaitSetRunResult::Interrupt => {
+                    iceoryx2::waitset::WaitSetRunResult::TerminationRequest => {
+                        return Ok(Stopped::Signal);
+                    }
+                    // Any other signal (SIGCONT after a stop, a debugger attaching, SIGWINCH)
+                    // only interrupts the wait.
+                    iceoryx2::waitset::WaitSetRunResult::Interrupt
+                        if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() =>
+                    {
                         return Ok(Stopped::Signal);
                     }
                     _ => {}

@@ -73,7 +73,7 @@ pub enum Wake<'a> {
 }
 
 /// The longest a blocked service sleeps without a wake-up (it then drains its inputs anyway).
-pub const IDLE_WAKE: std::time::Duration = std::time::Duration::from_millis(200);
+pub const IDLE_WAKE: std::time::Duration = std::time::Duration::from_secs(1);
 
 impl Service {
     /// The service's wait loop over the control topic and its `inputs`: control events and input

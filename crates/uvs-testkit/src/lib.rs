@@ -117,6 +117,11 @@ impl Harness {
         }
     }
 
+    /// The service's pid.
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().map_or(0, Child::id)
+    }
+
     /// Asks the service to exit and waits for its status.
     pub fn stop(mut self) -> std::process::ExitStatus {
         let _ = self.control.send(Control {

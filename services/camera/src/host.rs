@@ -6,7 +6,8 @@
 //!
 //! * Lock-step: one frame for each ground-truth sample, frame k of tick k.
 //! * Real time: on its own clock of `pipeline.camera_period_ms`, starting
-//!   `pipeline.camera_phase_ms` after the run's first pose, each frame shows the newest pose.
+//!   `pipeline.camera_phase_ms` after `GO` (when the robot's clock starts), each frame shows the
+//!   newest pose; the clock alone wakes it.
 
 use crate::{DirectCamera, ImageCamera};
 use anyhow::Result;
@@ -25,7 +26,7 @@ struct Run {
     eye: Eye,
     /// Real time: the newest pose, and when it arrived.
     scene: Option<(Truth, u64)>,
-    /// Real time: the camera's clock, from the run's first pose to its last.
+    /// Real time: the camera's clock, from `GO` to the run's last pose.
     clock: Option<Ticker>,
 }
 
@@ -92,8 +93,22 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         Ok(())
     };
     let mut current: Option<Run> = None;
-    svc.serve(&[truth.listener()], |wake| {
+    // Real time: the camera's clock is what wakes it; poses are picked up when it fires.
+    let inputs = if s.realtime() {
+        vec![]
+    } else {
+        vec![truth.listener()]
+    };
+    svc.serve(&inputs, |wake| {
         if let Wake::Control(event) = wake {
+            if let (RunEvent::Go { run }, Some(r)) = (*event, current.as_mut())
+                && r.run == run
+                && s.realtime()
+            {
+                let start = monotonic_ns() + phase.as_nanos() as u64;
+                r.clock = Some(Ticker::new(start, period));
+                return Ok(Flow::WakeIn(phase));
+            }
             if let RunEvent::Start { run, seed, .. } = *event {
                 let eye = match s.run.features {
                     FeatureSource::Direct => Eye::Direct(Box::new(DirectCamera::new(
@@ -132,20 +147,21 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 capture(r.run, &mut r.eye, &t, recv_ns)?;
                 continue;
             }
-            // Real time: the newest pose is the scene; the camera's own clock starts with the
-            // run's first pose.
-            if r.scene.is_none() {
-                r.clock = Some(Ticker::new(recv_ns + phase.as_nanos() as u64, period));
-            }
+            // Real time: the newest pose is the scene.
             r.scene = Some((t, recv_ns));
         }
-        let (Some(mut clock), Some((t, recv_ns))) = (r.clock, r.scene) else {
+        let Some(mut clock) = r.clock else {
             return Ok(Flow::Continue);
         };
         if clock.take(monotonic_ns()).is_some() {
-            capture(r.run, &mut r.eye, &t, recv_ns)?;
-            // Nothing moves after the run's last tick.
-            r.clock = (t.header.tick + 1 < steps).then_some(clock);
+            r.clock = Some(clock);
+            if let Some((t, recv_ns)) = r.scene {
+                capture(r.run, &mut r.eye, &t, recv_ns)?;
+                // Nothing moves after the run's last tick.
+                if t.header.tick + 1 >= steps {
+                    r.clock = None;
+                }
+            }
         }
         Ok(match r.clock {
             Some(c) => Flow::WakeIn(c.wait(monotonic_ns())),

@@ -46,120 +46,124 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let estimates = svc.bus.publisher::<EstimateMsg>(topic::ESTIMATE, &qos)?;
     let realtime = s.realtime();
     let mut current: Option<Run> = None;
-    svc.serve(
-        &[features.listener(), odometry.listener(), truth.listener()],
-        |wake| {
-            if let Wake::Control(event) = wake {
-                if let RunEvent::Start { run, method, .. } = *event {
-                    current = Some(Run {
-                        run,
-                        method,
-                        stage: EstimatorStage::new(s.compensator(method)?)?,
-                        next_tick: 0,
-                        features: None,
-                        odometry: None,
-                        truth: None,
-                        pending: Vec::with_capacity(MAX_PENDING),
-                    });
-                }
-                return Ok(Flow::Continue);
+    // Real time: each odometry tick is what triggers an estimate; features and truth that came
+    // before it are drained then.
+    let inputs = if realtime {
+        vec![odometry.listener()]
+    } else {
+        vec![features.listener(), odometry.listener(), truth.listener()]
+    };
+    svc.serve(&inputs, |wake| {
+        if let Wake::Control(event) = wake {
+            if let RunEvent::Start { run, method, .. } = *event {
+                current = Some(Run {
+                    run,
+                    method,
+                    stage: EstimatorStage::new(s.compensator(method)?)?,
+                    next_tick: 0,
+                    features: None,
+                    odometry: None,
+                    truth: None,
+                    pending: Vec::with_capacity(MAX_PENDING),
+                });
             }
-            let Some(r) = current.as_mut() else {
-                while features.receive()?.is_some()
-                    || odometry.receive()?.is_some()
-                    || truth.receive()?.is_some()
-                {}
-                return Ok(Flow::Continue);
-            };
-            while let Some(f) = features.receive()? {
-                if f.run != r.run {
-                    continue;
-                }
-                if realtime {
-                    // Real time: every frame since the last tick is taken, in order; the
-                    // newest one's header goes on with the estimate.
-                    if let Some(frame) = f.to_frame() {
-                        if r.pending.len() == MAX_PENDING {
-                            r.pending.remove(0);
-                        }
-                        r.pending.push(frame);
-                    }
-                    if r.features
-                        .is_none_or(|old| f.header.frame() >= old.header.frame())
-                    {
-                        r.features = Some(f);
-                    }
-                } else {
-                    r.features = Some(f);
-                }
-            }
-            while let Some(t) = truth.receive()? {
-                if t.run == r.run {
-                    r.truth = Some(t);
-                }
+            return Ok(Flow::Continue);
+        }
+        let Some(r) = current.as_mut() else {
+            while features.receive()?.is_some()
+                || odometry.receive()?.is_some()
+                || truth.receive()?.is_some()
+            {}
+            return Ok(Flow::Continue);
+        };
+        while let Some(f) = features.receive()? {
+            if f.run != r.run {
+                continue;
             }
             if realtime {
-                // Real time: every odometry tick, in order, with the newest features there are.
-                // (The odometry service sends a tick's truth before its odometry.)
-                while let Some(o) = odometry.receive()? {
-                    if o.run != r.run || o.header.tick < r.next_tick {
-                        continue;
+                // Real time: every frame since the last tick is taken, in order; the
+                // newest one's header goes on with the estimate.
+                if let Some(frame) = f.to_frame() {
+                    if r.pending.len() == MAX_PENDING {
+                        r.pending.remove(0);
                     }
-                    let true_j = if r.method.is_oracle() {
-                        let Some(t) = r.truth.filter(|t| t.header.tick == o.header.tick) else {
-                            tracing::warn!(tick = o.header.tick, "oracle: no truth for this tick");
-                            continue;
-                        };
-                        camera.plane_jacobian(&Vec2::from(t.robot))
-                    } else {
-                        None
-                    };
-                    let recv_ns = monotonic_ns();
-                    let est = r
-                        .stage
-                        .step_frames(&r.pending, &o.reading(), true_j.as_ref());
-                    r.pending.clear();
-                    let mut header = r.features.map(|f| f.header).unwrap_or_default();
-                    header.tick = o.header.tick;
-                    header.frame_seq = est.frame_seq.unwrap_or(NO_FRAME);
-                    header.push_hop(StageId::Estimator, recv_ns, monotonic_ns());
-                    estimates.send(EstimateMsg::pack(header, r.run, &est))?;
-                    r.next_tick = o.header.tick + 1;
+                    r.pending.push(frame);
                 }
-                return Ok(Flow::Continue);
-            }
-            while let Some(o) = odometry.receive()? {
-                if o.run == r.run {
-                    r.odometry = Some(o);
+                if r.features
+                    .is_none_or(|old| f.header.frame() >= old.header.frame())
+                {
+                    r.features = Some(f);
                 }
-            }
-            let k = r.next_tick;
-            let at_k = |h: &uvs_msg::Header| h.tick == k;
-            let (Some(f), Some(o)) = (
-                r.features.filter(|f| at_k(&f.header)),
-                r.odometry.filter(|o| at_k(&o.header)),
-            ) else {
-                return Ok(Flow::Continue);
-            };
-            let true_j = if r.method.is_oracle() {
-                let Some(t) = r.truth.filter(|t| at_k(&t.header)) else {
-                    return Ok(Flow::Continue);
-                };
-                camera.plane_jacobian(&Vec2::from(t.robot))
             } else {
-                None
+                r.features = Some(f);
+            }
+        }
+        while let Some(t) = truth.receive()? {
+            if t.run == r.run {
+                r.truth = Some(t);
+            }
+        }
+        if realtime {
+            // Real time: every odometry tick, in order, with the newest features there are.
+            // (The odometry service sends a tick's truth before its odometry.)
+            while let Some(o) = odometry.receive()? {
+                if o.run != r.run || o.header.tick < r.next_tick {
+                    continue;
+                }
+                let true_j = if r.method.is_oracle() {
+                    let Some(t) = r.truth.filter(|t| t.header.tick == o.header.tick) else {
+                        tracing::warn!(tick = o.header.tick, "oracle: no truth for this tick");
+                        continue;
+                    };
+                    camera.plane_jacobian(&Vec2::from(t.robot))
+                } else {
+                    None
+                };
+                let recv_ns = monotonic_ns();
+                let est = r
+                    .stage
+                    .step_frames(&r.pending, &o.reading(), true_j.as_ref());
+                r.pending.clear();
+                let mut header = r.features.map(|f| f.header).unwrap_or_default();
+                header.tick = o.header.tick;
+                header.frame_seq = est.frame_seq.unwrap_or(NO_FRAME);
+                header.push_hop(StageId::Estimator, recv_ns, monotonic_ns());
+                estimates.send(EstimateMsg::pack(header, r.run, &est))?;
+                r.next_tick = o.header.tick + 1;
+            }
+            return Ok(Flow::Continue);
+        }
+        while let Some(o) = odometry.receive()? {
+            if o.run == r.run {
+                r.odometry = Some(o);
+            }
+        }
+        let k = r.next_tick;
+        let at_k = |h: &uvs_msg::Header| h.tick == k;
+        let (Some(f), Some(o)) = (
+            r.features.filter(|f| at_k(&f.header)),
+            r.odometry.filter(|o| at_k(&o.header)),
+        ) else {
+            return Ok(Flow::Continue);
+        };
+        let true_j = if r.method.is_oracle() {
+            let Some(t) = r.truth.filter(|t| at_k(&t.header)) else {
+                return Ok(Flow::Continue);
             };
-            let recv_ns = monotonic_ns();
-            let est = r
-                .stage
-                .step(f.to_frame().as_ref(), &o.reading(), true_j.as_ref());
-            let mut header = f.header;
-            header.tick = k;
-            header.frame_seq = est.frame_seq.unwrap_or(NO_FRAME);
-            header.push_hop(StageId::Estimator, recv_ns, monotonic_ns());
-            estimates.send(EstimateMsg::pack(header, r.run, &est))?;
-            r.next_tick += 1;
-            Ok(Flow::Continue)
-        },
-    )
+            camera.plane_jacobian(&Vec2::from(t.robot))
+        } else {
+            None
+        };
+        let recv_ns = monotonic_ns();
+        let est = r
+            .stage
+            .step(f.to_frame().as_ref(), &o.reading(), true_j.as_ref());
+        let mut header = f.header;
+        header.tick = k;
+        header.frame_seq = est.frame_seq.unwrap_or(NO_FRAME);
+        header.push_hop(StageId::Estimator, recv_ns, monotonic_ns());
+        estimates.send(EstimateMsg::pack(header, r.run, &est))?;
+        r.next_tick += 1;
+        Ok(Flow::Continue)
+    })
 }

@@ -63,7 +63,13 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             position: [reading.position.x, reading.position.y],
         })
     };
-    svc.serve(&[commands.listener()], |wake| {
+    // Real time: commands are executed at the next tick, so the clock alone wakes the robot.
+    let inputs = if s.realtime() {
+        vec![]
+    } else {
+        vec![commands.listener()]
+    };
+    svc.serve(&inputs, |wake| {
         if let Wake::Control(event) = wake {
             match *event {
                 RunEvent::Start { run, seed, .. } => {
@@ -85,6 +91,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                             let mut clock = Ticker::new(now, period);
                             clock.take(now);
                             r.clock = Some(clock);
+                            return Ok(Flow::WakeIn(period));
                         }
                     }
                 }

@@ -4,8 +4,10 @@
 //! `uvs bench idle CONFIG`: how much CPU a running real-time pipeline uses, and how much when its
 //! camera is paused. It starts `uvs run` on the config in real time, reads every process's CPU
 //! time (`/proc/PID/schedstat`, ns) over a window while the pipeline runs, pauses the camera
-//! process with SIGSTOP, measures the same window again, resumes it, and stops the run with
-//! SIGINT (the supervisor's clean Ctrl-C path).
+//! process with SIGSTOP and measures again (the robot's 50 Hz loop of odometry, estimator and
+//! controller still runs), then pauses the odometry too (nothing has a reason to wake) and
+//! measures once more, resumes both, and stops the run with SIGINT (the supervisor's clean
+//! Ctrl-C path).
 
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
@@ -25,6 +27,8 @@ pub struct ProcessCpu {
     pub running_pct: f64,
     /// While the camera is paused.
     pub camera_paused_pct: f64,
+    /// While the camera and the robot's clock (the odometry process) are both paused.
+    pub all_clocks_paused_pct: f64,
 }
 
 /// The outcome of `uvs bench idle`.
@@ -38,6 +42,8 @@ pub struct IdleReport {
     pub running_total_pct: f64,
     /// All processes while the camera is paused, % of one core.
     pub camera_paused_total_pct: f64,
+    /// All processes while the camera and the odometry are paused, % of one core.
+    pub all_clocks_paused_total_pct: f64,
 }
 
 /// CPU time a process has used so far, ns (`/proc/PID/schedstat`, first field).
@@ -152,19 +158,34 @@ pub fn idle(
     std::thread::sleep(Duration::from_secs(2));
     let mut procs = vec![("supervisor".to_owned(), sup_pid)];
     procs.extend(services_of(sup_pid)?);
-    let camera = procs
-        .iter()
-        .find(|(n, _)| n == "camera")
-        .map(|&(_, p)| p)
-        .context("no camera process found")?;
     let pids: Vec<u32> = procs.iter().map(|&(_, p)| p).collect();
     let running = window(&pids, length)?;
-    let cam = nix::unistd::Pid::from_raw(camera as i32);
-    nix::sys::signal::kill(cam, nix::sys::signal::Signal::SIGSTOP)?;
+    let pid_of = |name: &str| {
+        procs
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|&(_, p)| nix::unistd::Pid::from_raw(p as i32))
+    };
+    let (cam, odo) = (
+        pid_of("camera").context("no camera process found")?,
+        pid_of("odometry").context("no odometry process found")?,
+    );
+    use nix::sys::signal::{Signal, kill};
+    kill(cam, Signal::SIGSTOP)?;
     std::thread::sleep(Duration::from_millis(500));
     let paused = window(&pids, length);
-    nix::sys::signal::kill(cam, nix::sys::signal::Signal::SIGCONT)?;
+    // Then the robot's clock too: nothing in the pipeline has a reason to wake. (Shorter than
+    // the supervisor's 10 s stall limit.)
+    let all = paused.as_ref().ok().map(|_| {
+        let _ = kill(odo, Signal::SIGSTOP);
+        std::thread::sleep(Duration::from_millis(500));
+        let w = window(&pids, length.min(Duration::from_secs(5)));
+        let _ = kill(odo, Signal::SIGCONT);
+        w
+    });
+    kill(cam, Signal::SIGCONT)?;
     let paused = paused?;
+    let all = all.context("no window")??;
     nix::sys::signal::kill(
         nix::unistd::Pid::from_raw(sup_pid as i32),
         nix::sys::signal::Signal::SIGINT,
@@ -174,18 +195,20 @@ pub fn idle(
     let _ = std::fs::remove_dir_all(&out);
     let processes: Vec<ProcessCpu> = procs
         .iter()
-        .zip(running.iter().zip(&paused))
-        .map(|((name, pid), (&r, &p))| ProcessCpu {
+        .zip(running.iter().zip(&paused).zip(&all))
+        .map(|((name, pid), ((&r, &p), &a))| ProcessCpu {
             name: name.clone(),
             pid: *pid,
             running_pct: r,
             camera_paused_pct: p,
+            all_clocks_paused_pct: a,
         })
         .collect();
     Ok(IdleReport {
         window_s: length.as_secs_f64(),
         running_total_pct: running.iter().sum(),
         camera_paused_total_pct: paused.iter().sum(),
+        all_clocks_paused_total_pct: all.iter().sum(),
         processes,
     })
 }
@@ -194,18 +217,22 @@ impl IdleReport {
     /// The report as a table.
     pub fn table(&self) -> String {
         let mut s = format!(
-            "CPU, % of one core, over {:.0} s windows\n{:<12} {:>8} {:>9} {:>14}\n",
-            self.window_s, "process", "pid", "running", "camera paused"
+            "CPU, % of one core, over {:.0} s windows\n{:<12} {:>8} {:>9} {:>14} {:>14}\n",
+            self.window_s, "process", "pid", "running", "camera paused", "+ robot paused"
         );
         for p in &self.processes {
             s += &format!(
-                "{:<12} {:>8} {:>8.2}% {:>13.2}%\n",
-                p.name, p.pid, p.running_pct, p.camera_paused_pct
+                "{:<12} {:>8} {:>8.2}% {:>13.2}% {:>13.2}%\n",
+                p.name, p.pid, p.running_pct, p.camera_paused_pct, p.all_clocks_paused_pct
             );
         }
         s += &format!(
-            "{:<12} {:>8} {:>8.2}% {:>13.2}%\n",
-            "total", "", self.running_total_pct, self.camera_paused_total_pct
+            "{:<12} {:>8} {:>8.2}% {:>13.2}% {:>13.2}%\n",
+            "total",
+            "",
+            self.running_total_pct,
+            self.camera_paused_total_pct,
+            self.all_clocks_paused_total_pct
         );
         s
     }

@@ -443,62 +443,70 @@ fn record_run(
     let mut failure = None;
     let stall = Duration::from_secs(10);
     let mut last_progress = Instant::now();
-    let listeners = [
-        ports.truth.listener(),
-        ports.features.listener(),
-        ports.estimate.listener(),
-        ports.command.listener(),
-    ];
-    let stopped = serve::<anyhow::Error>(
-        &listeners,
-        WaitMode::Block,
-        Duration::from_millis(100),
-        || {
-            macro_rules! drain {
-                ($sub:expr, $field:ident) => {
-                    while let Some(s) = $sub.receive()? {
-                        let k = s.header.tick as usize;
-                        if s.run == run && k < steps {
-                            ticks[k].$field = Some(s);
-                        }
+    // Lock-step: woken by every sample. Real time: nothing waits for the recorder, so it wakes
+    // on a timer and drains its queues (64 samples deep) a few times a second.
+    let (listeners, interval) = if realtime {
+        let period = uvs_service::millis(scenario.pipeline.period_ms);
+        (
+            vec![],
+            (period * 16).clamp(Duration::from_millis(1), Duration::from_millis(200)),
+        )
+    } else {
+        (
+            vec![
+                ports.truth.listener(),
+                ports.features.listener(),
+                ports.estimate.listener(),
+                ports.command.listener(),
+            ],
+            Duration::from_millis(100),
+        )
+    };
+    let stopped = serve::<anyhow::Error>(&listeners, WaitMode::Block, interval, || {
+        macro_rules! drain {
+            ($sub:expr, $field:ident) => {
+                while let Some(s) = $sub.receive()? {
+                    let k = s.header.tick as usize;
+                    if s.run == run && k < steps {
+                        ticks[k].$field = Some(s);
                     }
-                };
-            }
-            drain!(ports.truth, truth);
-            drain!(ports.features, features);
-            drain!(ports.estimate, estimate);
-            drain!(ports.command, command);
-            while complete < steps && {
-                let p = &ticks[complete];
-                p.truth.is_some()
-                    && (realtime || p.features.is_some())
-                    && p.estimate.is_some()
-                    && p.command.is_some()
-            } {
-                complete += 1;
-                last_progress = Instant::now();
-            }
-            if complete < steps && last_progress.elapsed() > stall {
-                let p = &ticks[complete];
-                failure = Some(format!(
-                    "run {run} stalled at tick {complete} for {stall:?}: truth {}, features {}, estimate {}, command {}",
-                    p.truth.is_some(),
-                    p.features.is_some(),
-                    p.estimate.is_some(),
-                    p.command.is_some()
-                ));
-                return Ok(Flow::Stop);
-            }
-            if complete == steps {
-                return Ok(Flow::Stop);
-            }
-            if let Some(e) = children.exited() {
-                failure = Some(e);
-                return Ok(Flow::Stop);
-            }
-            Ok(Flow::Continue)
-        },
-    )?;
+                }
+            };
+        }
+        drain!(ports.truth, truth);
+        drain!(ports.features, features);
+        drain!(ports.estimate, estimate);
+        drain!(ports.command, command);
+        while complete < steps && {
+            let p = &ticks[complete];
+            p.truth.is_some()
+                && (realtime || p.features.is_some())
+                && p.estimate.is_some()
+                && p.command.is_some()
+        } {
+            complete += 1;
+            last_progress = Instant::now();
+        }
+        if complete < steps && last_progress.elapsed() > stall {
+            let p = &ticks[complete];
+            failure = Some(format!(
+                "run {run} stalled at tick {complete} for {stall:?}: truth {}, features {}, estimate {}, command {}",
+                p.truth.is_some(),
+                p.features.is_some(),
+                p.estimate.is_some(),
+                p.command.is_some()
+            ));
+            return Ok(Flow::Stop);
+        }
+        if complete == steps {
+            return Ok(Flow::Stop);
+        }
+        if let Some(e) = children.exited() {
+            failure = Some(e);
+            return Ok(Flow::Stop);
+        }
+        Ok(Flow::Continue)
+    })?;
     if stopped == uvs_bus::Stopped::Signal {
         bail!("interrupted");
     }

@@ -7,7 +7,12 @@ mod common;
 
 use common::{REALTIME, tmp, uvs};
 
+/// One real-time pipeline at a time: these test binaries are debug builds, and three pipelines
+/// of seven to nine processes on two cores miss their periods.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn run(prefix: &str, extra: &[&str]) -> serde_json::Value {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = tmp(prefix);
     let mut args = vec!["run", REALTIME, "--prefix", prefix];
     args.extend_from_slice(extra);
