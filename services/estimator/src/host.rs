@@ -23,9 +23,15 @@ struct Run {
     features: Option<Features>,
     odometry: Option<Odometry>,
     truth: Option<Truth>,
+    /// Real time: the newest truths by tick (odometry may come later than its truth, over a
+    /// delayed link).
+    truths: [Option<Truth>; TRUTHS],
     /// Real time: the frames that arrived since the last tick, oldest first.
     pending: Vec<FrameFeatures<2>>,
 }
+
+/// Real time: truths kept for the oracle, by tick.
+const TRUTHS: usize = 64;
 
 /// Real time: most frames taken in one tick (older ones beyond are skipped).
 const MAX_PENDING: usize = 16;
@@ -64,6 +70,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     features: None,
                     odometry: None,
                     truth: None,
+                    truths: [None; TRUTHS],
                     pending: Vec::with_capacity(MAX_PENDING),
                 });
             }
@@ -101,6 +108,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         while let Some(t) = truth.receive()? {
             if t.run == r.run {
                 r.truth = Some(t);
+                r.truths[t.header.tick as usize % TRUTHS] = Some(t);
             }
         }
         if realtime {
@@ -111,7 +119,9 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     continue;
                 }
                 let true_j = if r.method.is_oracle() {
-                    let Some(t) = r.truth.filter(|t| t.header.tick == o.header.tick) else {
+                    let Some(t) = r.truths[o.header.tick as usize % TRUTHS]
+                        .filter(|t| t.header.tick == o.header.tick)
+                    else {
                         tracing::warn!(tick = o.header.tick, "oracle: no truth for this tick");
                         continue;
                     };

@@ -118,6 +118,8 @@ fn latency_stages_on_further_links_add_their_delay() {
             "1",
             "--method",
             "paper",
+            "--method",
+            "oracle",
             "--set",
             "pipeline.links={features={delay_ms=2.0},odometry={delay_ms=5.0},command={delay_ms=3.0,jitter_ms=1.0}}",
         ],
@@ -127,6 +129,9 @@ fn latency_stages_on_further_links_add_their_delay() {
         paper < 20.0,
         "paper {paper} mm with three more links delayed"
     );
+    // The oracle takes the truth of each (delayed) odometry tick.
+    let oracle = num(&s, &["methods", "oracle", "steady_rms_mm"]);
+    assert!(oracle < paper, "oracle {oracle} mm, paper {paper} mm");
     // The camera edge's 40 ms and the features link's 2 ms come before the estimator.
     let min = num(&s["measured_delay"]["paper"], &["age_ms_min"]);
     assert!(min >= 42.0, "a frame taken {min} ms after capture");
