@@ -283,6 +283,45 @@ impl Bus {
         })
     }
 
+    /// A [`Tap`] on an existing `topic`: for an observer (the probe) that attaches to a running
+    /// pipeline without its config. It takes the topic's deepest queue and no listener, so
+    /// publishers send it no wake-ups. `None` if the topic does not exist (yet) or has no room
+    /// for another subscriber.
+    pub fn tap<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        topic: &str,
+    ) -> Result<Option<Tap<T>>, BusError> {
+        use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+        let service_name = try_ipc!(ServiceName::new(topic), "service name {topic}")?;
+        let service = match self
+            .node
+            .service_builder(&service_name)
+            .publish_subscribe::<T>()
+            .open()
+        {
+            Ok(s) => s,
+            Err(PublishSubscribeOpenError::DoesNotExist) => return Ok(None),
+            Err(e) => return Err(ipc_err(format!("tap topic {topic}"))(&e)),
+        };
+        let config = service.static_config();
+        let (buffer, overflow) = (
+            config.subscriber_max_buffer_size(),
+            config.has_safe_overflow(),
+        );
+        match service.subscriber_builder().buffer_size(buffer).create() {
+            Ok(subscriber) => Ok(Some(Tap {
+                subscriber,
+                topic: topic.to_owned(),
+                buffer,
+                overflow,
+            })),
+            Err(e) => {
+                tracing::warn!(topic, error = ?e, "cannot tap topic");
+                Ok(None)
+            }
+        }
+    }
+
     fn frame_service(
         &self,
         topic: &str,
@@ -391,6 +430,37 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Subscriber<T> {
     /// The listener that wakes on this topic.
     pub fn listener(&self) -> &Listener<Ipc> {
         &self.listener
+    }
+}
+
+/// An observer's subscriber: no wake-ups, drained on its own clock (see [`Bus::tap`]).
+pub struct Tap<T: Debug + Copy + ZeroCopySend + 'static> {
+    subscriber: iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>,
+    topic: String,
+    buffer: usize,
+    overflow: bool,
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Tap<T> {
+    /// The next queued sample, copied out.
+    pub fn receive(&self) -> Result<Option<T>, BusError> {
+        Ok(try_ipc!(self.subscriber.receive(), "receive on {}", self.topic)?.map(|s| *s.payload()))
+    }
+
+    /// The topic.
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    /// Its queue depth.
+    pub fn buffer(&self) -> usize {
+        self.buffer
+    }
+
+    /// True if a full queue drops its oldest sample (the tap can then never hold a publisher
+    /// back); false if publishers wait for room (lock-step), so the tap must be drained.
+    pub fn overflows(&self) -> bool {
+        self.overflow
     }
 }
 

@@ -79,3 +79,48 @@ fn bad_prefixes_are_rejected() {
     assert!(Bus::open("a/b", "x").is_err());
     assert!(Bus::open(&"x".repeat(40), "x").is_err());
 }
+
+#[test]
+fn a_tap_attaches_to_an_existing_topic_without_its_config() {
+    let p = prefix("tap");
+    {
+        let a = Bus::open(&p, "sender").expect("node");
+        let probe = Bus::open(&p, "probe").expect("node");
+        assert!(
+            probe.tap::<Odometry>("test/none").expect("tap").is_none(),
+            "no such topic"
+        );
+        let qos = Qos {
+            buffer: 5,
+            overflow: true,
+            ..Qos::default()
+        };
+        let publ = a
+            .publisher::<Odometry>("test/odo", &qos)
+            .expect("publisher");
+        let tap = probe
+            .tap::<Odometry>("test/odo")
+            .expect("tap")
+            .expect("the topic exists");
+        assert_eq!((tap.buffer(), tap.overflows()), (5, true));
+        // An undrained tap on an overflowing topic never holds the publisher back: it keeps the
+        // newest five.
+        for k in 0..20 {
+            publ.send(Odometry {
+                header: Header::new(k),
+                run: 0,
+                position: [k as f64, 0.0],
+            })
+            .expect("send never blocks");
+        }
+        let mut ticks = Vec::new();
+        while let Some(o) = tap.receive().expect("receive") {
+            ticks.push(o.header.tick);
+        }
+        assert_eq!(ticks, (15..20).collect::<Vec<_>>());
+        // The wrong type for a topic is refused, not misread.
+        assert!(probe.tap::<FrameHeader>("test/odo").is_err());
+    }
+    remove_run_files(&p).expect("cleanup");
+    assert_eq!(run_files(&p), Vec::<std::path::PathBuf>::new());
+}

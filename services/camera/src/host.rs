@@ -24,8 +24,8 @@ enum Eye {
 struct Run {
     run: u64,
     eye: Eye,
-    /// Real time: the newest pose, and when it arrived.
-    scene: Option<(Truth, u64)>,
+    /// Real time: the newest pose.
+    scene: Option<Truth>,
     /// Real time: the camera's clock, from `GO` to the run's last pose.
     clock: Option<Ticker>,
 }
@@ -58,7 +58,8 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let steps = s.run.steps;
     let period = millis(s.pipeline.camera_period_ms);
     let phase = millis(s.pipeline.camera_phase_ms);
-    let capture = |run: u64, eye: &mut Eye, t: &Truth, recv_ns: u64| -> Result<()> {
+    // The camera's hop runs from the exposure (the capture time) to the publish.
+    let capture = |run: u64, eye: &mut Eye, t: &Truth| -> Result<()> {
         let k = t.header.tick;
         let mut header = Header::new(k);
         header.frame_seq = k;
@@ -67,7 +68,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         match eye {
             Eye::Direct(cam) => {
                 let seen = cam.observe(k, &robot, &target);
-                header.push_hop(StageId::Camera, recv_ns, monotonic_ns());
+                header.push_hop(StageId::Camera, header.capture_ns, monotonic_ns());
                 if let Some(p) = &observed {
                     p.send(uvs_msg::Features::from_frame(header, run, Some(&seen)))?;
                 }
@@ -76,7 +77,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 let Some(p) = &frames else { return Ok(()) };
                 let mut loan = p.loan(frame_len)?;
                 cam.capture(&robot, &target, loan.payload_mut())?;
-                header.push_hop(StageId::Camera, recv_ns, monotonic_ns());
+                header.push_hop(StageId::Camera, header.capture_ns, monotonic_ns());
                 *loan.user_header_mut() = FrameHeader {
                     header,
                     run,
@@ -139,24 +140,23 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             return Ok(Flow::Continue);
         };
         while let Some(t) = truth.receive()? {
-            let recv_ns = monotonic_ns();
             if t.run != r.run {
                 continue;
             }
             if !s.realtime() {
-                capture(r.run, &mut r.eye, &t, recv_ns)?;
+                capture(r.run, &mut r.eye, &t)?;
                 continue;
             }
             // Real time: the newest pose is the scene.
-            r.scene = Some((t, recv_ns));
+            r.scene = Some(t);
         }
         let Some(mut clock) = r.clock else {
             return Ok(Flow::Continue);
         };
         if clock.take(monotonic_ns()).is_some() {
             r.clock = Some(clock);
-            if let Some((t, recv_ns)) = r.scene {
-                capture(r.run, &mut r.eye, &t, recv_ns)?;
+            if let Some(t) = r.scene {
+                capture(r.run, &mut r.eye, &t)?;
                 // Nothing moves after the run's last tick.
                 if t.header.tick + 1 >= steps {
                     r.clock = None;

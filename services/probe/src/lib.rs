@@ -1,0 +1,389 @@
+//! The latency probe's arithmetic, kept apart from the bus so it is tested on synthetic stamps.
+//!
+//! Every sample's [`Header`] carries its path: for each stage it passed through, when the stage
+//! received its input and when it published. From the samples of every topic the probe derives
+//!
+//! * per topic: samples, rate and **sequence gaps** (ticks skipped within a run);
+//! * per stage: **compute** time, receive → publish of the stage that published the sample;
+//! * per hop: **transport** time, a stage's publish → the next stage's receive, taken from the
+//!   two newest hops of a sample (so each hop is counted once, on the topic its receiver
+//!   publishes);
+//! * **end to end**: capture → the publish of a command, for commands that derive from a frame.
+//!
+//! Latencies go into [HdrHistogram]s (1 ns to 1 h, 3 significant digits) and are reported as
+//! count, p50, p90, p99, p99.9 and max.
+//!
+//! [HdrHistogram]: hdrhistogram::Histogram
+
+use hdrhistogram::Histogram;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use uvs_msg::{Header, Hop};
+
+/// A latency distribution, ns.
+#[derive(Debug, Clone)]
+pub struct Latency {
+    hist: Histogram<u64>,
+}
+
+impl Default for Latency {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The figures of a [`Latency`], µs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Quantiles {
+    /// Samples.
+    pub count: u64,
+    /// Median, µs.
+    pub p50_us: f64,
+    /// 90th percentile, µs.
+    pub p90_us: f64,
+    /// 99th percentile, µs.
+    pub p99_us: f64,
+    /// 99.9th percentile, µs.
+    pub p999_us: f64,
+    /// Largest, µs.
+    pub max_us: f64,
+    /// Mean, µs.
+    pub mean_us: f64,
+}
+
+impl Latency {
+    /// An empty distribution.
+    pub fn new() -> Self {
+        Self {
+            hist: Histogram::new_with_bounds(1, 3_600_000_000_000, 3)
+                .expect("1 ns .. 1 h at 3 significant digits are valid bounds"),
+        }
+    }
+
+    /// Records one latency, ns (clamped into the histogram's range).
+    pub fn record(&mut self, ns: u64) {
+        self.hist.saturating_record(ns.max(1));
+    }
+
+    /// Samples recorded.
+    pub fn count(&self) -> u64 {
+        self.hist.len()
+    }
+
+    /// Forgets everything.
+    pub fn reset(&mut self) {
+        self.hist.reset();
+    }
+
+    /// The figures.
+    pub fn quantiles(&self) -> Quantiles {
+        let us = |q: f64| self.hist.value_at_quantile(q) as f64 / 1e3;
+        Quantiles {
+            count: self.hist.len(),
+            p50_us: us(0.5),
+            p90_us: us(0.9),
+            p99_us: us(0.99),
+            p999_us: us(0.999),
+            max_us: self.hist.max() as f64 / 1e3,
+            mean_us: self.hist.mean() / 1e3,
+        }
+    }
+}
+
+/// Counts a topic's samples, its rate and the ticks it skipped.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SequenceTracker {
+    last: Option<(u64, u64)>,
+    count: u64,
+    gaps: u64,
+    first_ns: Option<u64>,
+    last_ns: u64,
+}
+
+impl SequenceTracker {
+    /// Takes a sample of run `run`, tick `tick`, received at `recv_ns`. A tick more than one
+    /// past the previous of the same run counts the ticks in between as gaps; a new run or an
+    /// older tick (a repeat) starts counting afresh.
+    pub fn record(&mut self, run: u64, tick: u64, recv_ns: u64) {
+        if let Some((r, t)) = self.last
+            && r == run
+            && tick > t + 1
+        {
+            self.gaps += tick - t - 1;
+        }
+        let newer = match self.last {
+            Some((r, t)) => r != run || tick > t,
+            None => true,
+        };
+        if newer {
+            self.last = Some((run, tick));
+        }
+        self.count += 1;
+        self.first_ns.get_or_insert(recv_ns);
+        self.last_ns = recv_ns;
+    }
+
+    /// Samples seen.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// Ticks skipped.
+    pub fn gaps(&self) -> u64 {
+        self.gaps
+    }
+
+    /// Samples per second between the first and the last.
+    pub fn rate_hz(&self) -> f64 {
+        match self.first_ns {
+            Some(first) if self.last_ns > first && self.count > 1 => {
+                (self.count - 1) as f64 / ((self.last_ns - first) as f64 / 1e9)
+            }
+            _ => 0.0,
+        }
+    }
+}
+
+/// What one sample contributes: the compute time of the stage that published it, and the
+/// transport into that stage from the one before it on the path.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct HopSplit {
+    /// The publishing stage (a `StageId` as u32).
+    pub stage: u32,
+    /// Its receive → publish, ns.
+    pub compute_ns: u64,
+    /// The stage before it and that stage's publish → this stage's receive, ns.
+    pub transport: Option<(u32, u64)>,
+}
+
+/// Splits the newest hop of `header` into compute and transport (`None` without hops).
+pub fn split(header: &Header) -> Option<HopSplit> {
+    let hops: &[Hop] = header.hops();
+    let last = hops.last()?;
+    let transport = hops.len().checked_sub(2).map(|i| {
+        (
+            hops[i].stage,
+            last.recv_ns.saturating_sub(hops[i].publish_ns),
+        )
+    });
+    Some(HopSplit {
+        stage: last.stage,
+        compute_ns: last.publish_ns.saturating_sub(last.recv_ns),
+        transport,
+    })
+}
+
+/// Capture → the newest hop's publish, ns, if the sample derives from a frame.
+pub fn end_to_end(header: &Header) -> Option<u64> {
+    let last = header.hops().last()?;
+    (header.frame().is_some() && header.capture_ns != 0)
+        .then(|| last.publish_ns.saturating_sub(header.capture_ns))
+}
+
+/// Everything the probe has measured.
+#[derive(Debug, Clone, Default)]
+pub struct ProbeStats {
+    /// Per topic.
+    pub topics: BTreeMap<String, SequenceTracker>,
+    /// Per publishing stage: compute time.
+    pub compute: BTreeMap<u32, Latency>,
+    /// Per (from stage, to stage): transport time.
+    pub transport: BTreeMap<(u32, u32), Latency>,
+    /// Capture → command.
+    pub end_to_end: Latency,
+}
+
+/// How the probe treats a topic's samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TopicRole {
+    /// Count it, and split its newest hop.
+    Hops,
+    /// Count it only (its header repeats another topic's, e.g. truth and odometry).
+    CountOnly,
+    /// Count it, split its newest hop, and take its end-to-end time (commands).
+    EndToEnd,
+}
+
+impl ProbeStats {
+    /// Takes a sample received on `topic` at `recv_ns`.
+    pub fn observe(
+        &mut self,
+        topic: &str,
+        role: TopicRole,
+        run: u64,
+        header: &Header,
+        recv_ns: u64,
+    ) {
+        if let Some(t) = self.topics.get_mut(topic) {
+            t.record(run, header.tick, recv_ns);
+        } else {
+            let mut t = SequenceTracker::default();
+            t.record(run, header.tick, recv_ns);
+            self.topics.insert(topic.to_owned(), t);
+        }
+        if role == TopicRole::CountOnly {
+            return;
+        }
+        if let Some(s) = split(header) {
+            self.compute
+                .entry(s.stage)
+                .or_default()
+                .record(s.compute_ns);
+            if let Some((from, ns)) = s.transport {
+                self.transport
+                    .entry((from, s.stage))
+                    .or_default()
+                    .record(ns);
+            }
+        }
+        if role == TopicRole::EndToEnd
+            && let Some(ns) = end_to_end(header)
+        {
+            self.end_to_end.record(ns);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use uvs_msg::StageId;
+
+    #[test]
+    fn quantiles_of_a_known_distribution() {
+        let mut l = Latency::new();
+        for us in 1..=1000u64 {
+            l.record(us * 1000);
+        }
+        let q = l.quantiles();
+        assert_eq!(q.count, 1000);
+        // 3 significant digits: within 0.1 %.
+        let near = |a: f64, b: f64| (a - b).abs() <= b * 1e-3 + 1e-9;
+        assert!(near(q.p50_us, 500.0), "{q:?}");
+        assert!(near(q.p90_us, 900.0), "{q:?}");
+        assert!(near(q.p99_us, 990.0), "{q:?}");
+        assert!(near(q.p999_us, 999.0), "{q:?}");
+        assert!(near(q.max_us, 1000.0), "{q:?}");
+        assert!(near(q.mean_us, 500.5), "{q:?}");
+        l.reset();
+        assert_eq!(l.count(), 0);
+    }
+
+    #[test]
+    fn gaps_count_the_ticks_skipped_within_a_run() {
+        let mut t = SequenceTracker::default();
+        for (i, tick) in [0u64, 1, 2, 5, 6, 9].into_iter().enumerate() {
+            t.record(0, tick, i as u64 * 10_000_000);
+        }
+        assert_eq!(t.gaps(), 2 + 2);
+        // A new run starts at 0 again: no gap, no wrap.
+        t.record(1, 0, 60_000_000);
+        t.record(1, 1, 70_000_000);
+        assert_eq!(t.gaps(), 4);
+        // A repeat (an older tick) is counted but is no gap.
+        t.record(1, 1, 80_000_000);
+        assert_eq!((t.count(), t.gaps()), (9, 4));
+        // 9 samples over 80 ms: 100 Hz.
+        assert!((t.rate_hz() - 100.0).abs() < 1e-9, "{}", t.rate_hz());
+    }
+
+    /// A command's path: camera, latency, features, estimator, controller.
+    fn command_header(capture: u64) -> Header {
+        let mut h = Header::new(7);
+        h.frame_seq = 5;
+        h.capture_ns = capture;
+        for (stage, recv, publish) in [
+            (StageId::Camera, capture, capture + 800),
+            (StageId::Latency, capture + 850, capture + 40_000_000),
+            (
+                StageId::Features,
+                capture + 40_000_070,
+                capture + 40_000_120,
+            ),
+            (
+                StageId::Estimator,
+                capture + 40_000_200,
+                capture + 40_000_201,
+            ),
+            (
+                StageId::Controller,
+                capture + 40_000_260,
+                capture + 40_000_270,
+            ),
+        ] {
+            h.push_hop(stage, recv, publish);
+        }
+        h
+    }
+
+    #[test]
+    fn the_newest_hop_splits_into_compute_and_transport() {
+        let h = command_header(1_000);
+        let s = split(&h).expect("hops");
+        assert_eq!(s.stage, StageId::Controller as u32);
+        assert_eq!(s.compute_ns, 10);
+        assert_eq!(s.transport, Some((StageId::Estimator as u32, 59)));
+        assert_eq!(end_to_end(&h), Some(40_000_270));
+        // A sample that derives from no frame has no end-to-end time.
+        let mut o = Header::new(3);
+        o.push_hop(StageId::Odometry, 100, 130);
+        assert_eq!(end_to_end(&o), None);
+        assert_eq!(
+            split(&o),
+            Some(HopSplit {
+                stage: StageId::Odometry as u32,
+                compute_ns: 30,
+                transport: None
+            })
+        );
+        assert_eq!(split(&Header::new(0)), None);
+    }
+
+    #[test]
+    fn stats_count_each_hop_once_and_end_to_end_on_commands() {
+        let mut p = ProbeStats::default();
+        let h = command_header(5_000);
+        p.observe(
+            "uvs/command",
+            TopicRole::EndToEnd,
+            0,
+            &h,
+            5_000 + 40_000_300,
+        );
+        p.observe("uvs/truth", TopicRole::CountOnly, 0, &h, 5_000 + 40_000_300);
+        assert_eq!(p.topics["uvs/command"].count(), 1);
+        assert_eq!(p.topics["uvs/truth"].count(), 1);
+        assert_eq!(p.compute.len(), 1, "truth only counted");
+        assert_eq!(p.end_to_end.count(), 1);
+        let key = (StageId::Estimator as u32, StageId::Controller as u32);
+        assert_eq!(p.transport[&key].count(), 1);
+    }
+
+    proptest! {
+        /// End to end = the sum of every stage's compute and every hop's transport on the path
+        /// (from the capture, which is the camera's receive), exactly, for any stamps.
+        #[test]
+        fn end_to_end_is_the_sum_of_the_hops_it_spans(
+            capture in 0u64..1_000_000_000,
+            steps in proptest::collection::vec((0u64..5_000_000, 0u64..5_000_000), 1..8),
+        ) {
+            let mut h = Header::new(1);
+            h.frame_seq = 0;
+            h.capture_ns = capture;
+            let mut t = capture;
+            let mut sum = 0u64;
+            for (i, (transport, compute)) in steps.iter().enumerate() {
+                let recv = if i == 0 { t } else { t + transport };
+                let publish = recv + compute;
+                h.push_hop(StageId::Features, recv, publish);
+                // Each sample's split, as the probe sees it hop by hop.
+                let s = split(&h).expect("a hop");
+                prop_assert_eq!(s.compute_ns, *compute);
+                sum += s.compute_ns + s.transport.map_or(0, |(_, ns)| ns);
+                t = publish;
+            }
+            prop_assert_eq!(end_to_end(&h), Some(sum));
+        }
+    }
+}
