@@ -19,6 +19,8 @@ pub mod topic {
     pub const CONTROL: &str = "uvs/control";
     /// All → supervisor: a service's ports are up.
     pub const READY: &str = "uvs/ready";
+    /// Supervisor → odometry (lock-step): how far the recorder has every sample.
+    pub const RECORDED: &str = "uvs/recorded";
     /// Odometry → camera, recorder: the true robot pose and target position (ground truth).
     pub const TRUTH: &str = "uvs/truth";
     /// Camera → latency: directly projected features (`features = "direct"`).
@@ -73,7 +75,7 @@ macro_rules! stamped {
     )*};
 }
 
-stamped!(Features, Odometry, EstimateMsg, CommandMsg);
+stamped!(Features, Odometry, EstimateMsg, CommandMsg, Truth);
 
 /// `frame_seq` of a sample that derives from no frame ("no frame yet").
 pub const NO_FRAME: u64 = u64::MAX;
@@ -98,6 +100,41 @@ pub enum StageId {
     Estimator = 6,
     /// The controller service.
     Controller = 7,
+    /// The latency probe (an observer; it publishes nothing but `Ready`).
+    Probe = 8,
+}
+
+impl StageId {
+    /// Every stage.
+    pub const ALL: [StageId; 8] = [
+        StageId::Supervisor,
+        StageId::Odometry,
+        StageId::Camera,
+        StageId::Latency,
+        StageId::Features,
+        StageId::Estimator,
+        StageId::Controller,
+        StageId::Probe,
+    ];
+
+    /// The stage of a [`Hop::stage`] code.
+    pub fn from_code(code: u32) -> Option<StageId> {
+        Self::ALL.into_iter().find(|s| *s as u32 == code)
+    }
+
+    /// The stage's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            StageId::Supervisor => "supervisor",
+            StageId::Odometry => "odometry",
+            StageId::Camera => "camera",
+            StageId::Latency => "latency",
+            StageId::Features => "features",
+            StageId::Estimator => "estimator",
+            StageId::Controller => "controller",
+            StageId::Probe => "probe",
+        }
+    }
 }
 
 /// One stage on a sample's path: when it received its input and when it published.
@@ -231,6 +268,32 @@ pub struct Ready {
     pub instance: u32,
     /// The run it is ready for (`u64::MAX` before the first).
     pub run: u64,
+}
+
+/// The recorder's flow control in lock-step: the odometry publishes tick t only once the
+/// recorder has every sample of tick t − `window` − 1, so no queue of the recorder can fill, every
+/// data topic may drop its oldest sample when full, and no subscriber (the probe) can hold a
+/// publisher back.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uvs::Recorded")]
+pub struct Recorded {
+    /// The run.
+    pub run: u64,
+    /// The recorder has every sample of ticks ≤ this ([`NO_TICK`]: none yet).
+    pub upto: u64,
+    /// Ticks the pipeline may run ahead of the recorder.
+    pub window: u64,
+}
+
+/// [`Recorded::upto`] before the first tick is recorded.
+pub const NO_TICK: u64 = u64::MAX;
+
+impl Recorded {
+    /// May tick `tick` be published?
+    pub fn allows(&self, tick: u64) -> bool {
+        tick <= self.window || (self.upto != NO_TICK && self.upto + self.window >= tick)
+    }
 }
 
 /// Ground truth of tick k (camera and recorder only).
@@ -482,6 +545,21 @@ pub struct CommandMsg {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_recorder_window_bounds_how_far_the_pipeline_runs_ahead() {
+        let r = |upto| Recorded {
+            run: 0,
+            upto,
+            window: 4,
+        };
+        // Nothing recorded yet: ticks 0..=4 may go.
+        assert!((0..=4).all(|t| r(NO_TICK).allows(t)));
+        assert!(!r(NO_TICK).allows(5));
+        // Ticks ≤ 10 recorded: up to 14, so at most 4 ticks are unrecorded.
+        assert!(r(10).allows(14));
+        assert!(!r(10).allows(15));
+    }
 
     #[test]
     fn estimates_round_trip_bit_for_bit() {

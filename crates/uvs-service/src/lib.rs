@@ -332,23 +332,24 @@ impl Protocol {
     }
 }
 
-/// Queue sizes of the pipeline's data topics, from the config. A lock-step stage queues at most
-/// one sample per input; the recorder may lag behind the pipeline, so the queues hold a few more,
-/// and when one is full the publisher waits: no sample is ever lost. In real time a publisher
-/// never waits (a stalled consumer must not stop the robot): a full queue drops its oldest
-/// sample, and the queues hold 64 (over a second at 50 Hz) so that the recorder keeps up. A sample held by the latency
-/// stage stays borrowed while it waits ([`Scenario::frames_in_flight`]).
+/// Queue sizes of the pipeline's data topics, from the config. Every data topic drops its
+/// oldest sample when a queue is full, so no subscriber (a stalled service, the probe, a killed
+/// process) can hold a publisher back. Nothing is lost all the same: a lock-step stage queues at
+/// most one sample per input, and the recorder's flow control ([`uvs_msg::Recorded`]) keeps the
+/// pipeline within a few ticks of it; in real time the queues hold 64 (over a second at 50 Hz),
+/// which also lets an observer draining every few ms (the probe) keep up with lock-step.
+/// A sample held by the latency stage stays borrowed while it waits
+/// ([`Scenario::samples_in_flight`]).
 pub fn data_qos(scenario: &Scenario) -> Qos {
     let h = scenario.samples_in_flight();
-    let realtime = scenario.realtime();
     Qos {
-        buffer: if realtime { 64 } else { 8 },
+        buffer: 64,
         borrowed: h + 2,
         history: 0,
         loans: 2,
         subscribers: 4,
         publishers: 2,
-        overflow: realtime,
+        overflow: true,
     }
 }
 
@@ -385,6 +386,6 @@ pub fn frame_qos(scenario: &Scenario) -> Qos {
         loans: 2,
         subscribers: 2,
         publishers: 1,
-        overflow: scenario.realtime(),
+        overflow: true,
     }
 }

@@ -19,7 +19,8 @@ use uvs_service::{Flow, RunEvent, ServiceArgs, UsageError, Wake, millis, start, 
 
 /// The delay of one run, lock-step or timed.
 enum Line<T> {
-    Ticks(DelayLine<T>),
+    /// Each sample with the time it arrived.
+    Ticks(DelayLine<(u64, T)>),
     /// Each sample with the time it arrived.
     Timed(Box<TimedDelayLine<(u64, T)>>),
 }
@@ -242,10 +243,11 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 let k = f.header.tick;
                 match &mut features_line {
                     Line::Ticks(line) => {
-                        let out = line
-                            .push(f)
-                            .unwrap_or_else(|| Features::from_frame(Header::new(k), f.run, None));
-                        send_features(output, out, k, recv_ns)?;
+                        // The hop spans the wait: from the sample's arrival to its release.
+                        let (arrived, out) = line.push((recv_ns, f)).unwrap_or_else(|| {
+                            (recv_ns, Features::from_frame(Header::new(k), f.run, None))
+                        });
+                        send_features(output, out, k, arrived)?;
                     }
                     Line::Timed(line) => {
                         if line.push((recv_ns, f), f.header.capture_ns) == Admission::Dropped {
@@ -269,10 +271,10 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 }
                 let k = h.header.tick;
                 match &mut frames_line {
-                    Line::Ticks(line) => match line.push(frame) {
-                        Some(old) => {
+                    Line::Ticks(line) => match line.push((recv_ns, frame)) {
+                        Some((arrived, old)) => {
                             let oh = *old.user_header();
-                            send_frame(output, Some(&old), oh, k, recv_ns)?;
+                            send_frame(output, Some(&old), oh, k, arrived)?;
                         }
                         None => {
                             let empty = FrameHeader {

@@ -3,7 +3,8 @@
 //!
 //! * Lock-step: on `GO` it publishes tick 0 (odometry to the estimator, ground truth to the
 //!   camera and the recorder), and each command of tick k moves the plant and publishes tick
-//!   k + 1.
+//!   k + 1, as soon as the recorder allows it ([`Recorded`]: it never runs more than a few ticks
+//!   ahead of the recorder, so no queue fills and nothing waits on a full queue).
 //! * Real time: on `GO` it publishes tick 0 and starts a clock of `pipeline.period_ms`; at each
 //!   tick it executes the newest command that arrived during the period (normally the one
 //!   computed for the previous tick; none: the robot stands still for the period) and publishes
@@ -13,7 +14,7 @@ use crate::OdometryStage;
 use anyhow::Result;
 use uvs_bus::BusError;
 use uvs_config::Link;
-use uvs_msg::{CommandMsg, Header, Odometry, StageId, Truth, monotonic_ns, topic};
+use uvs_msg::{CommandMsg, Header, Odometry, Recorded, StageId, Truth, monotonic_ns, topic};
 use uvs_service::{Flow, RunEvent, ServiceArgs, Ticker, Wake, millis, start};
 use uvs_sim::path::TargetPath;
 use uvs_sim::plant::AnyPlant;
@@ -28,6 +29,11 @@ struct Run {
     command: Option<[f64; 2]>,
     /// Real time: commands that arrived after their tick had passed.
     late: u64,
+    /// Lock-step: the recorder's flow control, once the supervisor has sent it.
+    recorded: Option<Recorded>,
+    /// Lock-step: a tick applied but held back until the recorder catches up (its receive
+    /// time).
+    held: Option<u64>,
 }
 
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
@@ -40,6 +46,9 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let commands = svc
         .bus
         .subscriber::<CommandMsg>(uvs_service::input_topic(s, Link::Command), &qos)?;
+    let recorded = svc
+        .bus
+        .subscriber::<Recorded>(topic::RECORDED, &uvs_service::control_qos())?;
     let steps = s.run.steps;
     let period = millis(s.pipeline.period_ms);
     let mut current: Option<Run> = None;
@@ -67,7 +76,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let inputs = if s.realtime() {
         vec![]
     } else {
-        vec![commands.listener()]
+        vec![commands.listener(), recorded.listener()]
     };
     svc.serve(&inputs, |wake| {
         if let Wake::Control(event) = wake {
@@ -81,6 +90,8 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                         clock: None,
                         command: None,
                         late: 0,
+                        recorded: None,
+                        held: None,
                     });
                 }
                 RunEvent::Go { run } => {
@@ -100,9 +111,20 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             return Ok(Flow::Continue);
         }
         let Some(r) = current.as_mut() else {
-            while commands.receive()?.is_some() {}
+            while commands.receive()?.is_some() || recorded.receive()?.is_some() {}
             return Ok(Flow::Continue);
         };
+        while let Some(rec) = recorded.receive()? {
+            if rec.run == r.run {
+                r.recorded = Some(rec);
+            }
+        }
+        if let Some(recv_ns) = r.held
+            && r.recorded.is_none_or(|rec| rec.allows(r.stage.tick()))
+        {
+            r.held = None;
+            publish(r, recv_ns)?;
+        }
         while let Some(cmd) = commands.receive()? {
             let recv_ns = monotonic_ns();
             if cmd.run != r.run {
@@ -117,12 +139,16 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 r.command = Some(cmd.dp);
                 continue;
             }
-            if cmd.header.tick != r.stage.tick() {
+            if cmd.header.tick != r.stage.tick() || r.held.is_some() {
                 continue;
             }
             r.stage.apply(&uvs_core::Vec2::from(cmd.dp));
             if r.stage.tick() < steps {
-                publish(r, recv_ns)?;
+                if r.recorded.is_none_or(|rec| rec.allows(r.stage.tick())) {
+                    publish(r, recv_ns)?;
+                } else {
+                    r.held = Some(recv_ns);
+                }
             }
         }
         let Some(mut clock) = r.clock else {

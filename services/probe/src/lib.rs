@@ -15,6 +15,8 @@
 //!
 //! [HdrHistogram]: hdrhistogram::Histogram
 
+pub mod host;
+
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::collections::BTreeMap;

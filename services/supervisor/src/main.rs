@@ -37,6 +37,8 @@ enum Command {
     Sweep(SweepArgs),
     /// Run a scenario as a multi-process pipeline over iceoryx2 shared memory.
     Run(RunArgs),
+    /// Attach to a running pipeline and measure every hop (the latency probe).
+    Probe(uvs_probe::host::ProbeArgs),
     /// Measure the pipeline (`uvs bench idle`).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -87,6 +89,9 @@ struct RunArgs {
     /// `uvs service NAME`.
     #[arg(long)]
     service_binaries: bool,
+    /// Attach the latency probe for the whole run; it writes DIR/probe.json.
+    #[arg(long)]
+    probe: bool,
 }
 
 #[derive(Args)]
@@ -292,6 +297,20 @@ fn sweep(args: SweepArgs) -> Result<()> {
     Ok(())
 }
 
+/// The probe's end-to-end row in one line.
+fn probe_line(report: &serde_json::Value) -> String {
+    let rows = report["latencies"].as_array().cloned().unwrap_or_default();
+    match rows.iter().find(|r| r["kind"] == "end_to_end") {
+        Some(r) => format!(
+            "capture → command p50 {:.1} µs, p99 {:.1} µs over {} commands",
+            r["p50_us"].as_f64().unwrap_or(f64::NAN),
+            r["p99_us"].as_f64().unwrap_or(f64::NAN),
+            r["count"]
+        ),
+        None => "no end-to-end samples".to_owned(),
+    }
+}
+
 fn run(args: RunArgs) -> Result<()> {
     let overrides = overrides(&args.common, &args.methods, args.delay);
     let scenario = load(&args.common, &args.methods, args.delay)?;
@@ -300,6 +319,14 @@ fn run(args: RunArgs) -> Result<()> {
         .prefix
         .clone()
         .unwrap_or_else(|| format!("run{}", std::process::id()));
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| default_out(&args.common.config, "-run"));
+    if args.probe {
+        std::fs::create_dir_all(&out)
+            .map_err(|e| UsageError(format!("cannot create {}: {e}", out.display())))?;
+    }
     let launch = Launch {
         config: args.common.config.clone(),
         overrides,
@@ -313,6 +340,7 @@ fn run(args: RunArgs) -> Result<()> {
             }
         },
         ready_timeout: std::time::Duration::from_secs(10),
+        probe: args.probe.then(|| out.join("probe.json")),
     };
     let started = std::time::Instant::now();
     let records = run_pipeline(&scenario, &methods, &launch).map_err(|e| {
@@ -321,9 +349,6 @@ fn run(args: RunArgs) -> Result<()> {
             None => e,
         }
     })?;
-    let out = args
-        .out
-        .unwrap_or_else(|| default_out(&args.common.config, "-run"));
     let table = write_sim(&out, &scenario, &methods, &records)?;
     if scenario.realtime() {
         let p = &scenario.pipeline;
@@ -338,6 +363,12 @@ fn run(args: RunArgs) -> Result<()> {
     }
     print!("{table}");
     print!("{}", delay_table(&measured_delays(&methods, &records)));
+    if let Some(json) = &launch.probe
+        && let Ok(text) = std::fs::read_to_string(json)
+        && let Ok(report) = serde_json::from_str::<serde_json::Value>(&text)
+    {
+        println!("probe: {} (see {})", probe_line(&report), json.display());
+    }
     println!(
         "{} runs through the pipeline in {:.2} s; wrote {}/{{steps.csv,summary.json,trajectory.svg,error.svg}}",
         records.len(),
@@ -407,6 +438,16 @@ fn main() -> ExitCode {
         Command::Sweep(a) => sweep(a),
         Command::Run(a) => run(a),
         Command::Bench(b) => bench(b),
+        Command::Probe(a) => match uvs_probe::host::run(&a) {
+            Ok(report) => {
+                print!("{}", report.table());
+                Ok(())
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                return ExitCode::from(uvs_probe::host::exit_status(&e));
+            }
+        },
         Command::Service { .. } => Ok(()),
     };
     match result {

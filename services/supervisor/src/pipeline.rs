@@ -22,8 +22,8 @@ use uvs_core::Vec2;
 use uvs_core::delay::Method;
 use uvs_core::metrics::summarize;
 use uvs_msg::{
-    CONTROL_EXIT, CONTROL_GO, CONTROL_START, CommandMsg, Control, EstimateMsg, Features, Ready,
-    StageId, Truth, topic,
+    CONTROL_EXIT, CONTROL_GO, CONTROL_START, CommandMsg, Control, EstimateMsg, Features, NO_TICK,
+    Ready, Recorded, StageId, Truth, topic,
 };
 
 /// A pipeline failure that is the user's to fix (exit status 2).
@@ -33,6 +33,9 @@ pub enum PipelineError {
     #[error("{0}")]
     Usage(String),
 }
+
+/// Lock-step: ticks the pipeline may run ahead of the recorder (its queues hold 64).
+pub const RECORDER_WINDOW: u64 = 4;
 
 /// The services of a pipeline, in start order.
 pub const SERVICES: [(&str, StageId); 6] = [
@@ -100,6 +103,8 @@ pub struct Launch {
     pub services: ServiceExe,
     /// How long a service may take to become ready.
     pub ready_timeout: Duration,
+    /// Start the latency probe with the run, writing its figures here as JSON.
+    pub probe: Option<PathBuf>,
 }
 
 struct Children {
@@ -173,6 +178,7 @@ impl Drop for Children {
 
 struct Ports {
     control: Publisher<Control>,
+    recorded: Publisher<Recorded>,
     ready: Subscriber<Ready>,
     truth: Subscriber<Truth>,
     features: Subscriber<Features>,
@@ -221,6 +227,7 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
     let data = uvs_service::data_qos(scenario);
     let ports = Ports {
         control: bus.publisher::<Control>(topic::CONTROL, &qos)?,
+        recorded: bus.publisher::<Recorded>(topic::RECORDED, &qos)?,
         ready: bus.subscriber::<Ready>(topic::READY, &qos)?,
         truth: bus.subscriber::<Truth>(topic::TRUTH, &data)?,
         features: bus.subscriber::<Features>(topic::FEATURES, &data)?,
@@ -236,6 +243,15 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
         u64::MAX,
         launch.ready_timeout,
     )?;
+    // Stopped (SIGINT: it writes its JSON) when this returns, however it returns.
+    let _probe = match &launch.probe {
+        Some(json) => {
+            let probe = ProbeChild(spawn_probe(launch, json)?);
+            wait_probe(&ports, launch.ready_timeout);
+            Some(probe)
+        }
+        None => None,
+    };
     let camera = scenario.camera_model()?;
     let mut records = Vec::new();
     let mut run = 0u64;
@@ -250,6 +266,13 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
                 seed,
             })?;
             wait_ready(&ports, &mut children, &specs, run, launch.ready_timeout)?;
+            if !scenario.realtime() {
+                ports.recorded.send(Recorded {
+                    run,
+                    upto: NO_TICK,
+                    window: RECORDER_WINDOW,
+                })?;
+            }
             ports.control.send(Control {
                 command: CONTROL_GO,
                 method: method_index,
@@ -328,6 +351,70 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
     })?;
     children.join(Duration::from_secs(3));
     Ok(records)
+}
+
+/// Waits until the probe says it has tapped the topics (or `timeout`: the run goes on without).
+fn wait_probe(ports: &Ports, timeout: Duration) {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        while let Ok(Some(r)) = ports.ready.receive() {
+            if r.stage == StageId::Probe as u32 {
+                return;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    tracing::warn!("the probe did not attach in {timeout:?}; running without waiting for it");
+}
+
+/// The probe started with a run; stopped when dropped.
+struct ProbeChild(Child);
+
+impl Drop for ProbeChild {
+    fn drop(&mut self) {
+        stop_probe(&mut self.0);
+    }
+}
+
+/// Starts `uvs probe` on the run's prefix; it is no part of the pipeline (its exit is no
+/// failure), so it is not one of the children that are watched.
+fn spawn_probe(launch: &Launch, json: &Path) -> Result<Child> {
+    let mut cmd = match &launch.services {
+        ServiceExe::SelfExe(exe) => {
+            let mut c = Command::new(exe);
+            c.arg("probe");
+            c
+        }
+        ServiceExe::Binaries(dir) => Command::new(dir.join("uvs-probe")),
+    };
+    let child = cmd
+        .args(["--prefix", &launch.prefix, "--quiet", "--json"])
+        .arg(json)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .process_group(0)
+        .spawn()
+        .context("cannot start the probe")?;
+    println!("started {:<10} pid {}", "probe", child.id());
+    Ok(child)
+}
+
+/// SIGINT to the probe (it then writes its JSON), SIGKILL if it has not exited after 2 s.
+fn stop_probe(probe: &mut Child) {
+    use nix::sys::signal::{Signal, kill};
+    let _ = kill(
+        nix::unistd::Pid::from_raw(probe.id() as i32),
+        Signal::SIGINT,
+    );
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < deadline {
+        if let Ok(Some(_)) = probe.try_wait() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let _ = probe.kill();
+    let _ = probe.wait();
 }
 
 fn spawn(launch: &Launch, specs: &[ServiceSpec]) -> Result<Children> {
@@ -477,6 +564,7 @@ fn record_run(
         drain!(ports.features, features);
         drain!(ports.estimate, estimate);
         drain!(ports.command, command);
+        let before = complete;
         while complete < steps && {
             let p = &ticks[complete];
             p.truth.is_some()
@@ -486,6 +574,14 @@ fn record_run(
         } {
             complete += 1;
             last_progress = Instant::now();
+        }
+        if complete > before && !realtime {
+            // Lock-step flow control: the odometry may run RECORDER_WINDOW ticks ahead.
+            ports.recorded.send(Recorded {
+                run,
+                upto: complete as u64 - 1,
+                window: RECORDER_WINDOW,
+            })?;
         }
         if complete < steps && last_progress.elapsed() > stall {
             let p = &ticks[complete];

@@ -1,0 +1,319 @@
+//! `uvs probe`: attaches to a running pipeline under its prefix, taps every data topic and shows
+//! a table refreshed every second (per topic: samples, rate, gaps; per stage: compute; per hop:
+//! transport; end to end: capture → command), and on exit writes the same as JSON.
+//!
+//! It cannot hold the pipeline back: every data topic drops its oldest sample when a queue is
+//! full, and its taps have no listeners, so publishers send it no wake-ups; it drains them on
+//! its own 2 ms clock. It can detach (Ctrl-C, `--duration`, SIGKILL) and re-attach at will: at
+//! start it removes what a killed earlier probe left, and it taps topics that appear later.
+
+use crate::{ProbeStats, Quantiles, TopicRole};
+use anyhow::{Context, Result};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use uvs_bus::{Bus, Flow, Tap, WaitMode, serve};
+use uvs_msg::{CommandMsg, EstimateMsg, Features, Odometry, StageId, Stamped, Truth, topic};
+
+/// The probe's command line.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ProbeArgs {
+    /// The run prefix of the pipeline to attach to (`uvs run` prints it, or give it --prefix).
+    #[arg(long)]
+    pub prefix: String,
+    /// Detach after this many seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Write the figures as JSON here on exit.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Do not print the live table.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// One topic's row.
+#[derive(Debug, Clone, Serialize)]
+pub struct TopicRow {
+    /// The topic.
+    pub topic: String,
+    /// Samples seen.
+    pub samples: u64,
+    /// Samples per second.
+    pub rate_hz: f64,
+    /// Ticks skipped.
+    pub gaps: u64,
+}
+
+/// A latency row.
+#[derive(Debug, Clone, Serialize)]
+pub struct LatencyRow {
+    /// `compute`, `transport` or `end_to_end`.
+    pub kind: &'static str,
+    /// The stage, or `from → to`.
+    pub what: String,
+    /// The figures.
+    #[serde(flatten)]
+    pub quantiles: Quantiles,
+}
+
+/// What the probe measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct ProbeReport {
+    /// The prefix.
+    pub prefix: String,
+    /// How long it was attached, s.
+    pub attached_s: f64,
+    /// Per topic.
+    pub topics: Vec<TopicRow>,
+    /// Per stage compute, per hop transport, end to end.
+    pub latencies: Vec<LatencyRow>,
+}
+
+fn stage_name(code: u32) -> String {
+    StageId::from_code(code).map_or_else(|| format!("stage{code}"), |s| s.name().to_owned())
+}
+
+impl ProbeReport {
+    /// The report of `stats`.
+    pub fn new(prefix: &str, attached: Duration, stats: &ProbeStats) -> Self {
+        let topics = stats
+            .topics
+            .iter()
+            .map(|(t, s)| TopicRow {
+                topic: t.clone(),
+                samples: s.count(),
+                rate_hz: s.rate_hz(),
+                gaps: s.gaps(),
+            })
+            .collect();
+        let mut latencies: Vec<LatencyRow> = stats
+            .compute
+            .iter()
+            .map(|(stage, l)| LatencyRow {
+                kind: "compute",
+                what: stage_name(*stage),
+                quantiles: l.quantiles(),
+            })
+            .collect();
+        latencies.extend(stats.transport.iter().map(|((from, to), l)| LatencyRow {
+            kind: "transport",
+            what: format!("{} → {}", stage_name(*from), stage_name(*to)),
+            quantiles: l.quantiles(),
+        }));
+        if stats.end_to_end.count() > 0 {
+            latencies.push(LatencyRow {
+                kind: "end_to_end",
+                what: "capture → command".to_owned(),
+                quantiles: stats.end_to_end.quantiles(),
+            });
+        }
+        Self {
+            prefix: prefix.to_owned(),
+            attached_s: attached.as_secs_f64(),
+            topics,
+            latencies,
+        }
+    }
+
+    /// The report as a table.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "probe on {} for {:.1} s\n{:<26} {:>9} {:>9} {:>6}\n",
+            self.prefix, self.attached_s, "topic", "samples", "Hz", "gaps"
+        );
+        for t in &self.topics {
+            s += &format!(
+                "{:<26} {:>9} {:>9.1} {:>6}\n",
+                t.topic, t.samples, t.rate_hz, t.gaps
+            );
+        }
+        s += &format!(
+            "{:<10} {:<24} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9}   (µs)\n",
+            "", "", "count", "p50", "p90", "p99", "p99.9", "max"
+        );
+        for l in &self.latencies {
+            let q = &l.quantiles;
+            s += &format!(
+                "{:<10} {:<24} {:>8} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}\n",
+                l.kind, l.what, q.count, q.p50_us, q.p90_us, q.p99_us, q.p999_us, q.max_us
+            );
+        }
+        s
+    }
+}
+
+/// One tapped topic of any sample type.
+trait AnyTap {
+    fn drain(&self, stats: &mut ProbeStats, now_ns: u64) -> Result<()>;
+}
+
+struct Typed<T: Stamped + std::fmt::Debug + Copy + uvs_msg::ZeroCopySend + 'static> {
+    tap: Tap<T>,
+    role: TopicRole,
+}
+
+impl<T: Stamped + std::fmt::Debug + Copy + uvs_msg::ZeroCopySend + 'static> AnyTap for Typed<T> {
+    fn drain(&self, stats: &mut ProbeStats, now_ns: u64) -> Result<()> {
+        while let Some(x) = self.tap.receive()? {
+            stats.observe(self.tap.topic(), self.role, x.run(), x.header(), now_ns);
+        }
+        Ok(())
+    }
+}
+
+/// Taps a topic of one sample type.
+type Opener = fn(&Bus, &'static str, TopicRole) -> Result<Option<Box<dyn AnyTap>>>;
+
+/// A topic the probe looks for, and how to tap it.
+struct Wanted {
+    topic: &'static str,
+    role: TopicRole,
+    open: Opener,
+}
+
+fn open<T: Stamped + std::fmt::Debug + Copy + uvs_msg::ZeroCopySend + 'static>(
+    bus: &Bus,
+    topic: &'static str,
+    role: TopicRole,
+) -> Result<Option<Box<dyn AnyTap>>> {
+    Ok(bus
+        .tap::<T>(topic)?
+        .map(|tap| Box::new(Typed { tap, role }) as Box<dyn AnyTap>))
+}
+
+fn wanted() -> Vec<Wanted> {
+    use TopicRole::{CountOnly, EndToEnd, Hops};
+    vec![
+        Wanted {
+            topic: topic::TRUTH,
+            role: CountOnly,
+            open: open::<Truth>,
+        },
+        Wanted {
+            topic: topic::ODOMETRY,
+            role: Hops,
+            open: open::<Odometry>,
+        },
+        Wanted {
+            topic: topic::OBSERVED,
+            role: Hops,
+            open: open::<Features>,
+        },
+        Wanted {
+            topic: topic::OBSERVED_DELAYED,
+            role: Hops,
+            open: open::<Features>,
+        },
+        Wanted {
+            topic: topic::FEATURES,
+            role: Hops,
+            open: open::<Features>,
+        },
+        Wanted {
+            topic: topic::ESTIMATE,
+            role: Hops,
+            open: open::<EstimateMsg>,
+        },
+        Wanted {
+            topic: topic::COMMAND,
+            role: EndToEnd,
+            open: open::<CommandMsg>,
+        },
+        Wanted {
+            topic: topic::FEATURES_DELAYED,
+            role: Hops,
+            open: open::<Features>,
+        },
+        Wanted {
+            topic: topic::ODOMETRY_DELAYED,
+            role: Hops,
+            open: open::<Odometry>,
+        },
+        Wanted {
+            topic: topic::ESTIMATE_DELAYED,
+            role: Hops,
+            open: open::<EstimateMsg>,
+        },
+        Wanted {
+            topic: topic::COMMAND_DELAYED,
+            role: Hops,
+            open: open::<CommandMsg>,
+        },
+    ]
+}
+
+/// The exit status for a failed probe: 2 for bad input (a bad prefix, a probe already attached
+/// to it), 1 otherwise.
+pub fn exit_status(e: &anyhow::Error) -> u8 {
+    match e.downcast_ref::<uvs_bus::BusError>() {
+        Some(uvs_bus::BusError::BadPrefix(_) | uvs_bus::BusError::PrefixInUse { .. }) => 2,
+        _ => 1,
+    }
+}
+
+/// How often the probe drains its taps.
+pub const DRAIN: Duration = Duration::from_millis(2);
+
+/// Attaches to the pipeline under `args.prefix` until `args.duration` is over or SIGINT/SIGTERM,
+/// printing the table every second (unless quiet); returns the report (and writes the JSON).
+pub fn run(args: &ProbeArgs) -> Result<ProbeReport> {
+    let bus = Bus::open(&args.prefix, "probe")?;
+    // What a killed earlier probe left (its ports) goes first.
+    bus.cleanup_dead_nodes();
+    let mut pending = wanted();
+    let mut taps: Vec<Box<dyn AnyTap>> = Vec::new();
+    let mut stats = ProbeStats::default();
+    let started = Instant::now();
+    let mut last_attach = None::<Instant>;
+    let mut last_print = Instant::now();
+    let end = args
+        .duration
+        .map(|s| started + Duration::from_secs_f64(s.max(0.0)));
+    serve::<anyhow::Error>(&[], WaitMode::Block, DRAIN, || {
+        if last_attach.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+            let mut still = Vec::new();
+            for w in pending.drain(..) {
+                match (w.open)(&bus, w.topic, w.role)? {
+                    Some(tap) => taps.push(tap),
+                    None => still.push(w),
+                }
+            }
+            pending = still;
+            if last_attach.is_none() {
+                // Tell a supervisor that started us that we are attached.
+                if let Ok(ready) =
+                    bus.publisher::<uvs_msg::Ready>(topic::READY, &uvs_service::control_qos())
+                {
+                    let _ = ready.send(uvs_msg::Ready {
+                        stage: StageId::Probe as u32,
+                        instance: 0,
+                        run: u64::MAX,
+                    });
+                }
+            }
+            last_attach = Some(Instant::now());
+        }
+        let now = uvs_msg::monotonic_ns();
+        for t in &taps {
+            t.drain(&mut stats, now)?;
+        }
+        if !args.quiet && last_print.elapsed() >= Duration::from_secs(1) {
+            last_print = Instant::now();
+            print!(
+                "{}",
+                ProbeReport::new(&args.prefix, started.elapsed(), &stats).table()
+            );
+        }
+        Ok(match end {
+            Some(e) if Instant::now() >= e => Flow::Stop,
+            _ => Flow::WakeIn(DRAIN),
+        })
+    })?;
+    let report = ProbeReport::new(&args.prefix, started.elapsed(), &stats);
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(report)
+}
