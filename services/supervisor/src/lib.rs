@@ -2,6 +2,7 @@
 //! they write. `main.rs` is only the command line.
 
 pub mod bench;
+pub mod ipc;
 pub mod lockstep;
 pub mod output;
 pub mod pipeline;

@@ -53,6 +53,25 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// One-way latency of 64 B, 640×480 and 1920×1080×3 payloads over uvs-bus, raw iceoryx2, a
+    /// Unix socket and a crossbeam channel, blocking and spinning.
+    Ipc {
+        /// Also write the rows as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Only this transport (uvs-bus, iceoryx2, unix-socket, crossbeam).
+        #[arg(long)]
+        only: Option<String>,
+    },
+    /// The receiving side of `uvs bench ipc` (started by it).
+    #[command(hide = true)]
+    IpcPeer {
+        transport: String,
+        wait: String,
+        bytes: usize,
+        count: usize,
+        name: String,
+    },
     /// CPU use of a real-time pipeline while it runs and while its camera is paused (SIGSTOP).
     Idle {
         /// The pipeline config (run in real time).
@@ -380,6 +399,22 @@ fn run(args: RunArgs) -> Result<()> {
 
 fn bench(cmd: BenchCommand) -> Result<()> {
     match cmd {
+        BenchCommand::Ipc { json, only } => {
+            let (exe, _) = current_exe()?;
+            let rows = uvs_supervisor::ipc::run(&exe, only.as_deref())?;
+            print!("{}", uvs_supervisor::ipc::table(&rows));
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&rows)? + "\n")?;
+            }
+            Ok(())
+        }
+        BenchCommand::IpcPeer {
+            transport,
+            wait,
+            bytes,
+            count,
+            name,
+        } => uvs_supervisor::ipc::peer(&transport, &wait, bytes, count, &name),
         BenchCommand::Idle {
             config,
             duration,

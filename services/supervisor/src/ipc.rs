@@ -1,0 +1,446 @@
+//! `uvs bench ipc`: one-way latency of one payload from a sender to a receiver, for uvs-bus, a
+//! minimal raw iceoryx2 publisher/subscriber, a Unix domain socket that copies the payload, and
+//! a crossbeam channel between two threads; each with the receiver blocking on a wake-up and
+//! spinning. Sender and receiver are separate processes (`uvs bench ipc-peer`), but for the
+//! channel. The sender writes the whole payload, stamps CLOCK_MONOTONIC into its first 8 bytes
+//! and sends; the receiver takes the time on receipt, then touches every byte. Samples are
+//! paced so that no queue fills; the first ones are discarded as warm-up.
+
+use anyhow::{Context, Result, bail};
+use serde::Serialize;
+use std::io::{BufRead, BufReader, Read, Write};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+use uvs_msg::monotonic_ns;
+
+/// The transports compared.
+pub const TRANSPORTS: [&str; 4] = ["uvs-bus", "iceoryx2", "unix-socket", "crossbeam"];
+/// The payloads, bytes: 64 B, 640×480 u8, 1920×1080×3 u8.
+pub const SIZES: [usize; 3] = [64, 640 * 480, 1920 * 1080 * 3];
+/// Samples discarded at the start.
+pub const WARMUP: usize = 50;
+
+/// One measured combination.
+#[derive(Debug, Clone, Serialize)]
+pub struct IpcRow {
+    /// The transport.
+    pub transport: String,
+    /// `block` or `spin`.
+    pub wait: String,
+    /// Payload bytes.
+    pub bytes: usize,
+    /// Samples measured (after warm-up).
+    pub samples: usize,
+    /// One-way latency, µs.
+    pub p50_us: f64,
+    /// 99th percentile, µs.
+    pub p99_us: f64,
+}
+
+/// The receiver stops after this long without a sample (iceoryx2 may drop the very first
+/// samples, sent while the connection is being set up).
+const IDLE_END: Duration = Duration::from_millis(500);
+
+struct Idle(std::time::Instant);
+
+impl Idle {
+    fn new() -> Self {
+        Self(std::time::Instant::now() + Duration::from_secs(5))
+    }
+    fn reset(&mut self) {
+        self.0 = std::time::Instant::now() + IDLE_END;
+    }
+    fn over(&self) -> bool {
+        std::time::Instant::now() > self.0
+    }
+}
+
+fn samples_for(bytes: usize) -> (usize, Duration) {
+    match bytes {
+        0..=4096 => (1000, Duration::from_millis(1)),
+        4097..=1_000_000 => (500, Duration::from_millis(2)),
+        _ => (200, Duration::from_millis(10)),
+    }
+}
+
+fn quantiles(mut v: Vec<u64>) -> (f64, f64) {
+    v.sort_unstable();
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let q = |p: f64| v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1] as f64 / 1e3;
+    (q(0.5), q(0.99))
+}
+
+fn fill(buf: &mut [u8], k: u64) {
+    for (i, b) in buf.iter_mut().enumerate() {
+        *b = (i as u64).wrapping_add(k) as u8;
+    }
+}
+
+fn stamp(buf: &mut [u8]) {
+    let n = 8.min(buf.len());
+    buf[..n].copy_from_slice(&monotonic_ns().to_le_bytes()[..n]);
+}
+
+fn stamp_of(buf: &[u8]) -> u64 {
+    let mut b = [0u8; 8];
+    b.copy_from_slice(&buf[..8]);
+    u64::from_le_bytes(b)
+}
+
+/// Reads every byte (what a real consumer would do with the payload).
+fn touch(buf: &[u8]) -> u64 {
+    buf.iter().map(|&b| u64::from(b)).sum()
+}
+
+/// The receiver's side, run in the child process: prints `ready`, receives `count` samples and
+/// prints the latencies' p50 and p99 (after warm-up) as JSON.
+pub fn peer(transport: &str, wait: &str, bytes: usize, count: usize, name: &str) -> Result<()> {
+    let spin = wait == "spin";
+    let mut lat = Vec::with_capacity(count);
+    let mut checksum = 0u64;
+    let mut out = std::io::stdout();
+    match transport {
+        "uvs-bus" => {
+            let bus = uvs_bus::Bus::open(name, "receiver")?;
+            let qos = uvs_bus::Qos::default();
+            let sub = bus.frame_subscriber("bench/ipc", &qos)?;
+            let _ = bytes;
+            writeln!(out, "ready")?;
+            out.flush()?;
+            let mut idle = Idle::new();
+            let mode = if spin {
+                uvs_bus::WaitMode::Spin
+            } else {
+                uvs_bus::WaitMode::Block
+            };
+            uvs_bus::serve::<anyhow::Error>(&[sub.listener()], mode, IDLE_END, || {
+                while let Some(s) = sub.receive()? {
+                    let t = monotonic_ns();
+                    lat.push(t.saturating_sub(stamp_of(s.payload())));
+                    checksum = checksum.wrapping_add(touch(s.payload()));
+                    idle.reset();
+                }
+                Ok(if lat.len() >= count || idle.over() {
+                    uvs_bus::Flow::Stop
+                } else {
+                    uvs_bus::Flow::Continue
+                })
+            })?;
+        }
+        "iceoryx2" => {
+            use iceoryx2::prelude::*;
+            let mut config = iceoryx2::config::Config::default();
+            config.global.prefix = FileName::new(format!("uvs_{name}_").as_bytes())
+                .map_err(|e| anyhow::anyhow!("prefix: {e:?}"))?;
+            let node = NodeBuilder::new()
+                .config(&config)
+                .create::<ipc::Service>()
+                .map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
+            let service = node
+                .service_builder(
+                    &"bench/raw"
+                        .try_into()
+                        .map_err(|e| anyhow::anyhow!("{e:?}"))?,
+                )
+                .publish_subscribe::<[u8]>()
+                .open_or_create()
+                .map_err(|e| anyhow::anyhow!("service: {e:?}"))?;
+            let sub = service
+                .subscriber_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("subscriber: {e:?}"))?;
+            let event = node
+                .service_builder(
+                    &"bench/raw/event"
+                        .try_into()
+                        .map_err(|e| anyhow::anyhow!("{e:?}"))?,
+                )
+                .event()
+                .open_or_create()
+                .map_err(|e| anyhow::anyhow!("event: {e:?}"))?;
+            let listener = event
+                .listener_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("listener: {e:?}"))?;
+            writeln!(out, "ready")?;
+            out.flush()?;
+            let mut idle = Idle::new();
+            while lat.len() < count && !idle.over() {
+                if !spin {
+                    listener
+                        .timed_wait(|_| {}, IDLE_END)
+                        .map_err(|e| anyhow::anyhow!("wait: {e:?}"))?;
+                }
+                while let Some(s) = sub
+                    .receive()
+                    .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
+                {
+                    let t = monotonic_ns();
+                    lat.push(t.saturating_sub(stamp_of(s.payload())));
+                    checksum = checksum.wrapping_add(touch(s.payload()));
+                    idle.reset();
+                }
+            }
+        }
+        "unix-socket" => {
+            let listener = std::os::unix::net::UnixListener::bind(name)
+                .with_context(|| format!("bind {name}"))?;
+            writeln!(out, "ready")?;
+            out.flush()?;
+            let (mut stream, _) = listener.accept()?;
+            stream.set_nonblocking(spin)?;
+            let mut buf = vec![0u8; bytes];
+            while lat.len() < count {
+                let mut filled = 0;
+                while filled < bytes {
+                    match stream.read(&mut buf[filled..]) {
+                        Ok(0) => bail!("sender closed"),
+                        Ok(n) => filled += n,
+                        Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                            std::hint::spin_loop()
+                        }
+                        Err(e) => return Err(e.into()),
+                    }
+                }
+                let t = monotonic_ns();
+                lat.push(t.saturating_sub(stamp_of(&buf)));
+                checksum = checksum.wrapping_add(touch(&buf));
+            }
+            let _ = std::fs::remove_file(name);
+        }
+        other => bail!("unknown transport {other}"),
+    }
+    let kept = lat.split_off(WARMUP.min(lat.len()));
+    let n = kept.len();
+    let (p50, p99) = quantiles(kept);
+    writeln!(
+        out,
+        "{{\"p50_us\": {p50}, \"p99_us\": {p99}, \"samples\": {n}, \"checksum\": {checksum}}}"
+    )?;
+    Ok(())
+}
+
+fn sender(transport: &str, bytes: usize, count: usize, pace: Duration, name: &str) -> Result<()> {
+    let mut k = 0u64;
+    let mut next = std::time::Instant::now();
+    let mut pace_wait = || {
+        next += pace;
+        let now = std::time::Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        }
+    };
+    match transport {
+        "uvs-bus" => {
+            let bus = uvs_bus::Bus::open(name, "sender")?;
+            let qos = uvs_bus::Qos::default();
+            let publ = bus.frame_publisher("bench/ipc", bytes, &qos)?;
+            for _ in 0..count {
+                let mut loan = publ.loan(bytes)?;
+                fill(loan.payload_mut(), k);
+                stamp(loan.payload_mut());
+                publ.send(loan)?;
+                k += 1;
+                pace_wait();
+            }
+        }
+        "iceoryx2" => {
+            use iceoryx2::prelude::*;
+            let mut config = iceoryx2::config::Config::default();
+            config.global.prefix = FileName::new(format!("uvs_{name}_").as_bytes())
+                .map_err(|e| anyhow::anyhow!("prefix: {e:?}"))?;
+            let node = NodeBuilder::new()
+                .config(&config)
+                .create::<ipc::Service>()
+                .map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
+            let service = node
+                .service_builder(
+                    &"bench/raw"
+                        .try_into()
+                        .map_err(|e| anyhow::anyhow!("{e:?}"))?,
+                )
+                .publish_subscribe::<[u8]>()
+                .open_or_create()
+                .map_err(|e| anyhow::anyhow!("service: {e:?}"))?;
+            let publ = service
+                .publisher_builder()
+                .initial_max_slice_len(bytes)
+                .create()
+                .map_err(|e| anyhow::anyhow!("publisher: {e:?}"))?;
+            let event = node
+                .service_builder(
+                    &"bench/raw/event"
+                        .try_into()
+                        .map_err(|e| anyhow::anyhow!("{e:?}"))?,
+                )
+                .event()
+                .open_or_create()
+                .map_err(|e| anyhow::anyhow!("event: {e:?}"))?;
+            let notifier = event
+                .notifier_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("notifier: {e:?}"))?;
+            for _ in 0..count {
+                let mut loan = publ
+                    .loan_slice(bytes)
+                    .map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
+                fill(loan.payload_mut(), k);
+                stamp(loan.payload_mut());
+                loan.send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+                notifier
+                    .notify()
+                    .map_err(|e| anyhow::anyhow!("notify: {e:?}"))?;
+                k += 1;
+                pace_wait();
+            }
+        }
+        "unix-socket" => {
+            let mut stream = std::os::unix::net::UnixStream::connect(name)
+                .with_context(|| format!("connect {name}"))?;
+            let mut buf = vec![0u8; bytes];
+            for _ in 0..count {
+                fill(&mut buf, k);
+                stamp(&mut buf);
+                stream.write_all(&buf)?;
+                k += 1;
+                pace_wait();
+            }
+        }
+        other => bail!("unknown transport {other}"),
+    }
+    Ok(())
+}
+
+fn crossbeam(spin: bool, bytes: usize, count: usize, pace: Duration) -> Result<(f64, f64)> {
+    let (tx, rx) = crossbeam_channel::bounded::<Vec<u8>>(4);
+    let (back_tx, back_rx) = crossbeam_channel::bounded::<Vec<u8>>(4);
+    for _ in 0..4 {
+        back_tx.send(vec![0u8; bytes])?;
+    }
+    let receiver = std::thread::spawn(move || -> (Vec<u64>, u64) {
+        let mut lat = Vec::with_capacity(count);
+        let mut checksum = 0u64;
+        while lat.len() < count {
+            let got = if spin {
+                match rx.try_recv() {
+                    Ok(b) => Some(b),
+                    Err(_) => {
+                        std::hint::spin_loop();
+                        None
+                    }
+                }
+            } else {
+                rx.recv().ok()
+            };
+            if let Some(buf) = got {
+                let t = monotonic_ns();
+                lat.push(t.saturating_sub(stamp_of(&buf)));
+                checksum = checksum.wrapping_add(touch(&buf));
+                let _ = back_tx.send(buf);
+            }
+        }
+        (lat, checksum)
+    });
+    let mut next = std::time::Instant::now();
+    for k in 0..count as u64 {
+        let mut buf = back_rx.recv()?;
+        fill(&mut buf, k);
+        stamp(&mut buf);
+        tx.send(buf)?;
+        next += pace;
+        let now = std::time::Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        }
+    }
+    let (mut lat, _) = receiver
+        .join()
+        .map_err(|_| anyhow::anyhow!("receiver thread panicked"))?;
+    Ok(quantiles(lat.split_off(WARMUP.min(lat.len()))))
+}
+
+/// Runs every combination (or those of one transport); `uvs` is this executable (the peer).
+pub fn run(uvs: &Path, only: Option<&str>) -> Result<Vec<IpcRow>> {
+    if let Some(o) = only
+        && !TRANSPORTS.contains(&o)
+    {
+        bail!("--only {o}: allowed {}", TRANSPORTS.join(", "));
+    }
+    let mut rows = Vec::new();
+    for transport in TRANSPORTS {
+        if only.is_some_and(|o| o != transport) {
+            continue;
+        }
+        for wait in ["block", "spin"] {
+            for bytes in SIZES {
+                let (count, pace) = samples_for(bytes);
+                let mut received = count - WARMUP;
+                let (p50, p99) = if transport == "crossbeam" {
+                    crossbeam(wait == "spin", bytes, count, pace)?
+                } else {
+                    let name = match transport {
+                        "unix-socket" => std::env::temp_dir()
+                            .join(format!("uvs-ipc-{}.sock", std::process::id()))
+                            .display()
+                            .to_string(),
+                        _ => format!("ipc{}", std::process::id()),
+                    };
+                    let mut child = Command::new(uvs)
+                        .args(["bench", "ipc-peer", transport, wait])
+                        .arg(bytes.to_string())
+                        .arg(count.to_string())
+                        .arg(&name)
+                        .stdout(Stdio::piped())
+                        .stdin(Stdio::null())
+                        .spawn()
+                        .context("cannot start the peer")?;
+                    let stdout = child.stdout.take().context("no stdout")?;
+                    let mut lines = BufReader::new(stdout).lines();
+                    match lines.next() {
+                        Some(Ok(l)) if l == "ready" => {}
+                        other => bail!("{transport}: peer not ready: {other:?}"),
+                    }
+                    sender(transport, bytes, count, pace, &name)?;
+                    let result = lines.next().context("no result")??;
+                    let _ = child.wait();
+                    let _ = uvs_bus::remove_run_files(&name);
+                    let v: serde_json::Value = serde_json::from_str(&result)?;
+                    received = v["samples"].as_u64().unwrap_or(0) as usize;
+                    (
+                        v["p50_us"].as_f64().unwrap_or(f64::NAN),
+                        v["p99_us"].as_f64().unwrap_or(f64::NAN),
+                    )
+                };
+                rows.push(IpcRow {
+                    transport: transport.to_owned(),
+                    wait: wait.to_owned(),
+                    bytes,
+                    samples: received,
+                    p50_us: p50,
+                    p99_us: p99,
+                });
+            }
+        }
+    }
+    Ok(rows)
+}
+
+/// The rows as a table.
+pub fn table(rows: &[IpcRow]) -> String {
+    let mut s = format!(
+        "one-way latency, µs (p50 / p99)\n{:<12} {:<6} {:>18} {:>18} {:>18}\n",
+        "transport", "wait", "64 B", "640x480", "1920x1080x3"
+    );
+    for chunk in rows.chunks(SIZES.len()) {
+        let Some(first) = chunk.first() else { continue };
+        s += &format!("{:<12} {:<6}", first.transport, first.wait);
+        for r in chunk {
+            s += &format!(" {:>8.1} / {:>7.1}", r.p50_us, r.p99_us);
+        }
+        s += "\n";
+    }
+    s
+}
