@@ -540,6 +540,9 @@ pub enum Flow {
     Stop,
 }
 
+/// Spin mode: passes between the loop's chores (signal check, draining wake-up sockets).
+const SPIN_CHORES: u32 = 1024;
+
 /// Why [`serve`] returned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stopped {
@@ -564,19 +567,27 @@ pub fn serve<E: From<BusError>>(
     // Something may already be queued from before the first wait.
     let mut flow = on_wake()?;
     match mode {
-        WaitMode::Spin => loop {
-            if flow == Flow::Stop {
-                return Ok(Stopped::Done);
+        WaitMode::Spin => {
+            // The signal check and draining the wake-up sockets (a syscall each) are done every
+            // SPIN_CHORES passes only, so that a pass costs what a receive costs.
+            let mut pass = 0u32;
+            loop {
+                if flow == Flow::Stop {
+                    return Ok(Stopped::Done);
+                }
+                pass = pass.wrapping_add(1);
+                if pass.is_multiple_of(SPIN_CHORES) {
+                    if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+                        return Ok(Stopped::Signal);
+                    }
+                    for l in listeners {
+                        let _ = l.try_wait(|_| {});
+                    }
+                }
+                std::hint::spin_loop();
+                flow = on_wake()?;
             }
-            if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
-                return Ok(Stopped::Signal);
-            }
-            for l in listeners {
-                let _ = l.try_wait(|_| {});
-            }
-            std::hint::spin_loop();
-            flow = on_wake()?;
-        },
+        }
         WaitMode::Block => {
             let waitset = try_ipc!(
                 WaitSetBuilder::new()
