@@ -15,7 +15,7 @@ use anyhow::Result;
 use uvs_bus::{FramePublisher, FrameSample, Publisher};
 use uvs_config::{FeatureSource, Link};
 use uvs_msg::{Features, FrameHeader, Header, StageId, Stamped, monotonic_ns, topic};
-use uvs_service::{Flow, RunEvent, ServiceArgs, UsageError, Wake, millis, start, start_instance};
+use uvs_service::{Flow, RunEvent, ServiceArgs, UsageError, Wake, start, start_instance};
 
 /// The delay of one run, lock-step or timed.
 enum Line<T> {
@@ -28,13 +28,15 @@ enum Line<T> {
 impl<T> Line<T> {
     fn wake(&self, now: u64) -> Flow {
         match self {
-            Line::Timed(l) => match l.next_due() {
-                Some(due) => Flow::WakeIn(std::time::Duration::from_nanos(due.saturating_sub(now))),
-                None => Flow::Continue,
-            },
+            Line::Timed(l) => wake_when_due(l, now),
             Line::Ticks(_) => Flow::Continue,
         }
     }
+}
+
+/// Wake when the line's next sample is due.
+fn wake_when_due<T>(line: &TimedDelayLine<T>, now: u64) -> Flow {
+    line.due_in(now).map_or(Flow::Continue, Flow::WakeIn)
 }
 
 /// Republishes one frame (or "no frame yet") as the output of tick `tick`.
@@ -97,11 +99,7 @@ where
         ))
         .into());
     };
-    let delay = TimedDelay {
-        delay_ns: millis(l.delay_ms).as_nanos() as u64,
-        jitter_ns: millis(l.jitter_ms).as_nanos() as u64,
-        drop: l.drop,
-    };
+    let delay = TimedDelay::from(&l);
     let qos = uvs_service::data_qos(s);
     let (from, to) = uvs_service::link_topics(link);
     let input = svc.bus.subscriber::<T>(from, &qos)?;
@@ -138,12 +136,7 @@ where
                 .push_hop(StageId::Latency, recv_ns, monotonic_ns());
             output.send(x)?;
         }
-        Ok(match line.next_due() {
-            Some(due) => Flow::WakeIn(std::time::Duration::from_nanos(
-                due.saturating_sub(monotonic_ns()),
-            )),
-            None => Flow::Continue,
-        })
+        Ok(wake_when_due(line, monotonic_ns()))
     })
 }
 
@@ -192,14 +185,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     } else {
         (None, None)
     };
-    let timed = {
-        let l = &s.pipeline.latency;
-        TimedDelay {
-            delay_ns: millis(l.delay_ms).as_nanos() as u64,
-            jitter_ns: millis(l.jitter_ms).as_nanos() as u64,
-            drop: l.drop,
-        }
-    };
+    let timed = TimedDelay::from(&s.pipeline.latency);
     let in_flight = s.frames_in_flight() + 1;
     let mut run = None;
     let mut features_line: Line<Features> = Line::Ticks(DelayLine::new(0));

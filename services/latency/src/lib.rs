@@ -66,6 +66,18 @@ pub struct TimedDelay {
     pub drop: f64,
 }
 
+impl From<&uvs_config::LatencySection> for TimedDelay {
+    fn from(l: &uvs_config::LatencySection) -> Self {
+        let ns =
+            |ms: f64| std::time::Duration::from_secs_f64(ms.max(0.0) / 1000.0).as_nanos() as u64;
+        Self {
+            delay_ns: ns(l.delay_ms),
+            jitter_ns: ns(l.jitter_ms),
+            drop: l.drop,
+        }
+    }
+}
+
 impl TimedDelay {
     /// No delay, no jitter, no drops (the oracle's undelayed camera).
     pub const NONE: Self = Self {
@@ -138,6 +150,12 @@ impl<T> TimedDelayLine<T> {
     /// When the next held sample is due.
     pub fn next_due(&self) -> Option<u64> {
         self.queue.front().map(|(due, _)| *due)
+    }
+
+    /// How long after `now_ns` the next held sample is due (zero if it is late), if any.
+    pub fn due_in(&self, now_ns: u64) -> Option<std::time::Duration> {
+        self.next_due()
+            .map(|due| std::time::Duration::from_nanos(due.saturating_sub(now_ns)))
     }
 
     /// Samples held.

@@ -56,6 +56,52 @@ impl Idle {
     }
 }
 
+/// An iceoryx2 error as an anyhow error, naming what failed.
+fn err<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
+    move |e| anyhow::anyhow!("{what}: {e:?}")
+}
+
+/// The raw iceoryx2 side of the benchmark: a node under the run's prefix, the `[u8]` service
+/// and its event service, as minimal as iceoryx2 allows (no uvs-bus).
+struct RawPorts {
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        iceoryx2::prelude::ipc::Service,
+        [u8],
+        (),
+    >,
+    event: iceoryx2::service::port_factory::event::PortFactory<iceoryx2::prelude::ipc::Service>,
+    _node: iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+}
+
+impl RawPorts {
+    fn open(name: &str) -> Result<Self> {
+        use iceoryx2::prelude::*;
+        let mut config = iceoryx2::config::Config::default();
+        config.global.prefix =
+            FileName::new(format!("uvs_{name}_").as_bytes()).map_err(err("prefix"))?;
+        let node = NodeBuilder::new()
+            .config(&config)
+            .create::<ipc::Service>()
+            .map_err(err("node"))?;
+        let service_name = |n: &str| ServiceName::new(n).map_err(err("service name"));
+        let service = node
+            .service_builder(&service_name("bench/raw")?)
+            .publish_subscribe::<[u8]>()
+            .open_or_create()
+            .map_err(err("service"))?;
+        let event = node
+            .service_builder(&service_name("bench/raw/event")?)
+            .event()
+            .open_or_create()
+            .map_err(err("event"))?;
+        Ok(Self {
+            service,
+            event,
+            _node: node,
+        })
+    }
+}
+
 fn samples_for(bytes: usize) -> (usize, Duration) {
     match bytes {
         0..=4096 => (1000, Duration::from_millis(1)),
@@ -107,7 +153,6 @@ pub fn peer(transport: &str, wait: &str, bytes: usize, count: usize, name: &str)
             let bus = uvs_bus::Bus::open(name, "receiver")?;
             let qos = uvs_bus::Qos::default();
             let sub = bus.frame_subscriber("bench/ipc", &qos)?;
-            let _ = bytes;
             writeln!(out, "ready")?;
             out.flush()?;
             let mut idle = Idle::new();
@@ -131,53 +176,25 @@ pub fn peer(transport: &str, wait: &str, bytes: usize, count: usize, name: &str)
             })?;
         }
         "iceoryx2" => {
-            use iceoryx2::prelude::*;
-            let mut config = iceoryx2::config::Config::default();
-            config.global.prefix = FileName::new(format!("uvs_{name}_").as_bytes())
-                .map_err(|e| anyhow::anyhow!("prefix: {e:?}"))?;
-            let node = NodeBuilder::new()
-                .config(&config)
-                .create::<ipc::Service>()
-                .map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
-            let service = node
-                .service_builder(
-                    &"bench/raw"
-                        .try_into()
-                        .map_err(|e| anyhow::anyhow!("{e:?}"))?,
-                )
-                .publish_subscribe::<[u8]>()
-                .open_or_create()
-                .map_err(|e| anyhow::anyhow!("service: {e:?}"))?;
-            let sub = service
+            let raw = RawPorts::open(name)?;
+            let sub = raw
+                .service
                 .subscriber_builder()
                 .create()
-                .map_err(|e| anyhow::anyhow!("subscriber: {e:?}"))?;
-            let event = node
-                .service_builder(
-                    &"bench/raw/event"
-                        .try_into()
-                        .map_err(|e| anyhow::anyhow!("{e:?}"))?,
-                )
-                .event()
-                .open_or_create()
-                .map_err(|e| anyhow::anyhow!("event: {e:?}"))?;
-            let listener = event
+                .map_err(err("subscriber"))?;
+            let listener = raw
+                .event
                 .listener_builder()
                 .create()
-                .map_err(|e| anyhow::anyhow!("listener: {e:?}"))?;
+                .map_err(err("listener"))?;
             writeln!(out, "ready")?;
             out.flush()?;
             let mut idle = Idle::new();
             while lat.len() < count && !idle.over() {
                 if !spin {
-                    listener
-                        .timed_wait(|_| {}, IDLE_END)
-                        .map_err(|e| anyhow::anyhow!("wait: {e:?}"))?;
+                    listener.timed_wait(|_| {}, IDLE_END).map_err(err("wait"))?;
                 }
-                while let Some(s) = sub
-                    .receive()
-                    .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
-                {
+                while let Some(s) = sub.receive().map_err(err("receive"))? {
                     let t = monotonic_ns();
                     lat.push(t.saturating_sub(stamp_of(s.payload())));
                     checksum = checksum.wrapping_add(touch(s.payload()));
@@ -248,51 +265,24 @@ fn sender(transport: &str, bytes: usize, count: usize, pace: Duration, name: &st
             }
         }
         "iceoryx2" => {
-            use iceoryx2::prelude::*;
-            let mut config = iceoryx2::config::Config::default();
-            config.global.prefix = FileName::new(format!("uvs_{name}_").as_bytes())
-                .map_err(|e| anyhow::anyhow!("prefix: {e:?}"))?;
-            let node = NodeBuilder::new()
-                .config(&config)
-                .create::<ipc::Service>()
-                .map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
-            let service = node
-                .service_builder(
-                    &"bench/raw"
-                        .try_into()
-                        .map_err(|e| anyhow::anyhow!("{e:?}"))?,
-                )
-                .publish_subscribe::<[u8]>()
-                .open_or_create()
-                .map_err(|e| anyhow::anyhow!("service: {e:?}"))?;
-            let publ = service
+            let raw = RawPorts::open(name)?;
+            let publ = raw
+                .service
                 .publisher_builder()
                 .initial_max_slice_len(bytes)
                 .create()
-                .map_err(|e| anyhow::anyhow!("publisher: {e:?}"))?;
-            let event = node
-                .service_builder(
-                    &"bench/raw/event"
-                        .try_into()
-                        .map_err(|e| anyhow::anyhow!("{e:?}"))?,
-                )
-                .event()
-                .open_or_create()
-                .map_err(|e| anyhow::anyhow!("event: {e:?}"))?;
-            let notifier = event
+                .map_err(err("publisher"))?;
+            let notifier = raw
+                .event
                 .notifier_builder()
                 .create()
-                .map_err(|e| anyhow::anyhow!("notifier: {e:?}"))?;
+                .map_err(err("notifier"))?;
             for _ in 0..count {
-                let mut loan = publ
-                    .loan_slice(bytes)
-                    .map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
+                let mut loan = publ.loan_slice(bytes).map_err(err("loan"))?;
                 fill(loan.payload_mut(), k);
                 stamp(loan.payload_mut());
-                loan.send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
-                notifier
-                    .notify()
-                    .map_err(|e| anyhow::anyhow!("notify: {e:?}"))?;
+                loan.send().map_err(err("send"))?;
+                notifier.notify().map_err(err("notify"))?;
                 k += 1;
                 pace_wait();
             }
