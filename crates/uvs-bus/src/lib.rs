@@ -19,9 +19,10 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::sample_mut::SampleMut;
 use std::fmt::Debug;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 use thiserror::Error;
-use uvs_msg::FrameHeader;
+use uvs_msg::{FrameHeader, Sequenced};
 
 type Ipc = ipc::Service;
 
@@ -233,7 +234,7 @@ impl Bus {
     }
 
     /// A publisher of `T` on `topic`.
-    pub fn publisher<T: Debug + Copy + ZeroCopySend + 'static>(
+    pub fn publisher<T: Debug + Copy + ZeroCopySend + Sequenced + 'static>(
         &self,
         topic: &str,
         qos: &Qos,
@@ -255,6 +256,7 @@ impl Bus {
             publisher,
             notifier,
             topic: topic.to_owned(),
+            seq: AtomicU64::new(0),
         })
     }
 
@@ -322,6 +324,36 @@ impl Bus {
         }
     }
 
+    /// A [`FrameTap`] on an existing frame `topic`: like [`Bus::tap`], for an observer that
+    /// reads only the frames' headers. `None` if the topic does not exist (yet) or has no room
+    /// for another subscriber.
+    pub fn frame_tap(&self, topic: &str) -> Result<Option<FrameTap>, BusError> {
+        use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+        let service_name = try_ipc!(ServiceName::new(topic), "service name {topic}")?;
+        let service = match self
+            .node
+            .service_builder(&service_name)
+            .publish_subscribe::<[u8]>()
+            .user_header::<FrameHeader>()
+            .open()
+        {
+            Ok(s) => s,
+            Err(PublishSubscribeOpenError::DoesNotExist) => return Ok(None),
+            Err(e) => return Err(ipc_err(format!("tap frame topic {topic}"))(&e)),
+        };
+        let buffer = service.static_config().subscriber_max_buffer_size();
+        match service.subscriber_builder().buffer_size(buffer).create() {
+            Ok(subscriber) => Ok(Some(FrameTap {
+                subscriber,
+                topic: topic.to_owned(),
+            })),
+            Err(e) => {
+                tracing::warn!(topic, error = ?e, "cannot tap frame topic");
+                Ok(None)
+            }
+        }
+    }
+
     fn frame_service(
         &self,
         topic: &str,
@@ -372,6 +404,7 @@ impl Bus {
             publisher,
             notifier,
             topic: topic.to_owned(),
+            seq: AtomicU64::new(0),
         })
     }
 
@@ -397,17 +430,19 @@ impl Bus {
     }
 }
 
-/// Publishes `T` and wakes the subscribers.
-pub struct Publisher<T: Debug + Copy + ZeroCopySend + 'static> {
+/// Publishes `T` and wakes the subscribers; numbers every sample it sends ([`Sequenced`]).
+pub struct Publisher<T: Debug + Copy + ZeroCopySend + Sequenced + 'static> {
     publisher: iceoryx2::port::publisher::Publisher<Ipc, T, ()>,
     notifier: Notifier<Ipc>,
     topic: String,
+    seq: AtomicU64,
 }
 
-impl<T: Debug + Copy + ZeroCopySend + 'static> Publisher<T> {
-    /// Writes `value` into a loaned sample, sends it and notifies.
-    pub fn send(&self, value: T) -> Result<(), BusError> {
+impl<T: Debug + Copy + ZeroCopySend + Sequenced + 'static> Publisher<T> {
+    /// Numbers `value`, writes it into a loaned sample, sends it and notifies.
+    pub fn send(&self, mut value: T) -> Result<(), BusError> {
         let sample = try_ipc!(self.publisher.loan_uninit(), "loan on {}", self.topic)?;
+        value.set_seq(self.seq.fetch_add(1, Ordering::Relaxed));
         try_ipc!(sample.write_payload(value).send(), "send on {}", self.topic)?;
         try_ipc!(self.notifier.notify(), "notify on {}", self.topic)?;
         Ok(())
@@ -464,6 +499,28 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Tap<T> {
     }
 }
 
+/// An observer's subscriber on a frame topic: no wake-ups; reads each frame's header and
+/// releases the frame at once (see [`Bus::frame_tap`]).
+pub struct FrameTap {
+    subscriber: iceoryx2::port::subscriber::Subscriber<Ipc, [u8], FrameHeader>,
+    topic: String,
+}
+
+impl FrameTap {
+    /// The header of the next queued frame (the frame itself is released).
+    pub fn receive(&self) -> Result<Option<FrameHeader>, BusError> {
+        Ok(
+            try_ipc!(self.subscriber.receive(), "receive on {}", self.topic)?
+                .map(|s| *s.user_header()),
+        )
+    }
+
+    /// The topic.
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+}
+
 /// What a subscriber wakes a service with (attached to its wait loop).
 pub type Wakeup = Listener<Ipc>;
 
@@ -477,6 +534,7 @@ pub struct FramePublisher {
     publisher: iceoryx2::port::publisher::Publisher<Ipc, [u8], FrameHeader>,
     notifier: Notifier<Ipc>,
     topic: String,
+    seq: AtomicU64,
 }
 
 impl FramePublisher {
@@ -501,8 +559,9 @@ impl FramePublisher {
         Ok(loan.write_from_slice(src))
     }
 
-    /// Sends a loaned frame and notifies.
-    pub fn send(&self, frame: FrameLoan) -> Result<(), BusError> {
+    /// Numbers a loaned frame ([`Header::seq`](uvs_msg::Header::seq)), sends it and notifies.
+    pub fn send(&self, mut frame: FrameLoan) -> Result<(), BusError> {
+        frame.user_header_mut().header.seq = self.seq.fetch_add(1, Ordering::Relaxed);
         try_ipc!(frame.send(), "send on {}", self.topic)?;
         try_ipc!(self.notifier.notify(), "notify on {}", self.topic)?;
         Ok(())

@@ -77,6 +77,29 @@ macro_rules! stamped {
 
 stamped!(Features, Odometry, EstimateMsg, CommandMsg, Truth);
 
+/// A sample the bus numbers as it publishes it ([`Header::seq`]); control samples, which carry
+/// no header, take the number and ignore it.
+pub trait Sequenced {
+    /// Sets the publisher's number for this sample.
+    fn set_seq(&mut self, seq: u64);
+}
+
+impl<T: Stamped> Sequenced for T {
+    fn set_seq(&mut self, seq: u64) {
+        self.header_mut().seq = seq;
+    }
+}
+
+macro_rules! unsequenced {
+    ($($t:ty),*) => {$(
+        impl Sequenced for $t {
+            fn set_seq(&mut self, _seq: u64) {}
+        }
+    )*};
+}
+
+unsequenced!(Control, Ready, Recorded);
+
 /// `frame_seq` of a sample that derives from no frame ("no frame yet").
 pub const NO_FRAME: u64 = u64::MAX;
 /// Largest number of stages a sample's path records.
@@ -163,6 +186,10 @@ pub struct Header {
     pub frame_seq: u64,
     /// Capture time of that frame (CLOCK_MONOTONIC ns), propagated unchanged; 0 if none.
     pub capture_ns: u64,
+    /// The publisher's number for this sample: 0, 1, 2, … for every sample one publisher sends
+    /// on its topic, stamped by the bus as it sends (see [`Sequenced`]). A jump is a sample lost
+    /// between that publisher and the reader, whatever the tick or frame.
+    pub seq: u64,
     /// Number of valid entries in `hops`.
     pub hop_count: u32,
     /// Padding.
@@ -184,6 +211,7 @@ impl Header {
             tick,
             frame_seq: NO_FRAME,
             capture_ns: 0,
+            seq: 0,
             hop_count: 0,
             reserved: 0,
             hops: [Hop::default(); MAX_HOPS],

@@ -374,13 +374,15 @@ pub fn input_topic(scenario: &Scenario, link: Link) -> &'static str {
     }
 }
 
-/// Queue sizes of the frame topics, kept small because every sample is a whole frame: two
-/// queued per subscriber, and the latency stage holds h frames borrowed while they wait. The
-/// shared memory of a frame topic is (subscribers × (buffer + borrowed) + loans) frames.
+/// Queue sizes of the frame topics, kept small because every sample is a whole frame: four
+/// queued per subscriber (the stages drain at once; the depth is for the probe, which drains
+/// on its own 2 ms clock and must not lose a frame at 1 kHz), and the latency stage holds h
+/// frames borrowed while they wait. The shared memory of a frame topic is (subscribers ×
+/// (buffer + borrowed) + loans) frames; two subscribers: the stage and the probe.
 pub fn frame_qos(scenario: &Scenario) -> Qos {
     let h = scenario.frames_in_flight();
     Qos {
-        buffer: 2,
+        buffer: 4,
         borrowed: h + 2,
         history: 0,
         loans: 2,

@@ -12,7 +12,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use uvs_bus::{Bus, Flow, Tap, WaitMode, serve};
+use uvs_bus::{Bus, Flow, FrameTap, Tap, WaitMode, serve};
 use uvs_msg::{CommandMsg, EstimateMsg, Features, Odometry, StageId, Stamped, Truth, topic};
 
 /// The probe's command line.
@@ -41,8 +41,10 @@ pub struct TopicRow {
     pub samples: u64,
     /// Samples per second.
     pub rate_hz: f64,
-    /// Ticks skipped.
+    /// Samples lost (publisher numbers skipped).
     pub gaps: u64,
+    /// Times the topic's publisher started numbering afresh (a restarted service).
+    pub restarts: u64,
 }
 
 /// A latency row.
@@ -85,6 +87,7 @@ impl ProbeReport {
                 samples: s.count(),
                 rate_hz: s.rate_hz(),
                 gaps: s.gaps(),
+                restarts: s.restarts(),
             })
             .collect();
         let mut latencies: Vec<LatencyRow> = stats
@@ -156,10 +159,25 @@ struct Typed<T: Stamped + std::fmt::Debug + Copy + uvs_msg::ZeroCopySend + 'stat
 impl<T: Stamped + std::fmt::Debug + Copy + uvs_msg::ZeroCopySend + 'static> AnyTap for Typed<T> {
     fn drain(&self, stats: &mut ProbeStats, now_ns: u64) -> Result<()> {
         while let Some(x) = self.tap.receive()? {
-            stats.observe(self.tap.topic(), self.role, x.run(), x.header(), now_ns);
+            stats.observe(self.tap.topic(), self.role, x.header(), now_ns);
         }
         Ok(())
     }
+}
+
+impl AnyTap for FrameTap {
+    fn drain(&self, stats: &mut ProbeStats, now_ns: u64) -> Result<()> {
+        while let Some(f) = self.receive()? {
+            stats.observe(self.topic(), TopicRole::Hops, &f.header, now_ns);
+        }
+        Ok(())
+    }
+}
+
+fn open_frames(bus: &Bus, topic: &'static str, _: TopicRole) -> Result<Option<Box<dyn AnyTap>>> {
+    Ok(bus
+        .frame_tap(topic)?
+        .map(|tap| Box::new(tap) as Box<dyn AnyTap>))
 }
 
 /// Taps a topic of one sample type.
@@ -194,6 +212,16 @@ fn wanted() -> Vec<Wanted> {
             topic: topic::ODOMETRY,
             role: Hops,
             open: open::<Odometry>,
+        },
+        Wanted {
+            topic: topic::FRAME,
+            role: Hops,
+            open: open_frames,
+        },
+        Wanted {
+            topic: topic::FRAME_DELAYED,
+            role: Hops,
+            open: open_frames,
         },
         Wanted {
             topic: topic::OBSERVED,

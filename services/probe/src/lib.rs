@@ -3,7 +3,7 @@
 //! Every sample's [`Header`] carries its path: for each stage it passed through, when the stage
 //! received its input and when it published. From the samples of every topic the probe derives
 //!
-//! * per topic: samples, rate and **sequence gaps** (ticks skipped within a run);
+//! * per topic: samples, rate and **sequence gaps** (publisher numbers skipped: samples lost);
 //! * per stage: **compute** time, receive → publish of the stage that published the sample;
 //! * per hop: **transport** time, a stage's publish → the next stage's receive, taken from the
 //!   two newest hops of a sample (so each hop is counted once, on the topic its receiver
@@ -92,34 +92,30 @@ impl Latency {
     }
 }
 
-/// Counts a topic's samples, its rate and the ticks it skipped.
+/// Counts a topic's samples, its rate and the samples lost on the way, from the publisher's
+/// numbers ([`Header::seq`]).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct SequenceTracker {
-    last: Option<(u64, u64)>,
+    last: Option<u64>,
     count: u64,
     gaps: u64,
+    restarts: u64,
     first_ns: Option<u64>,
     last_ns: u64,
 }
 
 impl SequenceTracker {
-    /// Takes a sample of run `run`, tick `tick`, received at `recv_ns`. A tick more than one
-    /// past the previous of the same run counts the ticks in between as gaps; a new run or an
-    /// older tick (a repeat) starts counting afresh.
-    pub fn record(&mut self, run: u64, tick: u64, recv_ns: u64) {
-        if let Some((r, t)) = self.last
-            && r == run
-            && tick > t + 1
-        {
-            self.gaps += tick - t - 1;
+    /// Takes sample number `seq` of the topic's publisher, received at `recv_ns`. A number more
+    /// than one past the previous counts the numbers in between as gaps (samples sent but never
+    /// seen: lost to a full queue); a number not past the previous is a new publisher (a
+    /// restarted service), from which counting goes on.
+    pub fn record(&mut self, seq: u64, recv_ns: u64) {
+        match self.last {
+            Some(last) if seq > last => self.gaps += seq - last - 1,
+            Some(_) => self.restarts += 1,
+            None => {}
         }
-        let newer = match self.last {
-            Some((r, t)) => r != run || tick > t,
-            None => true,
-        };
-        if newer {
-            self.last = Some((run, tick));
-        }
+        self.last = Some(seq);
         self.count += 1;
         self.first_ns.get_or_insert(recv_ns);
         self.last_ns = recv_ns;
@@ -130,9 +126,14 @@ impl SequenceTracker {
         self.count
     }
 
-    /// Ticks skipped.
+    /// Samples lost: publisher numbers skipped.
     pub fn gaps(&self) -> u64 {
         self.gaps
+    }
+
+    /// Times the publisher's numbering started again (a new publisher on the topic).
+    pub fn restarts(&self) -> u64 {
+        self.restarts
     }
 
     /// Samples per second between the first and the last.
@@ -208,19 +209,12 @@ pub enum TopicRole {
 
 impl ProbeStats {
     /// Takes a sample received on `topic` at `recv_ns`.
-    pub fn observe(
-        &mut self,
-        topic: &str,
-        role: TopicRole,
-        run: u64,
-        header: &Header,
-        recv_ns: u64,
-    ) {
+    pub fn observe(&mut self, topic: &str, role: TopicRole, header: &Header, recv_ns: u64) {
         if let Some(t) = self.topics.get_mut(topic) {
-            t.record(run, header.tick, recv_ns);
+            t.record(header.seq, recv_ns);
         } else {
             let mut t = SequenceTracker::default();
-            t.record(run, header.tick, recv_ns);
+            t.record(header.seq, recv_ns);
             self.topics.insert(topic.to_owned(), t);
         }
         if role == TopicRole::CountOnly {
@@ -273,21 +267,40 @@ mod tests {
     }
 
     #[test]
-    fn gaps_count_the_ticks_skipped_within_a_run() {
+    fn gaps_count_the_publisher_numbers_skipped() {
         let mut t = SequenceTracker::default();
-        for (i, tick) in [0u64, 1, 2, 5, 6, 9].into_iter().enumerate() {
-            t.record(0, tick, i as u64 * 10_000_000);
+        for (i, seq) in [0u64, 1, 2, 5, 6, 9].into_iter().enumerate() {
+            t.record(seq, i as u64 * 10_000_000);
         }
         assert_eq!(t.gaps(), 2 + 2);
-        // A new run starts at 0 again: no gap, no wrap.
-        t.record(1, 0, 60_000_000);
-        t.record(1, 1, 70_000_000);
-        assert_eq!(t.gaps(), 4);
-        // A repeat (an older tick) is counted but is no gap.
-        t.record(1, 1, 80_000_000);
-        assert_eq!((t.count(), t.gaps()), (9, 4));
+        // A restarted publisher numbers from 0 again: no gap, no wrap.
+        t.record(0, 60_000_000);
+        t.record(1, 70_000_000);
+        assert_eq!((t.gaps(), t.restarts()), (4, 1));
+        // A repeat is a restart too (it cannot come from the same publisher), never a gap.
+        t.record(1, 80_000_000);
+        assert_eq!((t.count(), t.gaps(), t.restarts()), (9, 4, 2));
         // 9 samples over 80 ms: 100 Hz.
         assert!((t.rate_hz() - 100.0).abs() < 1e-9, "{}", t.rate_hz());
+    }
+
+    proptest! {
+        /// Whatever subset of a publisher's samples arrives (in order), the gaps are exactly
+        /// the samples that did not, between the first and the last seen.
+        #[test]
+        fn gaps_are_the_samples_missing_between_first_and_last(
+            kept in proptest::collection::vec(any::<bool>(), 1..500),
+        ) {
+            let seen: Vec<u64> = (0..kept.len() as u64).filter(|&i| kept[i as usize]).collect();
+            prop_assume!(!seen.is_empty());
+            let mut t = SequenceTracker::default();
+            for (i, &seq) in seen.iter().enumerate() {
+                t.record(seq, i as u64);
+            }
+            let span = seen[seen.len() - 1] - seen[0] + 1;
+            prop_assert_eq!(t.gaps(), span - seen.len() as u64);
+            prop_assert_eq!(t.restarts(), 0);
+        }
     }
 
     /// A command's path: camera, latency, features, estimator, controller.
@@ -346,14 +359,8 @@ mod tests {
     fn stats_count_each_hop_once_and_end_to_end_on_commands() {
         let mut p = ProbeStats::default();
         let h = command_header(5_000);
-        p.observe(
-            "uvs/command",
-            TopicRole::EndToEnd,
-            0,
-            &h,
-            5_000 + 40_000_300,
-        );
-        p.observe("uvs/truth", TopicRole::CountOnly, 0, &h, 5_000 + 40_000_300);
+        p.observe("uvs/command", TopicRole::EndToEnd, &h, 5_000 + 40_000_300);
+        p.observe("uvs/truth", TopicRole::CountOnly, &h, 5_000 + 40_000_300);
         assert_eq!(p.topics["uvs/command"].count(), 1);
         assert_eq!(p.topics["uvs/truth"].count(), 1);
         assert_eq!(p.compute.len(), 1, "truth only counted");

@@ -6,3 +6,4 @@ pub mod ipc;
 pub mod lockstep;
 pub mod output;
 pub mod pipeline;
+pub mod stage;

@@ -15,7 +15,7 @@ use uvs_camera::{DirectCamera, ImageCamera};
 use uvs_config::{ConfigError, FeatureSource, Scenario};
 use uvs_controller::ControllerStage;
 use uvs_core::camera::Camera;
-use uvs_core::delay::{CompensatorError, Estimate, FrameFeatures, Method};
+use uvs_core::delay::{CompensatorError, Estimate, FrameFeatures, Method, OdometryReading};
 use uvs_core::image::FrameGeometry;
 use uvs_core::metrics::{RunSummary, StepErrors, summarize};
 use uvs_core::{Mat2, Vec2};
@@ -24,7 +24,7 @@ use uvs_features::FeatureExtractor;
 use uvs_latency::DelayLine;
 use uvs_odometry::OdometryStage;
 use uvs_report::StepRow;
-use uvs_sim::plant::AnyPlant;
+use uvs_sim::plant::{AnyPlant, Pose2};
 
 /// Why a run could not start.
 #[derive(Debug, Error)]
@@ -93,6 +93,16 @@ impl Eye {
                     target: seen.and_then(|d| d.target.ok()).map(|d| d.centroid),
                 }
             }
+        }
+    }
+}
+
+impl Eye {
+    /// The frame just rendered, if the eye renders.
+    fn frame(&self) -> Option<&[u8]> {
+        match self {
+            Eye::Direct(_) => None,
+            Eye::Image { frame, .. } => Some(frame),
         }
     }
 }
@@ -168,12 +178,47 @@ pub fn record_step(camera: &Camera, s: StepInputs<'_>) -> (StepErrors, StepRow) 
     (e, row)
 }
 
+/// Everything one tick of an in-process run computed, as the stages saw it: what
+/// `uvs bench stage` replays to a single service.
+#[derive(Debug, Clone, Copy)]
+pub struct TickTrace<'a> {
+    /// The tick.
+    pub tick: u64,
+    /// The true robot pose.
+    pub robot: Pose2,
+    /// The true target position, mm.
+    pub target: Vec2,
+    /// What the camera saw (before the delay).
+    pub seen: &'a FrameFeatures<2>,
+    /// The rendered frame (rendered features only).
+    pub frame: Option<&'a [u8]>,
+    /// What the latency stage delivered.
+    pub delivered: Option<&'a FrameFeatures<2>>,
+    /// The odometry reading.
+    pub reading: &'a OdometryReading<2>,
+    /// The estimate.
+    pub estimate: &'a Estimate<2, 2>,
+    /// The command, mm.
+    pub command: Vec2,
+}
+
 /// Runs one (method, seed) of a scenario in lock-step; records per-step rows if asked.
 pub fn run_lockstep(
     scenario: &Scenario,
     method: Method,
     seed: u64,
     record_rows: bool,
+) -> Result<RunRecord, SimError> {
+    run_lockstep_traced(scenario, method, seed, record_rows, &mut |_| {})
+}
+
+/// [`run_lockstep`], showing every tick to `on_tick`.
+pub fn run_lockstep_traced(
+    scenario: &Scenario,
+    method: Method,
+    seed: u64,
+    record_rows: bool,
+    on_tick: &mut dyn FnMut(TickTrace<'_>),
 ) -> Result<RunRecord, SimError> {
     let camera = scenario.camera_model()?;
     let path = scenario.target_path();
@@ -230,6 +275,17 @@ pub fn run_lockstep(
             .flatten();
         let est = estimator.step(delivered.as_ref(), &reading, true_j.as_ref());
         let command = controller.step(&est);
+        on_tick(TickTrace {
+            tick: k,
+            robot: odometry.truth(),
+            target,
+            seen: &seen,
+            frame: eye.frame(),
+            delivered: delivered.as_ref(),
+            reading: &reading,
+            estimate: &est,
+            command: command.dp,
+        });
         let (e, row) = record_step(
             &camera,
             StepInputs {

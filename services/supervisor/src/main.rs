@@ -72,6 +72,30 @@ enum BenchCommand {
         count: usize,
         name: String,
     },
+    /// One service's real process alone, driven from a recorded run: compute, transport,
+    /// throughput.
+    Stage {
+        /// odometry, camera, latency, features, estimator or controller.
+        name: String,
+        /// The scenario the recording and the service use.
+        #[arg(long, default_value = "configs/paper-ring.toml")]
+        config: PathBuf,
+        /// Inputs per second.
+        #[arg(long, conflicts_with = "max", default_value_t = 100.0)]
+        rate: f64,
+        /// As fast as the stage goes (two inputs in flight).
+        #[arg(long)]
+        max: bool,
+        /// How long to drive it, s.
+        #[arg(long, default_value_t = 10.0)]
+        duration: f64,
+        /// Override a config key (repeatable), e.g. --set run.features="image".
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Also write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// CPU use of a real-time pipeline while it runs and while its camera is paused (SIGSTOP).
     Idle {
         /// The pipeline config (run in real time).
@@ -397,6 +421,14 @@ fn run(args: RunArgs) -> Result<()> {
     Ok(())
 }
 
+fn check_duration(duration: f64) -> Result<()> {
+    if duration > 0.0 && duration <= 3600.0 {
+        Ok(())
+    } else {
+        Err(UsageError(format!("--duration {duration}: allowed 0 < s ≤ 3600")).into())
+    }
+}
+
 fn bench(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Ipc { json, only } => {
@@ -415,17 +447,54 @@ fn bench(cmd: BenchCommand) -> Result<()> {
             count,
             name,
         } => uvs_supervisor::ipc::peer(&transport, &wait, bytes, count, &name),
+        BenchCommand::Stage {
+            name,
+            config,
+            rate,
+            max,
+            duration,
+            set,
+            json,
+        } => {
+            check_duration(duration)?;
+            if !uvs_supervisor::stage::STAGES.contains(&name.as_str()) {
+                return Err(UsageError(format!(
+                    "unknown stage {name:?}: allowed {}",
+                    uvs_supervisor::stage::STAGES.join(", ")
+                ))
+                .into());
+            }
+            let rate_allowed = rate > 0.0 && rate <= 100_000.0;
+            if !max && !rate_allowed {
+                return Err(UsageError(format!("--rate {rate}: allowed 0 < Hz ≤ 100000")).into());
+            }
+            Scenario::load(&config, &set).map_err(|e| UsageError(e.to_string()))?;
+            let (exe, _) = current_exe()?;
+            let report = uvs_supervisor::stage::run(&uvs_supervisor::stage::StageBench {
+                stage: name,
+                config,
+                overrides: set,
+                pace: if max {
+                    uvs_supervisor::stage::Pace::Max
+                } else {
+                    uvs_supervisor::stage::Pace::Rate(rate)
+                },
+                duration: std::time::Duration::from_secs_f64(duration),
+                exe,
+            })?;
+            print!("{}", report.table());
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
+            }
+            Ok(())
+        }
         BenchCommand::Idle {
             config,
             duration,
             set,
             json,
         } => {
-            if !(duration > 0.0 && duration <= 3600.0) {
-                return Err(
-                    UsageError(format!("--duration {duration}: allowed 0 < s ≤ 3600")).into(),
-                );
-            }
+            check_duration(duration)?;
             Scenario::load(&config, &set).map_err(|e| UsageError(e.to_string()))?;
             let (exe, _) = current_exe()?;
             let report = uvs_supervisor::bench::idle(

@@ -107,13 +107,14 @@ pub struct Launch {
     pub probe: Option<PathBuf>,
 }
 
-struct Children {
+/// The service processes of a run (stopped when dropped).
+pub(crate) struct Children {
     procs: Vec<(String, Child)>,
 }
 
 impl Children {
     /// The first child that has exited, with its status.
-    fn exited(&mut self) -> Option<String> {
+    pub(crate) fn exited(&mut self) -> Option<String> {
         for (name, child) in &mut self.procs {
             if let Ok(Some(status)) = child.try_wait() {
                 return Some(format!(
@@ -154,7 +155,7 @@ impl Children {
     }
 
     /// Waits up to `grace` for every child to exit by itself, then stops the rest.
-    fn join(&mut self, grace: Duration) {
+    pub(crate) fn join(&mut self, grace: Duration) {
         let deadline = Instant::now() + grace;
         while Instant::now() < deadline {
             if self
@@ -237,7 +238,7 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
     let specs = services(scenario);
     let mut children = spawn(launch, &specs)?;
     wait_ready(
-        &ports,
+        &ports.ready,
         &mut children,
         &specs,
         u64::MAX,
@@ -265,7 +266,13 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
                 run,
                 seed,
             })?;
-            wait_ready(&ports, &mut children, &specs, run, launch.ready_timeout)?;
+            wait_ready(
+                &ports.ready,
+                &mut children,
+                &specs,
+                run,
+                launch.ready_timeout,
+            )?;
             if !scenario.realtime() {
                 ports.recorded.send(Recorded {
                     run,
@@ -417,7 +424,8 @@ fn stop_probe(probe: &mut Child) {
     let _ = probe.wait();
 }
 
-fn spawn(launch: &Launch, specs: &[ServiceSpec]) -> Result<Children> {
+/// Starts the services of `specs` under the launch's prefix.
+pub(crate) fn spawn(launch: &Launch, specs: &[ServiceSpec]) -> Result<Children> {
     let mut children = Children { procs: Vec::new() };
     for spec in specs {
         // A latency stage on a link is the latency binary with --link.
@@ -466,8 +474,10 @@ fn spawn(launch: &Launch, specs: &[ServiceSpec]) -> Result<Children> {
     Ok(children)
 }
 
-fn wait_ready(
-    ports: &Ports,
+/// Waits until every service of `specs` says it is ready for `run` (fails if one exits or
+/// `timeout` passes).
+pub(crate) fn wait_ready(
+    ready_port: &Subscriber<Ready>,
     children: &mut Children,
     specs: &[ServiceSpec],
     run: u64,
@@ -480,11 +490,11 @@ fn wait_ready(
         .collect();
     let mut failure = None;
     serve::<anyhow::Error>(
-        &[ports.ready.listener()],
+        &[ready_port.listener()],
         WaitMode::Block,
         Duration::from_millis(20),
         || {
-            while let Some(r) = ports.ready.receive()? {
+            while let Some(r) = ready_port.receive()? {
                 if r.run == run {
                     ready.insert((r.stage, r.instance), true);
                 }
