@@ -374,15 +374,24 @@ pub fn input_topic(scenario: &Scenario, link: Link) -> &'static str {
     }
 }
 
-/// Queue sizes of the frame topics, kept small because every sample is a whole frame: four
-/// queued per subscriber (the stages drain at once; the depth is for the probe, which drains
-/// on its own 2 ms clock and must not lose a frame at 1 kHz), and the latency stage holds h
-/// frames borrowed while they wait. The shared memory of a frame topic is (subscribers ×
-/// (buffer + borrowed) + loans) frames; two subscribers: the stage and the probe.
+/// How long a frame topic's queue can hold frames for a subscriber that is not scheduled
+/// (the probe drains on its own 2 ms clock; on a loaded 2-core machine any stage may wait a few
+/// ms for a core).
+pub const FRAME_QUEUE_MS: f64 = 8.0;
+
+/// Queue sizes of the frame topics, kept small because every sample is a whole frame: each
+/// subscriber's queue holds [`FRAME_QUEUE_MS`] of frames (at least 4), and the latency stage
+/// holds its frames in flight borrowed while they wait. The shared memory of a frame topic is
+/// (subscribers × (buffer + borrowed) + loans) frames; two subscribers: the stage and the probe.
 pub fn frame_qos(scenario: &Scenario) -> Qos {
     let h = scenario.frames_in_flight();
+    let buffer = if scenario.realtime() {
+        ((FRAME_QUEUE_MS / scenario.pipeline.camera_period_ms).ceil() as usize).max(4)
+    } else {
+        4
+    };
     Qos {
-        buffer: 4,
+        buffer,
         borrowed: h + 2,
         history: 0,
         loans: 2,

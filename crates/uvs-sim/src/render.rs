@@ -51,7 +51,8 @@ pub struct SceneRenderer {
     camera: Camera,
     geometry: FrameGeometry,
     config: RenderConfig,
-    noise: [i16; 256],
+    /// Per channel (up to 3), random byte → background + noise, clamped: one lookup per byte.
+    shade: [[u8; 256]; 3],
     rng: SimRng,
 }
 
@@ -106,15 +107,19 @@ pub fn normal_quantile(p: f64) -> f64 {
 impl SceneRenderer {
     /// A renderer for `geometry` frames through `camera`, with its noise drawn from `seed`.
     pub fn new(camera: Camera, geometry: FrameGeometry, config: RenderConfig, seed: u64) -> Self {
-        let noise = std::array::from_fn(|i| {
+        // A random byte b is the noise quantile (b + 0.5) / 256 of N(0, sigma²).
+        let noise: [i16; 256] = std::array::from_fn(|i| {
             let z = normal_quantile((i as f64 + 0.5) / 256.0);
             (config.noise_sigma * z).round().clamp(-255.0, 255.0) as i16
+        });
+        let shade = std::array::from_fn(|c| {
+            std::array::from_fn(|b| (config.background[c] as i16 + noise[b]).clamp(0, 255) as u8)
         });
         Self {
             camera,
             geometry,
             config,
-            noise,
+            shade,
             rng: SimRng::new(seed, Stream::Image),
         }
     }
@@ -156,9 +161,20 @@ impl SceneRenderer {
             pad.fill(0);
             if with_noise {
                 self.rng.fill_bytes(pixels);
-                for px in pixels.chunks_exact_mut(ch) {
-                    for (c, b) in px.iter_mut().enumerate() {
-                        *b = (bg[c] as i16 + self.noise[*b as usize]).clamp(0, 255) as u8;
+                match ch {
+                    1 => {
+                        let [s0, _, _] = &self.shade;
+                        for b in pixels.iter_mut() {
+                            *b = s0[*b as usize];
+                        }
+                    }
+                    _ => {
+                        let [s0, s1, s2] = &self.shade;
+                        for px in pixels.chunks_exact_mut(3) {
+                            px[0] = s0[px[0] as usize];
+                            px[1] = s1[px[1] as usize];
+                            px[2] = s2[px[2] as usize];
+                        }
                     }
                 }
             } else {

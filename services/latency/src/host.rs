@@ -249,7 +249,27 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             }
         }
         if let (Some(input), Some(output)) = (&frame_in, &frame_out) {
-            while let Some(frame) = input.receive()? {
+            // Frames due go out before the next is taken in, and no more are taken than the
+            // line may hold (the rest wait in the queue, which drops its oldest when full): the
+            // frames borrowed never exceed what the topic allows, however late this stage runs.
+            let release = |line: &mut Line<FrameSample>| -> Result<()> {
+                if let Line::Timed(line) = line {
+                    while let Some((recv_ns, old)) = line.pop_due(monotonic_ns()) {
+                        // The hop spans the wait: from the frame's arrival to its release.
+                        let oh = *old.user_header();
+                        send_frame(output, Some(&old), oh, oh.header.tick, recv_ns)?;
+                    }
+                }
+                Ok(())
+            };
+            loop {
+                release(&mut frames_line)?;
+                if let Line::Timed(line) = &frames_line
+                    && line.len() >= in_flight
+                {
+                    break;
+                }
+                let Some(frame) = input.receive()? else { break };
                 let recv_ns = monotonic_ns();
                 let h = *frame.user_header();
                 if Some(h.run) != run {
@@ -277,13 +297,6 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                             tracing::debug!(seq = k, "frame dropped");
                         }
                     }
-                }
-            }
-            if let Line::Timed(line) = &mut frames_line {
-                while let Some((recv_ns, old)) = line.pop_due(monotonic_ns()) {
-                    // The hop spans the wait: from the frame's arrival to its release.
-                    let oh = *old.user_header();
-                    send_frame(output, Some(&old), oh, oh.header.tick, recv_ns)?;
                 }
             }
         }

@@ -214,6 +214,85 @@ fn real_time_releases_each_sample_its_delay_after_capture_and_drops_what_the_see
     finish(h);
 }
 
+/// Frame k of the test's 640×480 rgb8 pattern (`payload`), captured now.
+fn send_frame(input: &uvs_bus::FramePublisher, k: u64, payload: &[u8]) {
+    let mut loan = input.loan_copy(payload).expect("loan");
+    let mut header = Header::new(k);
+    header.frame_seq = k;
+    header.capture_ns = uvs_msg::monotonic_ns();
+    *loan.user_header_mut() = FrameHeader {
+        header,
+        run: 0,
+        width: 640,
+        height: 480,
+        stride: 1920,
+        format: uvs_msg::pixel_format::RGB8,
+        valid: 1,
+        reserved: 0,
+    };
+    input.send(loan).expect("send");
+}
+
+/// A burst of frames far faster than the camera's period (a stage that fell behind finds its
+/// whole queue full at once) must not make it borrow more frames than the topic allows: it
+/// holds what its line may hold, leaves the rest queued (the queue drops its oldest), and goes
+/// on releasing in order; the service stays up.
+#[test]
+fn a_burst_of_frames_in_real_time_never_borrows_more_than_the_topic_allows() {
+    let h = Harness::start(
+        env!("CARGO_BIN_EXE_uvs-latency"),
+        "latb",
+        &[
+            "pipeline.mode=\"realtime\"",
+            "run.features=\"image\"",
+            "pipeline.latency.delay_ms=30",
+        ],
+    );
+    let qos = uvs_service::frame_qos(&h.scenario);
+    let len = h.scenario.frame_geometry().byte_len().expect("geometry");
+    let out = h
+        .bus
+        .frame_subscriber(topic::FRAME_DELAYED, &qos)
+        .expect("sub");
+    let input = h.bus.frame_publisher(topic::FRAME, len, &qos).expect("pub");
+    h.begin(0, Method::Paper, 1);
+    // Far more frames than the line holds (30 ms / 20 ms + 2) plus the queue (4), at once.
+    let n = 3 * (qos.buffer as u64 + qos.borrowed as u64);
+    let frames: Vec<Vec<u8>> = (0..=n).map(|k| pattern(k, len)).collect();
+    for k in 0..n {
+        send_frame(&input, k, &frames[k as usize]);
+    }
+    let mut seqs = Vec::new();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
+    while std::time::Instant::now() < deadline {
+        while let Some(f) = out.receive().expect("receive") {
+            let seq = f.user_header().header.frame().expect("a frame");
+            assert!(
+                f.payload() == pattern(seq, len).as_slice(),
+                "seq {seq}: payload changed"
+            );
+            seqs.push(seq);
+        }
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    assert!(!seqs.is_empty(), "nothing released");
+    assert!(seqs.windows(2).all(|w| w[0] < w[1]), "order kept: {seqs:?}");
+    assert_eq!(seqs.last(), Some(&(n - 1)), "the newest frame gets through");
+    // Still serving: a frame sent now comes out too.
+    send_frame(&input, n, &frames[n as usize]);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
+    loop {
+        if let Some(f) = out.receive().expect("receive") {
+            assert_eq!(f.user_header().header.frame(), Some(n));
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "the service stopped");
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    drop((out, input));
+    finish(h);
+}
+
 #[test]
 fn a_latency_stage_on_the_command_link_holds_commands_back_from_their_publish_time() {
     use uvs_msg::{CommandMsg, StageId};

@@ -280,6 +280,9 @@ pub fn exit_status(e: &anyhow::Error) -> u8 {
     }
 }
 
+/// Attach passes (1 s apart) at which the probe says it is attached.
+const READY_PASSES: u32 = 3;
+
 /// How often the probe drains its taps.
 pub const DRAIN: Duration = Duration::from_millis(2);
 
@@ -295,6 +298,8 @@ pub fn run(args: &ProbeArgs) -> Result<ProbeReport> {
     let started = Instant::now();
     let mut last_attach = None::<Instant>;
     let mut last_print = Instant::now();
+    let mut ready = None::<uvs_bus::Publisher<uvs_msg::Ready>>;
+    let mut ready_sent = 0u32;
     let end = args
         .duration
         .map(|s| started + Duration::from_secs_f64(s.max(0.0)));
@@ -308,11 +313,17 @@ pub fn run(args: &ProbeArgs) -> Result<ProbeReport> {
                 }
             }
             pending = still;
-            if last_attach.is_none() {
-                // Tell a supervisor that started us that we are attached.
-                if let Ok(ready) =
-                    bus.publisher::<uvs_msg::Ready>(topic::READY, &uvs_service::control_qos())
-                {
+            // Tell a supervisor that started us that we are attached, at the first passes
+            // (a sample sent before the subscriber has connected to the new publisher is lost;
+            // only a few, as the protocol topic does not drop and nobody may drain it later).
+            if ready_sent < READY_PASSES {
+                ready_sent += 1;
+                if ready.is_none() {
+                    ready = bus
+                        .publisher::<uvs_msg::Ready>(topic::READY, &uvs_service::control_qos())
+                        .ok();
+                }
+                if let Some(ready) = &ready {
                     let _ = ready.send(uvs_msg::Ready {
                         stage: StageId::Probe as u32,
                         instance: 0,

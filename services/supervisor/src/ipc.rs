@@ -102,12 +102,12 @@ impl RawPorts {
     }
 }
 
-fn samples_for(bytes: usize) -> (usize, Duration) {
-    match bytes {
-        0..=4096 => (1000, Duration::from_millis(1)),
-        4097..=1_000_000 => (500, Duration::from_millis(2)),
-        _ => (200, Duration::from_millis(10)),
-    }
+/// Samples per combination (warm-up included) and the pace between them: the same for every
+/// payload, since a blocked receiver's wake-up latency grows with how long it slept (the core's
+/// idle depth): paced at 1 ms, 64 B woke in ~15 µs; at 10 ms, ~30 µs, as long as 6 MB did. 10 ms
+/// leaves room for the sender to write and the receiver to touch 6 MB on two cores.
+fn samples_for(_bytes: usize) -> (usize, Duration) {
+    (250, Duration::from_millis(10))
 }
 
 fn quantiles(mut v: Vec<u64>) -> (f64, f64) {
@@ -352,77 +352,175 @@ fn crossbeam(spin: bool, bytes: usize, count: usize, pace: Duration) -> Result<(
     Ok(quantiles(lat.split_off(WARMUP.min(lat.len()))))
 }
 
-/// Runs every combination (or those of one transport); `uvs` is this executable (the peer).
-pub fn run(uvs: &Path, only: Option<&str>) -> Result<Vec<IpcRow>> {
+/// One transport, wait and payload, measured once: `count` samples, paced.
+pub fn measure(uvs: &Path, transport: &str, wait: &str, bytes: usize) -> Result<IpcRow> {
+    let (count, pace) = samples_for(bytes);
+    let mut received = count - WARMUP;
+    let (p50, p99) = if transport == "crossbeam" {
+        crossbeam(wait == "spin", bytes, count, pace)?
+    } else {
+        let name = match transport {
+            "unix-socket" => std::env::temp_dir()
+                .join(format!("uvs-ipc-{}.sock", std::process::id()))
+                .display()
+                .to_string(),
+            _ => format!("ipc{}", std::process::id()),
+        };
+        let mut child = Command::new(uvs)
+            .args(["bench", "ipc-peer", transport, wait])
+            .arg(bytes.to_string())
+            .arg(count.to_string())
+            .arg(&name)
+            .stdout(Stdio::piped())
+            .stdin(Stdio::null())
+            .spawn()
+            .context("cannot start the peer")?;
+        let stdout = child.stdout.take().context("no stdout")?;
+        let mut lines = BufReader::new(stdout).lines();
+        match lines.next() {
+            Some(Ok(l)) if l == "ready" => {}
+            other => bail!("{transport}: peer not ready: {other:?}"),
+        }
+        sender(transport, bytes, count, pace, &name)?;
+        let result = lines.next().context("no result")??;
+        let _ = child.wait();
+        let _ = uvs_bus::remove_run_files(&name);
+        let v: serde_json::Value = serde_json::from_str(&result)?;
+        received = v["samples"].as_u64().unwrap_or(0) as usize;
+        (
+            v["p50_us"].as_f64().unwrap_or(f64::NAN),
+            v["p99_us"].as_f64().unwrap_or(f64::NAN),
+        )
+    };
+    Ok(IpcRow {
+        transport: transport.to_owned(),
+        wait: wait.to_owned(),
+        bytes,
+        samples: received,
+        p50_us: p50,
+        p99_us: p99,
+    })
+}
+
+/// The median of `v` (NaN if empty).
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
+/// What `uvs bench ipc` found: per combination the median over the rounds, and the ratios the
+/// issue asks about, each taken within a round and then the median over the rounds.
+#[derive(Debug, Clone, Serialize)]
+pub struct IpcReport {
+    /// Rounds: every combination was measured once per round, interleaved.
+    pub rounds: usize,
+    /// Per (transport, wait, payload): median p50 and p99 over the rounds.
+    pub rows: Vec<IpcRow>,
+    /// Every round's rows.
+    pub per_round: Vec<Vec<IpcRow>>,
+    /// Ratios (median over the rounds of each round's ratio).
+    pub ratios: Vec<IpcRatio>,
+}
+
+/// One ratio of two p50s.
+#[derive(Debug, Clone, Serialize)]
+pub struct IpcRatio {
+    /// What is divided by what.
+    pub what: String,
+    /// Median over the rounds.
+    pub median: f64,
+    /// Smallest round.
+    pub min: f64,
+    /// Largest round.
+    pub max: f64,
+}
+
+/// Measures every transport × wait × payload (or only `only`), `rounds` times, interleaved:
+/// round after round, each combination once, so that a slow spell of the machine spreads over
+/// all of them instead of biasing one.
+pub fn run(uvs: &Path, only: Option<&str>, rounds: usize) -> Result<IpcReport> {
     if let Some(o) = only
         && !TRANSPORTS.contains(&o)
     {
         bail!("--only {o}: allowed {}", TRANSPORTS.join(", "));
     }
-    let mut rows = Vec::new();
-    for transport in TRANSPORTS {
-        if only.is_some_and(|o| o != transport) {
-            continue;
-        }
-        for wait in ["block", "spin"] {
-            for bytes in SIZES {
-                let (count, pace) = samples_for(bytes);
-                let mut received = count - WARMUP;
-                let (p50, p99) = if transport == "crossbeam" {
-                    crossbeam(wait == "spin", bytes, count, pace)?
-                } else {
-                    let name = match transport {
-                        "unix-socket" => std::env::temp_dir()
-                            .join(format!("uvs-ipc-{}.sock", std::process::id()))
-                            .display()
-                            .to_string(),
-                        _ => format!("ipc{}", std::process::id()),
-                    };
-                    let mut child = Command::new(uvs)
-                        .args(["bench", "ipc-peer", transport, wait])
-                        .arg(bytes.to_string())
-                        .arg(count.to_string())
-                        .arg(&name)
-                        .stdout(Stdio::piped())
-                        .stdin(Stdio::null())
-                        .spawn()
-                        .context("cannot start the peer")?;
-                    let stdout = child.stdout.take().context("no stdout")?;
-                    let mut lines = BufReader::new(stdout).lines();
-                    match lines.next() {
-                        Some(Ok(l)) if l == "ready" => {}
-                        other => bail!("{transport}: peer not ready: {other:?}"),
-                    }
-                    sender(transport, bytes, count, pace, &name)?;
-                    let result = lines.next().context("no result")??;
-                    let _ = child.wait();
-                    let _ = uvs_bus::remove_run_files(&name);
-                    let v: serde_json::Value = serde_json::from_str(&result)?;
-                    received = v["samples"].as_u64().unwrap_or(0) as usize;
-                    (
-                        v["p50_us"].as_f64().unwrap_or(f64::NAN),
-                        v["p99_us"].as_f64().unwrap_or(f64::NAN),
-                    )
-                };
-                rows.push(IpcRow {
-                    transport: transport.to_owned(),
-                    wait: wait.to_owned(),
-                    bytes,
-                    samples: received,
-                    p50_us: p50,
-                    p99_us: p99,
-                });
+    let mut per_round = Vec::new();
+    for _ in 0..rounds.max(1) {
+        let mut rows = Vec::new();
+        for transport in TRANSPORTS {
+            if only.is_some_and(|o| o != transport) {
+                continue;
+            }
+            for wait in ["block", "spin"] {
+                for bytes in SIZES {
+                    rows.push(measure(uvs, transport, wait, bytes)?);
+                }
             }
         }
+        per_round.push(rows);
     }
-    Ok(rows)
+    let rows: Vec<IpcRow> = per_round[0]
+        .iter()
+        .enumerate()
+        .map(|(i, first)| IpcRow {
+            p50_us: median(per_round.iter().map(|r| r[i].p50_us).collect()),
+            p99_us: median(per_round.iter().map(|r| r[i].p99_us).collect()),
+            samples: per_round.iter().map(|r| r[i].samples).sum(),
+            ..first.clone()
+        })
+        .collect();
+    let p50 = |round: &[IpcRow], t: &str, w: &str, b: usize| {
+        round
+            .iter()
+            .find(|r| r.transport == t && r.wait == w && r.bytes == b)
+            .map(|r| r.p50_us)
+    };
+    let mut ratios = Vec::new();
+    let mut ratio = |what: String, f: &dyn Fn(&[IpcRow]) -> Option<f64>| {
+        let v: Vec<f64> = per_round.iter().filter_map(|r| f(r)).collect();
+        if !v.is_empty() {
+            ratios.push(IpcRatio {
+                what,
+                min: v.iter().copied().fold(f64::INFINITY, f64::min),
+                max: v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+                median: median(v),
+            });
+        }
+    };
+    let big = SIZES[SIZES.len() - 1];
+    for wait in ["block", "spin"] {
+        for bytes in SIZES {
+            ratio(format!("uvs-bus / iceoryx2, {wait}, {bytes} B"), &|r| {
+                Some(p50(r, "uvs-bus", wait, bytes)? / p50(r, "iceoryx2", wait, bytes)?)
+            });
+        }
+        ratio(format!("unix-socket / uvs-bus, {wait}, {big} B"), &|r| {
+            Some(p50(r, "unix-socket", wait, big)? / p50(r, "uvs-bus", wait, big)?)
+        });
+        for t in ["uvs-bus", "iceoryx2"] {
+            ratio(format!("{t} {big} B / 64 B, {wait}"), &|r| {
+                Some(p50(r, t, wait, big)? / p50(r, t, wait, 64)?)
+            });
+        }
+    }
+    Ok(IpcReport {
+        rounds: per_round.len(),
+        rows,
+        per_round,
+        ratios,
+    })
 }
 
-/// The rows as a table.
-pub fn table(rows: &[IpcRow]) -> String {
+/// The report as tables: the medians, then the ratios.
+pub fn table(report: &IpcReport) -> String {
+    let rows = &report.rows;
     let mut s = format!(
-        "one-way latency, µs (p50 / p99)\n{:<12} {:<6} {:>18} {:>18} {:>18}\n",
-        "transport", "wait", "64 B", "640x480", "1920x1080x3"
+        "one-way latency, µs (p50 / p99, median of {} rounds)\n{:<12} {:<6} {:>18} {:>18} {:>18}\n",
+        report.rounds, "transport", "wait", "64 B", "640x480", "1920x1080x3"
     );
     for chunk in rows.chunks(SIZES.len()) {
         let Some(first) = chunk.first() else { continue };
@@ -431,6 +529,16 @@ pub fn table(rows: &[IpcRow]) -> String {
             s += &format!(" {:>8.1} / {:>7.1}", r.p50_us, r.p99_us);
         }
         s += "\n";
+    }
+    s += &format!(
+        "{:<44} {:>8} {:>8} {:>8}\n",
+        "ratio of p50s (within a round)", "median", "min", "max"
+    );
+    for r in &report.ratios {
+        s += &format!(
+            "{:<44} {:>8.2} {:>8.2} {:>8.2}\n",
+            r.what, r.median, r.min, r.max
+        );
     }
     s
 }

@@ -52,6 +52,10 @@ pub struct RunRecord {
     pub summary: RunSummary,
     /// Each frame the estimator took, as measured on the bus (empty for `uvs sim`).
     pub frames: Vec<FrameDelay>,
+    /// Capture → command, ns, of every command that derives from a frame, from the recorder's
+    /// copy of the commands (empty for `uvs sim`): what `uvs bench pipeline` compares with and
+    /// without the probe.
+    pub end_to_end_ns: Vec<u64>,
 }
 
 /// How old a frame was when the estimator took it, measured from the samples' stamps.
@@ -308,6 +312,7 @@ pub fn run_lockstep_traced(
     let summary = summarize(&errors, &scenario.metrics);
     Ok(RunRecord {
         frames: Vec::new(),
+        end_to_end_ns: Vec::new(),
         method,
         seed,
         rows,

@@ -62,6 +62,10 @@ enum BenchCommand {
         /// Only this transport (uvs-bus, iceoryx2, unix-socket, crossbeam).
         #[arg(long)]
         only: Option<String>,
+        /// Rounds: every combination is measured once per round, interleaved; the report gives
+        /// medians over the rounds.
+        #[arg(long, default_value_t = 3)]
+        rounds: usize,
     },
     /// The receiving side of `uvs bench ipc` (started by it).
     #[command(hide = true)]
@@ -90,6 +94,28 @@ enum BenchCommand {
         #[arg(long, default_value_t = 10.0)]
         duration: f64,
         /// Override a config key (repeatable), e.g. --set run.features="image".
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Also write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// A real-time pipeline with no injected delay, without and with the probe: end to end,
+    /// hop by hop, against raw iceoryx2 and the stages' compute.
+    Pipeline {
+        /// The pipeline config.
+        #[arg(default_value = "configs/paper-ring-realtime.toml")]
+        config: PathBuf,
+        /// Robot and camera rate, Hz.
+        #[arg(long, default_value_t = 100.0)]
+        rate: f64,
+        /// Length of each run, s.
+        #[arg(long, default_value_t = 10.0)]
+        duration: f64,
+        /// Runs without and with the probe, alternating: this many of each.
+        #[arg(long, default_value_t = 1)]
+        pairs: usize,
+        /// Override a config key (repeatable; applied after the bench's own).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
         /// Also write the report as JSON.
@@ -431,12 +457,15 @@ fn check_duration(duration: f64) -> Result<()> {
 
 fn bench(cmd: BenchCommand) -> Result<()> {
     match cmd {
-        BenchCommand::Ipc { json, only } => {
+        BenchCommand::Ipc { json, only, rounds } => {
+            if !(1..=100).contains(&rounds) {
+                return Err(UsageError(format!("--rounds {rounds}: allowed 1 ..= 100")).into());
+            }
             let (exe, _) = current_exe()?;
-            let rows = uvs_supervisor::ipc::run(&exe, only.as_deref())?;
-            print!("{}", uvs_supervisor::ipc::table(&rows));
+            let report = uvs_supervisor::ipc::run(&exe, only.as_deref(), rounds)?;
+            print!("{}", uvs_supervisor::ipc::table(&report));
             if let Some(path) = json {
-                std::fs::write(&path, serde_json::to_string_pretty(&rows)? + "\n")?;
+                std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
             }
             Ok(())
         }
@@ -480,6 +509,37 @@ fn bench(cmd: BenchCommand) -> Result<()> {
                     uvs_supervisor::stage::Pace::Rate(rate)
                 },
                 duration: std::time::Duration::from_secs_f64(duration),
+                exe,
+            })?;
+            print!("{}", report.table());
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
+            }
+            Ok(())
+        }
+        BenchCommand::Pipeline {
+            config,
+            rate,
+            duration,
+            pairs,
+            set,
+            json,
+        } => {
+            check_duration(duration)?;
+            if !(rate > 0.0 && rate <= 10_000.0) {
+                return Err(UsageError(format!("--rate {rate}: allowed 0 < Hz ≤ 10000")).into());
+            }
+            if !(1..=20).contains(&pairs) {
+                return Err(UsageError(format!("--pairs {pairs}: allowed 1 ..= 20")).into());
+            }
+            Scenario::load(&config, &set).map_err(|e| UsageError(e.to_string()))?;
+            let (exe, _) = current_exe()?;
+            let report = uvs_supervisor::bench::pipeline(&uvs_supervisor::bench::PipelineBench {
+                config,
+                overrides: set,
+                rate_hz: rate,
+                duration: std::time::Duration::from_secs_f64(duration),
+                pairs,
                 exe,
             })?;
             print!("{}", report.table());

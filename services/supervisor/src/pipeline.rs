@@ -339,8 +339,14 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
                 rows.push(row);
             }
             let summary = summarize(&errors, &scenario.metrics);
+            let end_to_end_ns = ticks
+                .iter()
+                .filter_map(|p| p.command)
+                .filter_map(|c| uvs_probe::end_to_end(&c.header))
+                .collect();
             records.push(RunRecord {
                 frames,
+                end_to_end_ns,
                 method,
                 seed,
                 rows,
