@@ -272,6 +272,21 @@ pub enum WaitStrategy {
     Spin,
 }
 
+/// Real time: what makes the estimator compute an estimate (and so the controller a command).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimateOn {
+    /// Every robot tick, with the frames that arrived since the last (the paper's sampled
+    /// loop): a frame waits for the next tick.
+    #[default]
+    Tick,
+    /// The first frame to arrive in a tick, at once, with the tick's odometry; a tick that
+    /// gets no frame is estimated when the next begins (and the run's last tick when it
+    /// begins). At most one estimate per tick, so the compensator still sees every tick's
+    /// odometry once, in order; the command then waits only for the robot's next tick.
+    Frame,
+}
+
 /// The real-time network camera's delay: each frame is released `delay_ms` after its capture,
 /// plus a uniform jitter in ±`jitter_ms`, in capture order; a frame is lost with probability
 /// `drop`. Jitter and drops are drawn from the run's seed.
@@ -362,6 +377,9 @@ pub struct PipelineSection {
     pub latency: LatencySection,
     /// How every service waits: `block` (default) or `spin`.
     pub wait: WaitStrategy,
+    /// Real time: `tick` (default: the estimator runs on each robot tick) or `frame` (on the
+    /// first frame of each tick, at once).
+    pub estimate_on: EstimateOn,
     /// Real time: further latency stages, one per edge, e.g.
     /// `links = { odometry = { delay_ms = 5.0 }, command = { delay_ms = 3.0, jitter_ms = 1.0 } }`.
     pub links: std::collections::BTreeMap<Link, LatencySection>,
@@ -376,6 +394,7 @@ impl Default for PipelineSection {
             camera_phase_ms: 1.0,
             latency: LatencySection::default(),
             wait: WaitStrategy::Block,
+            estimate_on: EstimateOn::Tick,
             links: Default::default(),
         }
     }

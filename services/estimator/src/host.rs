@@ -4,12 +4,17 @@
 //! also reads ground truth.
 //!
 //! * Lock-step: features of tick k + odometry of tick k → estimate of tick k.
-//! * Real time: each odometry tick → its estimate, with the newest features that have arrived
-//!   (the compensator aligns them by their frame sequence number, however old they are).
+//! * Real time, `pipeline.estimate_on = "tick"` (default): each odometry tick → its estimate,
+//!   with every frame that arrived since the last (the compensator aligns them by their frame
+//!   sequence number, however old they are).
+//! * Real time, `estimate_on = "frame"`: the first frame to arrive in a tick → the tick's
+//!   estimate at once (the frame does not wait for the next tick); a tick without a frame is
+//!   estimated when the next tick begins, the run's last tick when it begins. One estimate per
+//!   tick either way, so the compensator sees each tick's odometry once, in order.
 
 use crate::EstimatorStage;
 use anyhow::Result;
-use uvs_config::Link;
+use uvs_config::{EstimateOn, Link};
 use uvs_core::Vec2;
 use uvs_core::delay::{FrameFeatures, Method};
 use uvs_msg::{EstimateMsg, Features, NO_FRAME, Odometry, StageId, Truth, monotonic_ns, topic};
@@ -54,8 +59,13 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let mut current: Option<Run> = None;
     // Real time: each odometry tick is what triggers an estimate; features and truth that came
     // before it are drained then.
+    let estimate_on = s.pipeline.estimate_on;
+    let steps = s.run.steps;
     let inputs = if realtime {
-        vec![odometry.listener()]
+        match estimate_on {
+            EstimateOn::Tick => vec![odometry.listener()],
+            EstimateOn::Frame => vec![odometry.listener(), features.listener()],
+        }
     } else {
         vec![features.listener(), odometry.listener(), truth.listener()]
     };
@@ -112,34 +122,66 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             }
         }
         if realtime {
-            // Real time: every odometry tick, in order, with the newest features there are.
-            // (The odometry service sends a tick's truth before its odometry.)
-            while let Some(o) = odometry.receive()? {
-                if o.run != r.run || o.header.tick < r.next_tick {
-                    continue;
-                }
+            // Estimates tick `o` with the pending frames of seq ≤ its tick (the rest wait).
+            let estimate = |r: &mut Run, o: &Odometry| -> Result<()> {
+                let tick = o.header.tick;
                 let true_j = if r.method.is_oracle() {
-                    let Some(t) = r.truths[o.header.tick as usize % TRUTHS]
-                        .filter(|t| t.header.tick == o.header.tick)
+                    let Some(t) =
+                        r.truths[tick as usize % TRUTHS].filter(|t| t.header.tick == tick)
                     else {
-                        tracing::warn!(tick = o.header.tick, "oracle: no truth for this tick");
-                        continue;
+                        tracing::warn!(tick, "oracle: no truth for this tick");
+                        return Ok(());
                     };
                     camera.plane_jacobian(&Vec2::from(t.robot))
                 } else {
                     None
                 };
+                let taken = match estimate_on {
+                    EstimateOn::Tick => r.pending.len(),
+                    EstimateOn::Frame => r.pending.iter().take_while(|f| f.seq <= tick).count(),
+                };
                 let recv_ns = monotonic_ns();
                 let est = r
                     .stage
-                    .step_frames(&r.pending, &o.reading(), true_j.as_ref());
-                r.pending.clear();
+                    .step_frames(&r.pending[..taken], &o.reading(), true_j.as_ref());
+                r.pending.drain(..taken);
                 let mut header = r.features.map(|f| f.header).unwrap_or_default();
-                header.tick = o.header.tick;
+                header.tick = tick;
                 header.frame_seq = est.frame_seq.unwrap_or(NO_FRAME);
                 header.push_hop(StageId::Estimator, recv_ns, monotonic_ns());
                 estimates.send(EstimateMsg::pack(header, r.run, &est))?;
-                r.next_tick = o.header.tick + 1;
+                r.next_tick = tick + 1;
+                Ok(())
+            };
+            // Every odometry tick, in order. (The odometry service sends a tick's truth
+            // before its odometry.)
+            while let Some(o) = odometry.receive()? {
+                if o.run != r.run || o.header.tick < r.next_tick {
+                    continue;
+                }
+                match estimate_on {
+                    // With the newest features there are.
+                    EstimateOn::Tick => estimate(r, &o)?,
+                    EstimateOn::Frame => {
+                        // The tick before, if no frame came in it, is estimated now.
+                        if let Some(prev) = r.odometry.filter(|p| p.header.tick >= r.next_tick) {
+                            estimate(r, &prev)?;
+                        }
+                        r.odometry = Some(o);
+                        let last = o.header.tick + 1 >= steps;
+                        let ready = r.pending.first().is_some_and(|f| f.seq <= o.header.tick);
+                        if last || ready {
+                            estimate(r, &o)?;
+                        }
+                    }
+                }
+            }
+            // Frame mode: the first frame of the tick, at once.
+            if estimate_on == EstimateOn::Frame
+                && let Some(o) = r.odometry.filter(|o| o.header.tick >= r.next_tick)
+                && r.pending.first().is_some_and(|f| f.seq <= o.header.tick)
+            {
+                estimate(r, &o)?;
             }
             return Ok(Flow::Continue);
         }

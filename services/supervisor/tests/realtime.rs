@@ -136,3 +136,40 @@ fn latency_stages_on_further_links_add_their_delay() {
     let min = num(&s["measured_delay"]["paper"], &["age_ms_min"]);
     assert!(min >= 42.0, "a frame taken {min} ms after capture");
 }
+
+/// `pipeline.estimate_on = "frame"`: the estimate is computed when the frame arrives, not at
+/// the next robot tick, so a frame is exactly its injected delay old when taken (40 ms = 2
+/// ticks, not 3), every tick still gets its estimate (the run completes), and the paper's
+/// ordering holds.
+#[test]
+fn estimating_on_the_frame_takes_each_frame_on_arrival() {
+    let s = run(
+        &format!("rtf{}", std::process::id()),
+        &[
+            "--seeds",
+            "2",
+            "--method",
+            "paper",
+            "--method",
+            "oracle",
+            "--set",
+            "pipeline.estimate_on=\"frame\"",
+        ],
+    );
+    let paper = num(&s, &["methods", "paper", "steady_rms_mm"]);
+    assert!(paper < 20.0, "paper {paper} mm");
+    let d = &s["measured_delay"]["paper"];
+    let (lag_mean, age_p50) = (num(d, &["lag_ticks_mean"]), num(d, &["age_ms_p50"]));
+    assert!(num(d, &["age_ms_min"]) >= 40.0, "{d}");
+    assert!(
+        (2.0..2.2).contains(&lag_mean) && age_p50 < 50.0,
+        "paper: lag {lag_mean} ticks, age p50 {age_p50} ms: {d}"
+    );
+    // The undelayed camera: taken the same tick it was captured in, within a few ms.
+    let o = &s["measured_delay"]["oracle"];
+    let (lag, age) = (num(o, &["lag_ticks_mean"]), num(o, &["age_ms_p50"]));
+    assert!(
+        lag < 0.2 && age < 10.0,
+        "oracle: lag {lag} ticks, age p50 {age} ms: {o}"
+    );
+}
