@@ -332,18 +332,28 @@ impl Protocol {
     }
 }
 
+/// How long a real-time data topic's queue holds samples for a subscriber that is not
+/// scheduled, ms.
+pub const DATA_QUEUE_MS: f64 = 500.0;
+
 /// Queue sizes of the pipeline's data topics, from the config. Every data topic drops its
 /// oldest sample when a queue is full, so no subscriber (a stalled service, the probe, a killed
 /// process) can hold a publisher back. Nothing is lost all the same: a lock-step stage queues at
 /// most one sample per input, and the recorder's flow control ([`uvs_msg::Recorded`]) keeps the
-/// pipeline within a few ticks of it; in real time the queues hold 64 (over a second at 50 Hz),
-/// which also lets an observer draining every few ms (the probe) keep up with lock-step.
-/// A sample held by the latency stage stays borrowed while it waits
-/// ([`Scenario::samples_in_flight`]).
+/// pipeline within a few ticks of it; in real time the queues hold [`DATA_QUEUE_MS`] of ticks
+/// (at least 64: over a second at 50 Hz), so that a subscriber that is not scheduled for that
+/// long (the recorder, draining on its timer, on a loaded machine at 1 kHz) loses nothing; 64
+/// also lets an observer draining every few ms (the probe) keep up with lock-step. A sample held
+/// by the latency stage stays borrowed while it waits ([`Scenario::samples_in_flight`]).
 pub fn data_qos(scenario: &Scenario) -> Qos {
     let h = scenario.samples_in_flight();
+    let buffer = if scenario.realtime() {
+        ((DATA_QUEUE_MS / scenario.pipeline.period_ms).ceil() as usize).max(64)
+    } else {
+        64
+    };
     Qos {
-        buffer: 64,
+        buffer,
         borrowed: h + 2,
         history: 0,
         loans: 2,
@@ -377,7 +387,7 @@ pub fn input_topic(scenario: &Scenario, link: Link) -> &'static str {
 /// How long a frame topic's queue can hold frames for a subscriber that is not scheduled
 /// (the probe drains on its own 2 ms clock; on a loaded 2-core machine any stage may wait a few
 /// ms for a core).
-pub const FRAME_QUEUE_MS: f64 = 8.0;
+pub const FRAME_QUEUE_MS: f64 = 20.0;
 
 /// Queue sizes of the frame topics, kept small because every sample is a whole frame: each
 /// subscriber's queue holds [`FRAME_QUEUE_MS`] of frames (at least 4), and the latency stage

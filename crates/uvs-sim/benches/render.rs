@@ -28,6 +28,15 @@ fn camera() -> Camera {
 }
 
 fn bench(c: &mut Criterion) {
+    // What the noise costs apart: the seeded generator's bytes for one rgb8 frame.
+    let mut rng = uvs_sim::rng::SimRng::new(1, uvs_sim::rng::Stream::Image);
+    let mut bytes = vec![0u8; 640 * 480 * 3];
+    c.bench_function("noise bytes for 640x480 rgb8 (ChaCha8)", |b| {
+        b.iter(|| {
+            rng.fill_bytes(&mut bytes);
+            black_box(bytes[1000])
+        })
+    });
     for format in [PixelFormat::Mono8, PixelFormat::Rgb8] {
         let g = FrameGeometry::packed(640, 480, format);
         let target_channel = if format == PixelFormat::Rgb8 { 1 } else { 0 };

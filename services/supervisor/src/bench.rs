@@ -371,8 +371,9 @@ pub fn pipeline(b: &PipelineBench) -> Result<PipelineReport> {
         "pipeline.mode=\"realtime\"".to_owned(),
         format!("pipeline.period_ms={period_ms}"),
         format!("pipeline.camera_period_ms={period_ms}"),
-        // The camera's first exposure a tenth of a period after the robot's tick.
-        format!("pipeline.camera_phase_ms={}", period_ms / 10.0),
+        // The camera exposes half a period after the robot's tick: its frame then shows that
+        // tick's pose even when either clock wakes a few ms late on a loaded machine.
+        format!("pipeline.camera_phase_ms={}", period_ms / 2.0),
         "pipeline.latency.delay_ms=0.0".to_owned(),
         "pipeline.latency.jitter_ms=0.0".to_owned(),
         "pipeline.latency.drop=0.0".to_owned(),
@@ -389,7 +390,7 @@ pub fn pipeline(b: &PipelineBench) -> Result<PipelineReport> {
     let frame_bytes = scenario.frame_geometry().byte_len()?;
     let small = std::mem::size_of::<uvs_msg::Features>();
     let raw = |bytes| -> Result<f64> {
-        Ok(crate::ipc::measure(&b.exe, "iceoryx2", "block", bytes)?.p50_us)
+        Ok(crate::ipc::measure(&b.exe, "iceoryx2", "block", bytes, false)?.p50_us)
     };
     let mut without = uvs_probe::Latency::new();
     let mut with = uvs_probe::Latency::new();

@@ -106,6 +106,37 @@ impl RawPorts {
 /// payload, since a blocked receiver's wake-up latency grows with how long it slept (the core's
 /// idle depth): paced at 1 ms, 64 B woke in ~15 µs; at 10 ms, ~30 µs, as long as 6 MB did. 10 ms
 /// leaves room for the sender to write and the receiver to touch 6 MB on two cores.
+/// The sender's core and the receiver's: each end pinned to its own, so that where the
+/// scheduler happens to put them (both on one core, or migrating) does not vary the figures
+/// from one measurement to the next.
+const SENDER_CPU: usize = 0;
+const RECEIVER_CPU: usize = 1;
+
+/// Pins the calling thread to `cpu` (if `on` and the machine has it); returns the set to
+/// restore.
+fn pin(on: bool, cpu: usize) -> Option<nix::sched::CpuSet> {
+    use nix::sched::{CpuSet, sched_getaffinity, sched_setaffinity};
+    if !on {
+        return None;
+    }
+    let me = nix::unistd::Pid::from_raw(0);
+    let before = sched_getaffinity(me).ok()?;
+    if !before.is_set(cpu).unwrap_or(false) {
+        return None;
+    }
+    let mut set = CpuSet::new();
+    set.set(cpu).ok()?;
+    sched_setaffinity(me, &set).ok()?;
+    Some(before)
+}
+
+/// Restores what [`pin`] returned.
+fn unpin(before: Option<nix::sched::CpuSet>) {
+    if let Some(b) = before {
+        let _ = nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &b);
+    }
+}
+
 fn samples_for(_bytes: usize) -> (usize, Duration) {
     (250, Duration::from_millis(10))
 }
@@ -143,7 +174,15 @@ fn touch(buf: &[u8]) -> u64 {
 
 /// The receiver's side, run in the child process: prints `ready`, receives `count` samples and
 /// prints the latencies' p50 and p99 (after warm-up) as JSON.
-pub fn peer(transport: &str, wait: &str, bytes: usize, count: usize, name: &str) -> Result<()> {
+pub fn peer(
+    transport: &str,
+    wait: &str,
+    bytes: usize,
+    count: usize,
+    name: &str,
+    pinned: bool,
+) -> Result<()> {
+    let _ = pin(pinned, RECEIVER_CPU);
     let spin = wait == "spin";
     let mut lat = Vec::with_capacity(count);
     let mut checksum = 0u64;
@@ -240,7 +279,27 @@ pub fn peer(transport: &str, wait: &str, bytes: usize, count: usize, name: &str)
     Ok(())
 }
 
-fn sender(transport: &str, bytes: usize, count: usize, pace: Duration, name: &str) -> Result<()> {
+fn sender(
+    transport: &str,
+    bytes: usize,
+    count: usize,
+    pace: Duration,
+    name: &str,
+    pinned: bool,
+) -> Result<()> {
+    let before = pin(pinned, SENDER_CPU);
+    let result = send_paced(transport, bytes, count, pace, name);
+    unpin(before);
+    result
+}
+
+fn send_paced(
+    transport: &str,
+    bytes: usize,
+    count: usize,
+    pace: Duration,
+    name: &str,
+) -> Result<()> {
     let mut k = 0u64;
     let mut next = std::time::Instant::now();
     let mut pace_wait = || {
@@ -304,13 +363,20 @@ fn sender(transport: &str, bytes: usize, count: usize, pace: Duration, name: &st
     Ok(())
 }
 
-fn crossbeam(spin: bool, bytes: usize, count: usize, pace: Duration) -> Result<(f64, f64)> {
+fn crossbeam(
+    spin: bool,
+    bytes: usize,
+    count: usize,
+    pace: Duration,
+    pinned: bool,
+) -> Result<(f64, f64)> {
     let (tx, rx) = crossbeam_channel::bounded::<Vec<u8>>(4);
     let (back_tx, back_rx) = crossbeam_channel::bounded::<Vec<u8>>(4);
     for _ in 0..4 {
         back_tx.send(vec![0u8; bytes])?;
     }
     let receiver = std::thread::spawn(move || -> (Vec<u64>, u64) {
+        let _ = pin(pinned, RECEIVER_CPU);
         let mut lat = Vec::with_capacity(count);
         let mut checksum = 0u64;
         while lat.len() < count {
@@ -334,6 +400,7 @@ fn crossbeam(spin: bool, bytes: usize, count: usize, pace: Duration) -> Result<(
         }
         (lat, checksum)
     });
+    let before = pin(pinned, SENDER_CPU);
     let mut next = std::time::Instant::now();
     for k in 0..count as u64 {
         let mut buf = back_rx.recv()?;
@@ -346,6 +413,7 @@ fn crossbeam(spin: bool, bytes: usize, count: usize, pace: Duration) -> Result<(
             std::thread::sleep(next - now);
         }
     }
+    unpin(before);
     let (mut lat, _) = receiver
         .join()
         .map_err(|_| anyhow::anyhow!("receiver thread panicked"))?;
@@ -353,11 +421,18 @@ fn crossbeam(spin: bool, bytes: usize, count: usize, pace: Duration) -> Result<(
 }
 
 /// One transport, wait and payload, measured once: `count` samples, paced.
-pub fn measure(uvs: &Path, transport: &str, wait: &str, bytes: usize) -> Result<IpcRow> {
+/// With `pinned`, the sender runs on core 0 and the receiver on core 1.
+pub fn measure(
+    uvs: &Path,
+    transport: &str,
+    wait: &str,
+    bytes: usize,
+    pinned: bool,
+) -> Result<IpcRow> {
     let (count, pace) = samples_for(bytes);
     let mut received = count - WARMUP;
     let (p50, p99) = if transport == "crossbeam" {
-        crossbeam(wait == "spin", bytes, count, pace)?
+        crossbeam(wait == "spin", bytes, count, pace, pinned)?
     } else {
         let name = match transport {
             "unix-socket" => std::env::temp_dir()
@@ -371,6 +446,7 @@ pub fn measure(uvs: &Path, transport: &str, wait: &str, bytes: usize) -> Result<
             .arg(bytes.to_string())
             .arg(count.to_string())
             .arg(&name)
+            .arg(if pinned { "pinned" } else { "free" })
             .stdout(Stdio::piped())
             .stdin(Stdio::null())
             .spawn()
@@ -381,7 +457,7 @@ pub fn measure(uvs: &Path, transport: &str, wait: &str, bytes: usize) -> Result<
             Some(Ok(l)) if l == "ready" => {}
             other => bail!("{transport}: peer not ready: {other:?}"),
         }
-        sender(transport, bytes, count, pace, &name)?;
+        sender(transport, bytes, count, pace, &name, pinned)?;
         let result = lines.next().context("no result")??;
         let _ = child.wait();
         let _ = uvs_bus::remove_run_files(&name);
@@ -416,6 +492,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// issue asks about, each taken within a round and then the median over the rounds.
 #[derive(Debug, Clone, Serialize)]
 pub struct IpcReport {
+    /// Sender on core 0 and receiver on core 1 (else where the scheduler puts them).
+    pub pinned: bool,
     /// Rounds: every combination was measured once per round, interleaved.
     pub rounds: usize,
     /// Per (transport, wait, payload): median p50 and p99 over the rounds.
@@ -442,7 +520,7 @@ pub struct IpcRatio {
 /// Measures every transport × wait × payload (or only `only`), `rounds` times, interleaved:
 /// round after round, each combination once, so that a slow spell of the machine spreads over
 /// all of them instead of biasing one.
-pub fn run(uvs: &Path, only: Option<&str>, rounds: usize) -> Result<IpcReport> {
+pub fn run(uvs: &Path, only: Option<&str>, rounds: usize, pinned: bool) -> Result<IpcReport> {
     if let Some(o) = only
         && !TRANSPORTS.contains(&o)
     {
@@ -457,7 +535,7 @@ pub fn run(uvs: &Path, only: Option<&str>, rounds: usize) -> Result<IpcReport> {
             }
             for wait in ["block", "spin"] {
                 for bytes in SIZES {
-                    rows.push(measure(uvs, transport, wait, bytes)?);
+                    rows.push(measure(uvs, transport, wait, bytes, pinned)?);
                 }
             }
         }
@@ -508,6 +586,7 @@ pub fn run(uvs: &Path, only: Option<&str>, rounds: usize) -> Result<IpcReport> {
         }
     }
     Ok(IpcReport {
+        pinned,
         rounds: per_round.len(),
         rows,
         per_round,
@@ -519,8 +598,18 @@ pub fn run(uvs: &Path, only: Option<&str>, rounds: usize) -> Result<IpcReport> {
 pub fn table(report: &IpcReport) -> String {
     let rows = &report.rows;
     let mut s = format!(
-        "one-way latency, µs (p50 / p99, median of {} rounds)\n{:<12} {:<6} {:>18} {:>18} {:>18}\n",
-        report.rounds, "transport", "wait", "64 B", "640x480", "1920x1080x3"
+        "one-way latency, µs (p50 / p99, median of {} rounds, {})\n{:<12} {:<6} {:>18} {:>18} {:>18}\n",
+        report.rounds,
+        if report.pinned {
+            "ends pinned to cores 0 and 1"
+        } else {
+            "ends not pinned"
+        },
+        "transport",
+        "wait",
+        "64 B",
+        "640x480",
+        "1920x1080x3"
     );
     for chunk in rows.chunks(SIZES.len()) {
         let Some(first) = chunk.first() else { continue };

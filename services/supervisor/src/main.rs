@@ -66,6 +66,11 @@ enum BenchCommand {
         /// medians over the rounds.
         #[arg(long, default_value_t = 3)]
         rounds: usize,
+        /// Leave both ends where the scheduler puts them (default: sender on core 0, receiver
+        /// on core 1, so placement does not vary between measurements; unpinned, a blocked
+        /// receiver is often woken on the sender's core, which is faster on this VM).
+        #[arg(long)]
+        no_pin: bool,
     },
     /// The receiving side of `uvs bench ipc` (started by it).
     #[command(hide = true)]
@@ -75,6 +80,8 @@ enum BenchCommand {
         bytes: usize,
         count: usize,
         name: String,
+        /// `pinned` or `free`.
+        placement: String,
     },
     /// One service's real process alone, driven from a recorded run: compute, transport,
     /// throughput.
@@ -457,12 +464,17 @@ fn check_duration(duration: f64) -> Result<()> {
 
 fn bench(cmd: BenchCommand) -> Result<()> {
     match cmd {
-        BenchCommand::Ipc { json, only, rounds } => {
+        BenchCommand::Ipc {
+            json,
+            only,
+            rounds,
+            no_pin,
+        } => {
             if !(1..=100).contains(&rounds) {
                 return Err(UsageError(format!("--rounds {rounds}: allowed 1 ..= 100")).into());
             }
             let (exe, _) = current_exe()?;
-            let report = uvs_supervisor::ipc::run(&exe, only.as_deref(), rounds)?;
+            let report = uvs_supervisor::ipc::run(&exe, only.as_deref(), rounds, !no_pin)?;
             print!("{}", uvs_supervisor::ipc::table(&report));
             if let Some(path) = json {
                 std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
@@ -475,7 +487,15 @@ fn bench(cmd: BenchCommand) -> Result<()> {
             bytes,
             count,
             name,
-        } => uvs_supervisor::ipc::peer(&transport, &wait, bytes, count, &name),
+            placement,
+        } => uvs_supervisor::ipc::peer(
+            &transport,
+            &wait,
+            bytes,
+            count,
+            &name,
+            placement == "pinned",
+        ),
         BenchCommand::Stage {
             name,
             config,
