@@ -668,20 +668,47 @@ pub fn serve<E: From<BusError>>(
                 None
             };
             loop {
-                let timeout = match flow {
+                let (timeout, deadline) = match flow {
                     Flow::Stop => return Ok(Stopped::Done),
-                    Flow::Continue => idle,
-                    Flow::WakeIn(d) => d.min(idle),
+                    Flow::Continue => (idle, None),
+                    Flow::WakeIn(d) => {
+                        let d = d.min(idle);
+                        (d, Some(std::time::Instant::now() + d))
+                    }
                 };
-                let run = waitset.wait_and_process_once_with_timeout(
-                    |_id| {
-                        for l in listeners {
-                            let _ = l.try_wait(|_| {});
-                        }
-                        CallbackProgression::Continue
-                    },
-                    timeout,
-                );
+                // epoll waits in whole milliseconds, rounding up, so a clocked service would
+                // wake up to 1 ms late: wait for the whole milliseconds before a deadline and
+                // sleep the rest (µs precision), unless an input wakes the loop first.
+                let coarse = match deadline {
+                    Some(_) => Duration::from_millis(timeout.as_millis() as u64),
+                    None => timeout,
+                };
+                let mut notified = false;
+                let run = if coarse.is_zero() {
+                    if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+                        return Ok(Stopped::Signal);
+                    }
+                    Ok(iceoryx2::waitset::WaitSetRunResult::AllEventsHandled)
+                } else {
+                    waitset.wait_and_process_once_with_timeout(
+                        |_id| {
+                            notified = true;
+                            for l in listeners {
+                                let _ = l.try_wait(|_| {});
+                            }
+                            CallbackProgression::Continue
+                        },
+                        coarse,
+                    )
+                };
+                if let Some(deadline) = deadline
+                    && !notified
+                {
+                    let now = std::time::Instant::now();
+                    if deadline > now {
+                        std::thread::sleep(deadline - now);
+                    }
+                }
                 match try_ipc!(run, "wait")? {
                     iceoryx2::waitset::WaitSetRunResult::TerminationRequest => {
                         return Ok(Stopped::Signal);

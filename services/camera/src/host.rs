@@ -5,12 +5,16 @@
 //! pose it shows, which is what the estimator aligns odometry by.
 //!
 //! * Lock-step: one frame for each ground-truth sample, frame k of tick k.
-//! * Real time: on its own clock of `pipeline.camera_period_ms`, starting
-//!   `pipeline.camera_phase_ms` after `GO` (when the robot's clock starts), each frame shows the
-//!   newest pose; the clock alone wakes it.
+//! * Real time: on its own clock of `pipeline.camera_period_ms`, its first exposure
+//!   `pipeline.camera_phase_ms` after the robot's first tick (taken from that tick's truth), each
+//!   exposure shows the pose of its own time (the newest tick before it) and is stamped with
+//!   it, however late the process wakes: a camera exposes on its clock and only delivers late.
+//!   The clock alone wakes it.
 
 use crate::{DirectCamera, ImageCamera};
 use anyhow::Result;
+use std::collections::VecDeque;
+use std::time::Duration;
 use uvs_config::FeatureSource;
 use uvs_core::Vec2;
 use uvs_msg::{FrameHeader, Header, StageId, Truth, monotonic_ns, topic};
@@ -24,10 +28,27 @@ enum Eye {
 struct Run {
     run: u64,
     eye: Eye,
-    /// Real time: the newest pose.
-    scene: Option<Truth>,
-    /// Real time: the camera's clock, from `GO` to the run's last pose.
+    /// Real time: the newest poses, oldest first (a late wake-up still shows each exposure the
+    /// pose of its own time).
+    poses: VecDeque<Truth>,
+    /// Real time: `GO` came; the clock starts from the robot's first tick.
+    going: bool,
+    /// Real time: the camera's clock, from the robot's first tick + the phase to the run's last
+    /// pose.
     clock: Option<Ticker>,
+}
+
+/// Real time: poses kept to pick each exposure's from.
+const POSES: usize = 16;
+
+/// When the robot's tick of `t` happened: its odometry hop's receive time (the odometry's
+/// clock tick).
+fn tick_ns(t: &Truth) -> Option<u64> {
+    t.header
+        .hops()
+        .iter()
+        .find(|h| h.stage == StageId::Odometry as u32)
+        .map(|h| h.recv_ns)
 }
 
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
@@ -58,12 +79,13 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let steps = s.run.steps;
     let period = millis(s.pipeline.camera_period_ms);
     let phase = millis(s.pipeline.camera_phase_ms);
+    let robot_period = millis(s.pipeline.period_ms);
     // The camera's hop runs from the exposure (the capture time) to the publish.
-    let capture = |run: u64, eye: &mut Eye, t: &Truth| -> Result<()> {
+    let capture = |run: u64, eye: &mut Eye, t: &Truth, exposure_ns: u64| -> Result<()> {
         let k = t.header.tick;
         let mut header = Header::new(k);
         header.frame_seq = k;
-        header.capture_ns = monotonic_ns();
+        header.capture_ns = exposure_ns;
         let (robot, target) = (Vec2::from(t.robot), Vec2::from(t.target));
         match eye {
             Eye::Direct(cam) => {
@@ -106,8 +128,8 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 && r.run == run
                 && s.realtime()
             {
-                let start = monotonic_ns() + phase.as_nanos() as u64;
-                r.clock = Some(Ticker::new(start, period));
+                // The clock starts once the robot's first tick is known (its truth).
+                r.going = true;
                 return Ok(Flow::WakeIn(phase));
             }
             if let RunEvent::Start { run, seed, .. } = *event {
@@ -129,7 +151,8 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 current = Some(Run {
                     run,
                     eye,
-                    scene: None,
+                    poses: VecDeque::with_capacity(POSES),
+                    going: false,
                     clock: None,
                 });
             }
@@ -144,21 +167,54 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 continue;
             }
             if !s.realtime() {
-                capture(r.run, &mut r.eye, &t)?;
+                capture(r.run, &mut r.eye, &t, monotonic_ns())?;
                 continue;
             }
-            // Real time: the newest pose is the scene.
-            r.scene = Some(t);
+            if r.poses.len() == POSES {
+                r.poses.pop_front();
+            }
+            r.poses.push_back(t);
         }
-        let Some(mut clock) = r.clock else {
-            return Ok(Flow::Continue);
-        };
-        if clock.take(monotonic_ns()).is_some() {
+        // Real time: the first exposure is `camera_phase_ms` after the robot's first tick (not
+        // after this process saw GO: processes see GO at different times).
+        if r.going && r.clock.is_none() {
+            // The robot's first tick, from the oldest pose there is (tick 0's, unless lost).
+            let first = r.poses.front().and_then(|t| {
+                let back = t.header.tick * robot_period.as_nanos() as u64;
+                tick_ns(t).map(|ns| ns.saturating_sub(back))
+            });
+            match first {
+                Some(t0) => r.clock = Some(Ticker::new(t0 + phase.as_nanos() as u64, period)),
+                None => return Ok(Flow::WakeIn(Duration::from_millis(1))),
+            }
+        }
+        // Every exposure that is due, each with the pose of its own time (a camera exposes on
+        // its clock however late this process runs; it then delivers late).
+        while let Some(mut clock) = r.clock {
+            let exposure = clock.due_ns();
+            if clock.take(monotonic_ns()).is_none() {
+                break;
+            }
             r.clock = Some(clock);
-            if let Some(t) = r.scene {
-                capture(r.run, &mut r.eye, &t)?;
+            let pose = r
+                .poses
+                .iter()
+                .rev()
+                .find(|t| tick_ns(t).is_some_and(|ns| ns <= exposure))
+                .copied();
+            if let Some(t) = pose {
+                tracing::debug!(
+                    exposure,
+                    tick = t.header.tick,
+                    tick_ns = tick_ns(&t),
+                    newest = r.poses.back().map(|p| p.header.tick),
+                    now = monotonic_ns(),
+                    "exposure"
+                );
+                capture(r.run, &mut r.eye, &t, exposure)?;
                 // Nothing moves after the run's last tick.
                 if t.header.tick + 1 >= steps {
+                    r.going = false;
                     r.clock = None;
                 }
             }

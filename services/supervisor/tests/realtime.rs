@@ -140,9 +140,9 @@ fn latency_stages_on_further_links_add_their_delay() {
 /// `pipeline.estimate_on = "frame"`: the estimate is computed when the frame arrives, not at
 /// the next robot tick, so a frame is exactly its injected delay old when taken (40 ms = 2
 /// ticks, not 3), every tick still gets its estimate (the run completes), and the paper's
-/// ordering holds. The camera exposes mid-period: with the default 1 ms phase, each frame is
-/// released 1 ms after a tick, just when the next exposure is due, and debug builds then miss
-/// every third pose now and then (an open question, see docs/performance.md).
+/// ordering holds. (With the camera's 1 ms phase each frame is released 1 ms after a tick; this
+/// failed in debug builds until clocked services woke on time: epoll rounds a timeout up to
+/// whole milliseconds.)
 #[test]
 fn estimating_on_the_frame_takes_each_frame_on_arrival() {
     let s = run(
@@ -156,8 +156,6 @@ fn estimating_on_the_frame_takes_each_frame_on_arrival() {
             "oracle",
             "--set",
             "pipeline.estimate_on=\"frame\"",
-            "--set",
-            "pipeline.camera_phase_ms=10",
         ],
     );
     let paper = num(&s, &["methods", "paper", "steady_rms_mm"]);
