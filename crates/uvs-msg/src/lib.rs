@@ -278,6 +278,18 @@ pub struct Control {
     pub seed: u64,
 }
 
+impl Control {
+    /// "The batch is over" (after `runs` runs).
+    pub fn exit(runs: u64) -> Self {
+        Self {
+            command: CONTROL_EXIT,
+            method: 0,
+            run: runs,
+            seed: 0,
+        }
+    }
+}
+
 /// [`Control::command`]: start a run.
 pub const CONTROL_START: u32 = 1;
 /// [`Control::command`]: the batch is over.

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use uvs_bus::{Bus, Publisher, Subscriber};
 use uvs_config::Scenario;
 use uvs_core::delay::Method;
-use uvs_msg::{CONTROL_EXIT, CONTROL_GO, CONTROL_START, Control, Ready, topic};
+use uvs_msg::{CONTROL_GO, CONTROL_START, Control, Ready, topic};
 
 /// The repository's paper config.
 pub const PAPER_CONFIG: &str =
@@ -124,12 +124,7 @@ impl Harness {
 
     /// Asks the service to exit and waits for its status.
     pub fn stop(mut self) -> std::process::ExitStatus {
-        let _ = self.control.send(Control {
-            command: CONTROL_EXIT,
-            method: 0,
-            run: 0,
-            seed: 0,
-        });
+        let _ = self.control.send(Control::exit(0));
         self.wait_child()
     }
 
@@ -152,12 +147,7 @@ impl Harness {
 impl Drop for Harness {
     fn drop(&mut self) {
         if self.child.is_some() {
-            let _ = self.control.send(Control {
-                command: CONTROL_EXIT,
-                method: 0,
-                run: 0,
-                seed: 0,
-            });
+            let _ = self.control.send(Control::exit(0));
             self.wait_child();
         }
     }

@@ -27,22 +27,7 @@ fn frames_are_delayed_by_exactly_h_ticks_and_keep_every_byte() {
     let input = h.bus.frame_publisher(topic::FRAME, len, &qos).expect("pub");
     h.begin(0, Method::Paper, 1);
     for k in 0..12u64 {
-        let mut loan = input.loan(len).expect("loan");
-        loan.payload_mut().copy_from_slice(&pattern(k, len));
-        let mut header = Header::new(k);
-        header.frame_seq = k;
-        header.capture_ns = 1000 + k;
-        *loan.user_header_mut() = FrameHeader {
-            header,
-            run: 0,
-            width: 640,
-            height: 480,
-            stride: 1920,
-            format: uvs_msg::pixel_format::RGB8,
-            valid: 1,
-            reserved: 0,
-        };
-        input.send(loan).expect("send");
+        send_frame(&input, k, &pattern(k, len), 1000 + k);
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
         let frame = loop {
             if let Some(f) = out.receive().expect("receive") {
@@ -214,12 +199,12 @@ fn real_time_releases_each_sample_its_delay_after_capture_and_drops_what_the_see
     finish(h);
 }
 
-/// Frame k of the test's 640×480 rgb8 pattern (`payload`), captured now.
-fn send_frame(input: &uvs_bus::FramePublisher, k: u64, payload: &[u8]) {
+/// Frame k of the test's 640×480 rgb8 pattern (`payload`), captured at `capture_ns`.
+fn send_frame(input: &uvs_bus::FramePublisher, k: u64, payload: &[u8], capture_ns: u64) {
     let mut loan = input.loan_copy(payload).expect("loan");
     let mut header = Header::new(k);
     header.frame_seq = k;
-    header.capture_ns = uvs_msg::monotonic_ns();
+    header.capture_ns = capture_ns;
     *loan.user_header_mut() = FrameHeader {
         header,
         run: 0,
@@ -260,7 +245,7 @@ fn a_burst_of_frames_in_real_time_never_borrows_more_than_the_topic_allows() {
     let n = 3 * (qos.buffer as u64 + qos.borrowed as u64);
     let frames: Vec<Vec<u8>> = (0..=n).map(|k| pattern(k, len)).collect();
     for k in 0..n {
-        send_frame(&input, k, &frames[k as usize]);
+        send_frame(&input, k, &frames[k as usize], uvs_msg::monotonic_ns());
     }
     let mut seqs = Vec::new();
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
@@ -279,7 +264,7 @@ fn a_burst_of_frames_in_real_time_never_borrows_more_than_the_topic_allows() {
     assert!(seqs.windows(2).all(|w| w[0] < w[1]), "order kept: {seqs:?}");
     assert_eq!(seqs.last(), Some(&(n - 1)), "the newest frame gets through");
     // Still serving: a frame sent now comes out too.
-    send_frame(&input, n, &frames[n as usize]);
+    send_frame(&input, n, &frames[n as usize], uvs_msg::monotonic_ns());
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
     loop {
         if let Some(f) = out.receive().expect("receive") {

@@ -5,7 +5,7 @@
 //! * `uvs sweep CONFIG --delays 0..=6`: the same over a grid of delays, writes sweep.json,
 //!   sweep.csv and sweep.svg.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
@@ -454,6 +454,16 @@ fn run(args: RunArgs) -> Result<()> {
     Ok(())
 }
 
+/// Prints a bench's table and, if asked, writes its report as JSON.
+fn print_report(table: &str, report: &impl serde::Serialize, json: Option<&Path>) -> Result<()> {
+    print!("{table}");
+    if let Some(path) = json {
+        std::fs::write(path, serde_json::to_string_pretty(report)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
+}
+
 fn check_duration(duration: f64) -> Result<()> {
     if duration > 0.0 && duration <= 3600.0 {
         Ok(())
@@ -475,11 +485,11 @@ fn bench(cmd: BenchCommand) -> Result<()> {
             }
             let (exe, _) = current_exe()?;
             let report = uvs_supervisor::ipc::run(&exe, only.as_deref(), rounds, !no_pin)?;
-            print!("{}", uvs_supervisor::ipc::table(&report));
-            if let Some(path) = json {
-                std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
-            }
-            Ok(())
+            print_report(
+                &uvs_supervisor::ipc::table(&report),
+                &report,
+                json.as_deref(),
+            )
         }
         BenchCommand::IpcPeer {
             transport,
@@ -531,11 +541,7 @@ fn bench(cmd: BenchCommand) -> Result<()> {
                 duration: std::time::Duration::from_secs_f64(duration),
                 exe,
             })?;
-            print!("{}", report.table());
-            if let Some(path) = json {
-                std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
-            }
-            Ok(())
+            print_report(&report.table(), &report, json.as_deref())
         }
         BenchCommand::Pipeline {
             config,
@@ -562,11 +568,7 @@ fn bench(cmd: BenchCommand) -> Result<()> {
                 pairs,
                 exe,
             })?;
-            print!("{}", report.table());
-            if let Some(path) = json {
-                std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
-            }
-            Ok(())
+            print_report(&report.table(), &report, json.as_deref())
         }
         BenchCommand::Idle {
             config,
@@ -583,11 +585,7 @@ fn bench(cmd: BenchCommand) -> Result<()> {
                 &set,
                 std::time::Duration::from_secs_f64(duration),
             )?;
-            print!("{}", report.table());
-            if let Some(path) = json {
-                std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
-            }
-            Ok(())
+            print_report(&report.table(), &report, json.as_deref())
         }
     }
 }

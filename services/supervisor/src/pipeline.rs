@@ -22,8 +22,8 @@ use uvs_core::Vec2;
 use uvs_core::delay::Method;
 use uvs_core::metrics::summarize;
 use uvs_msg::{
-    CONTROL_EXIT, CONTROL_GO, CONTROL_START, CommandMsg, Control, EstimateMsg, Features, NO_TICK,
-    Ready, Recorded, StageId, Truth, topic,
+    CONTROL_GO, CONTROL_START, CommandMsg, Control, EstimateMsg, Features, NO_TICK, Ready,
+    Recorded, StageId, Truth, topic,
 };
 
 /// A pipeline failure that is the user's to fix (exit status 2).
@@ -356,12 +356,7 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
             run += 1;
         }
     }
-    ports.control.send(Control {
-        command: CONTROL_EXIT,
-        method: 0,
-        run,
-        seed: 0,
-    })?;
+    ports.control.send(Control::exit(run))?;
     children.join(Duration::from_secs(3));
     Ok(records)
 }

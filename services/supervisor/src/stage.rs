@@ -23,9 +23,8 @@ use uvs_bus::{Bus, FramePublisher, FrameSubscriber, Publisher, Subscriber, Wakeu
 use uvs_config::{FeatureSource, Scenario};
 use uvs_core::delay::Method;
 use uvs_msg::{
-    CONTROL_EXIT, CONTROL_GO, CONTROL_START, CommandMsg, Control, EstimateMsg, Features,
-    FrameHeader, Header, NO_TICK, Odometry, Ready, Recorded, StageId, Stamped, Truth, monotonic_ns,
-    topic,
+    CONTROL_GO, CONTROL_START, CommandMsg, Control, EstimateMsg, Features, FrameHeader, Header,
+    NO_TICK, Odometry, Ready, Recorded, StageId, Stamped, Truth, monotonic_ns, topic,
 };
 use uvs_probe::{Latency, Quantiles};
 
@@ -581,12 +580,7 @@ fn drive(
         }
     }
     let elapsed = started.elapsed().as_secs_f64();
-    control.send(Control {
-        command: CONTROL_EXIT,
-        method: 0,
-        run,
-        seed: 0,
-    })?;
+    control.send(Control::exit(run))?;
     children.join(Duration::from_secs(3));
     Ok(StageReport {
         stage: b.stage.clone(),
