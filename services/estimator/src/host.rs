@@ -93,6 +93,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             {}
             return Ok(Flow::Continue);
         };
+        let mut arrived = false;
         while let Some(f) = features.receive()? {
             if f.run != r.run {
                 continue;
@@ -105,6 +106,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                         r.pending.remove(0);
                     }
                     r.pending.push(frame);
+                    arrived = true;
                 }
                 if r.features
                     .is_none_or(|old| f.header.frame() >= old.header.frame())
@@ -168,16 +170,18 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                             estimate(r, &prev)?;
                         }
                         r.odometry = Some(o);
-                        let last = o.header.tick + 1 >= steps;
-                        let ready = r.pending.first().is_some_and(|f| f.seq <= o.header.tick);
-                        if last || ready {
+                        // Frames left over from the tick before wait for this tick's first
+                        // frame (or its end): taking them now would spend this tick's estimate
+                        // on them, and every later frame would then wait a tick too.
+                        if o.header.tick + 1 >= steps {
                             estimate(r, &o)?;
                         }
                     }
                 }
             }
-            // Frame mode: the first frame of the tick, at once.
+            // Frame mode: the first frame to arrive in the tick, at once.
             if estimate_on == EstimateOn::Frame
+                && arrived
                 && let Some(o) = r.odometry.filter(|o| o.header.tick >= r.next_tick)
                 && r.pending.first().is_some_and(|f| f.seq <= o.header.tick)
             {
