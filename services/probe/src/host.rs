@@ -202,73 +202,25 @@ fn open<T: Stamped + std::fmt::Debug + Copy + uvs_msg::ZeroCopySend + 'static>(
 
 fn wanted() -> Vec<Wanted> {
     use TopicRole::{CountOnly, EndToEnd, Hops};
-    vec![
-        Wanted {
-            topic: topic::TRUTH,
-            role: CountOnly,
-            open: open::<Truth>,
-        },
-        Wanted {
-            topic: topic::ODOMETRY,
-            role: Hops,
-            open: open::<Odometry>,
-        },
-        Wanted {
-            topic: topic::FRAME,
-            role: Hops,
-            open: open_frames,
-        },
-        Wanted {
-            topic: topic::FRAME_DELAYED,
-            role: Hops,
-            open: open_frames,
-        },
-        Wanted {
-            topic: topic::OBSERVED,
-            role: Hops,
-            open: open::<Features>,
-        },
-        Wanted {
-            topic: topic::OBSERVED_DELAYED,
-            role: Hops,
-            open: open::<Features>,
-        },
-        Wanted {
-            topic: topic::FEATURES,
-            role: Hops,
-            open: open::<Features>,
-        },
-        Wanted {
-            topic: topic::ESTIMATE,
-            role: Hops,
-            open: open::<EstimateMsg>,
-        },
-        Wanted {
-            topic: topic::COMMAND,
-            role: EndToEnd,
-            open: open::<CommandMsg>,
-        },
-        Wanted {
-            topic: topic::FEATURES_DELAYED,
-            role: Hops,
-            open: open::<Features>,
-        },
-        Wanted {
-            topic: topic::ODOMETRY_DELAYED,
-            role: Hops,
-            open: open::<Odometry>,
-        },
-        Wanted {
-            topic: topic::ESTIMATE_DELAYED,
-            role: Hops,
-            open: open::<EstimateMsg>,
-        },
-        Wanted {
-            topic: topic::COMMAND_DELAYED,
-            role: Hops,
-            open: open::<CommandMsg>,
-        },
-    ]
+    let table: [(&'static str, TopicRole, Opener); 13] = [
+        (topic::TRUTH, CountOnly, open::<Truth>),
+        (topic::ODOMETRY, Hops, open::<Odometry>),
+        (topic::FRAME, Hops, open_frames),
+        (topic::FRAME_DELAYED, Hops, open_frames),
+        (topic::OBSERVED, Hops, open::<Features>),
+        (topic::OBSERVED_DELAYED, Hops, open::<Features>),
+        (topic::FEATURES, Hops, open::<Features>),
+        (topic::ESTIMATE, Hops, open::<EstimateMsg>),
+        (topic::COMMAND, EndToEnd, open::<CommandMsg>),
+        (topic::FEATURES_DELAYED, Hops, open::<Features>),
+        (topic::ODOMETRY_DELAYED, Hops, open::<Odometry>),
+        (topic::ESTIMATE_DELAYED, Hops, open::<EstimateMsg>),
+        (topic::COMMAND_DELAYED, Hops, open::<CommandMsg>),
+    ];
+    table
+        .into_iter()
+        .map(|(topic, role, open)| Wanted { topic, role, open })
+        .collect()
 }
 
 /// The exit status for a failed probe: 2 for bad input (a bad prefix, a probe already attached

@@ -100,12 +100,8 @@ enum BenchCommand {
         /// How long to drive it, s.
         #[arg(long, default_value_t = 10.0)]
         duration: f64,
-        /// Override a config key (repeatable), e.g. --set run.features="image".
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
-        /// Also write the report as JSON.
-        #[arg(long)]
-        json: Option<PathBuf>,
+        #[command(flatten)]
+        out: BenchArgs,
     },
     /// A real-time pipeline with no injected delay, without and with the probe: end to end,
     /// hop by hop, against raw iceoryx2 and the stages' compute.
@@ -122,12 +118,8 @@ enum BenchCommand {
         /// Runs without and with the probe, alternating: this many of each.
         #[arg(long, default_value_t = 1)]
         pairs: usize,
-        /// Override a config key (repeatable; applied after the bench's own).
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
-        /// Also write the report as JSON.
-        #[arg(long)]
-        json: Option<PathBuf>,
+        #[command(flatten)]
+        out: BenchArgs,
     },
     /// CPU use of a real-time pipeline while it runs and while its camera is paused (SIGSTOP).
     Idle {
@@ -136,13 +128,21 @@ enum BenchCommand {
         /// Length of each measuring window, s.
         #[arg(long, default_value_t = 10.0)]
         duration: f64,
-        /// Override a config key (repeatable).
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
-        /// Also write the report as JSON.
-        #[arg(long)]
-        json: Option<PathBuf>,
+        #[command(flatten)]
+        out: BenchArgs,
     },
+}
+
+/// What the config-driven benches share.
+#[derive(Args)]
+struct BenchArgs {
+    /// Override a config key (repeatable; applied after the bench's own), e.g.
+    /// --set 'run.features="image"'.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Also write the report as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -512,14 +512,13 @@ fn bench(cmd: BenchCommand) -> Result<()> {
             rate,
             max,
             duration,
-            set,
-            json,
+            out: BenchArgs { set, json },
         } => {
             check_duration(duration)?;
-            if !uvs_supervisor::stage::STAGES.contains(&name.as_str()) {
+            if !uvs_supervisor::stage::stages().contains(&name.as_str()) {
                 return Err(UsageError(format!(
                     "unknown stage {name:?}: allowed {}",
-                    uvs_supervisor::stage::STAGES.join(", ")
+                    uvs_supervisor::stage::stages().join(", ")
                 ))
                 .into());
             }
@@ -548,8 +547,7 @@ fn bench(cmd: BenchCommand) -> Result<()> {
             rate,
             duration,
             pairs,
-            set,
-            json,
+            out: BenchArgs { set, json },
         } => {
             check_duration(duration)?;
             if !(rate > 0.0 && rate <= 10_000.0) {
@@ -573,8 +571,7 @@ fn bench(cmd: BenchCommand) -> Result<()> {
         BenchCommand::Idle {
             config,
             duration,
-            set,
-            json,
+            out: BenchArgs { set, json },
         } => {
             check_duration(duration)?;
             Scenario::load(&config, &set).map_err(|e| UsageError(e.to_string()))?;

@@ -14,7 +14,7 @@
 //! hold); the camera's hop starts at its exposure, so its transport in includes the wait for it.
 
 use crate::lockstep::run_lockstep_traced;
-use crate::pipeline::{Children, Launch, ServiceSpec, spawn, wait_ready};
+use crate::pipeline::{Children, Launch, SERVICES, ServiceSpec, spawn, wait_ready};
 use anyhow::{Result, bail};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -28,15 +28,10 @@ use uvs_msg::{
 };
 use uvs_probe::{Latency, Quantiles};
 
-/// The stages `uvs bench stage` can drive.
-pub const STAGES: [&str; 6] = [
-    "odometry",
-    "camera",
-    "latency",
-    "features",
-    "estimator",
-    "controller",
-];
+/// The stages `uvs bench stage` can drive: every service of a pipeline.
+pub fn stages() -> Vec<&'static str> {
+    SERVICES.iter().map(|&(name, _)| name).collect()
+}
 
 /// How fast to drive the stage.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -261,15 +256,10 @@ impl Output {
 }
 
 fn stage_id(name: &str) -> Result<StageId> {
-    Ok(match name {
-        "odometry" => StageId::Odometry,
-        "camera" => StageId::Camera,
-        "latency" => StageId::Latency,
-        "features" => StageId::Features,
-        "estimator" => StageId::Estimator,
-        "controller" => StageId::Controller,
-        other => bail!("unknown stage {other:?}: allowed {}", STAGES.join(", ")),
-    })
+    match SERVICES.iter().find(|&&(n, _)| n == name) {
+        Some(&(_, id)) => Ok(id),
+        None => bail!("unknown stage {name:?}: allowed {}", stages().join(", ")),
+    }
 }
 
 /// The prefix of a stage bench.
