@@ -128,13 +128,29 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             let estimate = |r: &mut Run, o: &Odometry| -> Result<()> {
                 let tick = o.header.tick;
                 let true_j = if r.method.is_oracle() {
-                    let Some(t) =
-                        r.truths[tick as usize % TRUTHS].filter(|t| t.header.tick == tick)
-                    else {
-                        tracing::warn!(tick, "oracle: no truth for this tick");
-                        return Ok(());
-                    };
-                    camera.plane_jacobian(&Vec2::from(t.robot))
+                    // A tick's truth is sent before its odometry, but may have come in after
+                    // this wake drained the truths.
+                    while let Some(t) = truth.receive()? {
+                        if t.run == r.run {
+                            r.truths[t.header.tick as usize % TRUTHS] = Some(t);
+                        }
+                    }
+                    // Never skip a tick (the recorder waits for each): without this tick's
+                    // truth, the newest earlier one (the true J changes slowly).
+                    let exact = r.truths[tick as usize % TRUTHS].filter(|t| t.header.tick == tick);
+                    let t = exact.or_else(|| {
+                        tracing::warn!(
+                            tick,
+                            "oracle: no truth for this tick; taking the newest before"
+                        );
+                        r.truths
+                            .iter()
+                            .flatten()
+                            .filter(|t| t.header.tick < tick)
+                            .max_by_key(|t| t.header.tick)
+                            .copied()
+                    });
+                    t.and_then(|t| camera.plane_jacobian(&Vec2::from(t.robot)))
                 } else {
                     None
                 };
