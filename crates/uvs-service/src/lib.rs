@@ -139,6 +139,18 @@ impl Ticker {
     pub fn wait(&self, now_ns: u64) -> std::time::Duration {
         std::time::Duration::from_nanos(self.due_ns().saturating_sub(now_ns))
     }
+
+    /// Drops the oldest of the ticks due at `now_ns` so that at most `keep` (≥ 1) remain, and
+    /// returns how many it dropped: a clocked stage that fell that far behind skips ticks
+    /// instead of working off an ever longer backlog.
+    pub fn drop_behind(&mut self, now_ns: u64, keep: u64) -> u64 {
+        let Some(late) = now_ns.checked_sub(self.due_ns()) else {
+            return 0;
+        };
+        let dropped = (late / self.period_ns + 1).saturating_sub(keep.max(1));
+        self.next += dropped;
+        dropped
+    }
 }
 
 /// A duration in ms from the config, as a [`std::time::Duration`].
@@ -408,5 +420,31 @@ pub fn frame_qos(scenario: &Scenario) -> Qos {
         subscribers: 2,
         publishers: 1,
         overflow: true,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Ticker;
+    use std::time::Duration;
+
+    #[test]
+    fn a_ticker_keeps_its_schedule_and_drops_only_a_backlog() {
+        let mut t = Ticker::new(1_000, Duration::from_nanos(100));
+        assert_eq!(t.take(999), None);
+        assert_eq!(t.wait(950), Duration::from_nanos(50));
+        assert_eq!(t.take(1_000), Some(0));
+        // Late: ticks 1..=5 are due at 1_550; keep 2 → ticks 1, 2, 3 dropped, 4 and 5 taken.
+        assert_eq!(t.drop_behind(1_550, 2), 3);
+        assert_eq!(t.due_ns(), 1_400);
+        assert_eq!(t.take(1_550), Some(4));
+        assert_eq!(t.take(1_550), Some(5));
+        assert_eq!(t.take(1_550), None);
+        // Nothing due, or no more due than kept: nothing dropped; keep 0 counts as 1.
+        assert_eq!(t.drop_behind(1_550, 1), 0);
+        assert_eq!(t.drop_behind(1_650, 1), 0);
+        assert_eq!(t.drop_behind(1_850, 0), 2);
+        assert_eq!(t.take(1_850), Some(8));
+        assert_eq!(t.wait(1_850), Duration::from_nanos(50));
     }
 }

@@ -67,6 +67,26 @@ fn bench(c: &mut Criterion) {
                 black_box(frame[1000])
             })
         });
+        // What the real-time camera spends at an exposure: its background was drawn ahead (untimed).
+        c.bench_function(
+            &format!("markers on 640x480 {format:?}, background drawn ahead"),
+            |b| {
+                b.iter_custom(|iters| {
+                    let mut spent = std::time::Duration::ZERO;
+                    for _ in 0..iters {
+                        r.background(&mut frame).expect("frame fits");
+                        k += 1.0;
+                        let robot = Vec2::new(100.0 * (k * 0.01).sin(), 500.0);
+                        let t = std::time::Instant::now();
+                        r.markers(&robot, &Vec2::new(0.0, 700.0), &mut frame)
+                            .expect("frame fits");
+                        spent += t.elapsed();
+                        black_box(frame[1000]);
+                    }
+                    spent
+                })
+            },
+        );
     }
 }
 

@@ -10,6 +10,11 @@
 //! Noise is Gaussian per byte, drawn from a 256-entry table of the quantized normal
 //! distribution indexed by a random byte (one ChaCha8 byte per pixel channel), which keeps a
 //! 640×480 RGB frame well under a millisecond.
+//!
+//! The background (level + noise) does not depend on the scene, so a host with idle time can
+//! draw the next frame's ahead ([`SceneRenderer::background`]) and only the markers at the
+//! exposure ([`SceneRenderer::markers`]); [`SceneRenderer::render`] is the two at once. The
+//! bytes are the same either way: backgrounds are drawn from the noise stream in frame order.
 
 use crate::rng::{SimRng, Stream};
 use serde::{Deserialize, Serialize};
@@ -142,8 +147,23 @@ impl SceneRenderer {
         target: &Vec2,
         out: &mut [u8],
     ) -> Result<(), FrameError> {
+        self.background(out)?;
+        self.markers(robot, target, out)
+    }
+
+    /// Draws the next frame's background (level + noise, every byte of `out` including the row
+    /// padding) into `out`, which must be exactly one frame; [`markers`](Self::markers) then
+    /// draws the scene on it.
+    pub fn background(&mut self, out: &mut [u8]) -> Result<(), FrameError> {
         self.geometry.check(out.len())?;
         self.fill_background(out);
+        Ok(())
+    }
+
+    /// Draws the robot and target markers (plane positions, mm) onto a frame whose background
+    /// [`background`](Self::background) drew.
+    pub fn markers(&self, robot: &Vec2, target: &Vec2, out: &mut [u8]) -> Result<(), FrameError> {
+        self.geometry.check(out.len())?;
         let (target_style, robot_style) = (self.config.target, self.config.robot);
         self.draw_disk(target, &target_style, out);
         self.draw_disk(robot, &robot_style, out);
@@ -320,6 +340,34 @@ mod tests {
         assert_eq!(&buf[i..i + 3], &[220, 40, 40]);
         assert_eq!(&buf[0..3], &[40, 40, 40]);
         assert!(r.render(&robot, &robot, &mut buf[..100]).is_err());
+    }
+
+    #[test]
+    fn a_background_drawn_ahead_gives_the_same_frames() {
+        let g = FrameGeometry {
+            stride: 640 * 3 + 8,
+            ..FrameGeometry::packed(640, 480, PixelFormat::Rgb8)
+        };
+        let mut at_once = SceneRenderer::new(camera(), g, config(3.0), 5);
+        let mut ahead = SceneRenderer::new(camera(), g, config(3.0), 5);
+        let mut fa = vec![0u8; g.byte_len().unwrap()];
+        let mut fb = vec![1u8; fa.len()];
+        let target = Vec2::new(200.0, 700.0);
+        let mut frames = Vec::new();
+        for k in 0..4 {
+            let robot = Vec2::new(10.0 * k as f64, 480.0);
+            at_once.render(&robot, &target, &mut fa).unwrap();
+            ahead.background(&mut fb).unwrap();
+            ahead.markers(&robot, &target, &mut fb).unwrap();
+            assert_eq!(fa, fb, "frame {k}");
+            frames.push(fa.clone());
+        }
+        // Fresh noise every frame, so the check above has teeth: same scene, other bytes.
+        at_once
+            .render(&Vec2::new(30.0, 480.0), &target, &mut fa)
+            .unwrap();
+        assert_ne!(frames[3], fa);
+        assert!(ahead.markers(&target, &target, &mut fb[..10]).is_err());
     }
 
     #[test]

@@ -10,11 +10,17 @@
 //!   exposure shows the pose of its own time (the newest tick before it) and is stamped with
 //!   it, however late the process wakes: a camera exposes on its clock and only delivers late.
 //!   The clock alone wakes it.
+//!
+//! In real time a rendering camera draws each frame's background (level + noise) into the next
+//! loaned slice ahead of the exposure: at the run's start, then half a period after each
+//! exposure, clear of that frame's way down the pipeline. An exposure then only draws the
+//! markers on it and sends. The bytes are the same as rendered at once.
 
 use crate::{DirectCamera, ImageCamera};
 use anyhow::Result;
 use std::collections::VecDeque;
 use std::time::Duration;
+use uvs_bus::FrameLoan;
 use uvs_config::FeatureSource;
 use uvs_core::Vec2;
 use uvs_msg::{FrameHeader, Header, StageId, Truth, monotonic_ns, topic};
@@ -36,6 +42,11 @@ struct Run {
     /// Real time: the camera's clock, from the robot's first tick + the phase to the run's last
     /// pose.
     clock: Option<Ticker>,
+    /// Real time, rendering: the next frame's slice, its background drawn.
+    ahead: Option<FrameLoan>,
+    /// Real time, rendering: when to draw the next background (half a period after the last
+    /// exposure).
+    ahead_ns: Option<u64>,
 }
 
 /// Real time: poses kept to pick each exposure's from.
@@ -80,8 +91,22 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let period = millis(s.pipeline.camera_period_ms);
     let phase = millis(s.pipeline.camera_phase_ms);
     let robot_period = millis(s.pipeline.period_ms);
+    // Real time: the most exposures one wake-up catches up on.
+    let burst = uvs_service::frame_qos(s).buffer as u64;
+    // The next frame's slice with its background drawn (real time, ahead of the exposure).
+    let draw_ahead = |cam: &mut ImageCamera| -> Result<Option<FrameLoan>> {
+        let Some(p) = &frames else { return Ok(None) };
+        let mut loan = p.loan(frame_len)?;
+        cam.background(loan.payload_mut())?;
+        Ok(Some(loan))
+    };
     // The camera's hop runs from the exposure (the capture time) to the publish.
-    let capture = |run: u64, eye: &mut Eye, t: &Truth, exposure_ns: u64| -> Result<()> {
+    let capture = |run: u64,
+                   eye: &mut Eye,
+                   ahead: Option<FrameLoan>,
+                   t: &Truth,
+                   exposure_ns: u64|
+     -> Result<()> {
         let k = t.header.tick;
         let mut header = Header::new(k);
         header.frame_seq = k;
@@ -97,8 +122,15 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             }
             Eye::Image(cam) => {
                 let Some(p) = &frames else { return Ok(()) };
-                let mut loan = p.loan(frame_len)?;
-                cam.capture(&robot, &target, loan.payload_mut())?;
+                let mut loan = match ahead {
+                    Some(loan) => loan,
+                    None => {
+                        let mut loan = p.loan(frame_len)?;
+                        cam.background(loan.payload_mut())?;
+                        loan
+                    }
+                };
+                cam.expose(&robot, &target, loan.payload_mut())?;
                 header.push_hop(StageId::Camera, header.capture_ns, monotonic_ns());
                 *loan.user_header_mut() = FrameHeader {
                     header,
@@ -148,13 +180,21 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                         seed,
                     ))),
                 };
-                current = Some(Run {
+                // The previous run's slice goes back before this run's is loaned.
+                current = None;
+                let mut r = Run {
                     run,
                     eye,
                     poses: VecDeque::with_capacity(POSES),
                     going: false,
                     clock: None,
-                });
+                    ahead: None,
+                    ahead_ns: None,
+                };
+                if let (true, Eye::Image(cam)) = (s.realtime(), &mut r.eye) {
+                    r.ahead = draw_ahead(cam)?;
+                }
+                current = Some(r);
             }
             return Ok(Flow::Continue);
         }
@@ -167,7 +207,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 continue;
             }
             if !s.realtime() {
-                capture(r.run, &mut r.eye, &t, monotonic_ns())?;
+                capture(r.run, &mut r.eye, None, &t, monotonic_ns())?;
                 continue;
             }
             if r.poses.len() == POSES {
@@ -189,10 +229,20 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             }
         }
         // Every exposure that is due, each with the pose of its own time (a camera exposes on
-        // its clock however late this process runs; it then delivers late).
+        // its clock however late this process runs; it then delivers late). Only those due now,
+        // and no more than a frame queue holds (older ones would be dropped from it anyway): a
+        // camera slower than its clock skips exposures, as a sensor does, and still gets back to
+        // its control port.
+        let now = monotonic_ns();
+        if let Some(clock) = r.clock.as_mut() {
+            let skipped = clock.drop_behind(now, burst);
+            if skipped > 0 {
+                tracing::warn!(skipped, "camera: behind its clock, exposures skipped");
+            }
+        }
         while let Some(mut clock) = r.clock {
             let exposure = clock.due_ns();
-            if clock.take(monotonic_ns()).is_none() {
+            if clock.take(now).is_none() {
                 break;
             }
             r.clock = Some(clock);
@@ -211,17 +261,32 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     now = monotonic_ns(),
                     "exposure"
                 );
-                capture(r.run, &mut r.eye, &t, exposure)?;
+                capture(r.run, &mut r.eye, r.ahead.take(), &t, exposure)?;
+                if matches!(r.eye, Eye::Image(_)) {
+                    r.ahead_ns = Some(exposure + period.as_nanos() as u64 / 2);
+                }
                 // Nothing moves after the run's last tick.
                 if t.header.tick + 1 >= steps {
                     r.going = false;
                     r.clock = None;
+                    r.ahead_ns = None;
                 }
             }
         }
-        Ok(match r.clock {
-            Some(c) => Flow::WakeIn(c.wait(monotonic_ns())),
-            None => Flow::Continue,
+        if let (Eye::Image(cam), Some(at)) = (&mut r.eye, r.ahead_ns)
+            && monotonic_ns() >= at
+        {
+            r.ahead = draw_ahead(cam)?;
+            r.ahead_ns = None;
+        }
+        let now = monotonic_ns();
+        let ahead = r
+            .ahead_ns
+            .map(|at| Duration::from_nanos(at.saturating_sub(now)));
+        Ok(match (r.clock.map(|c| c.wait(now)), ahead) {
+            (Some(a), Some(b)) => Flow::WakeIn(a.min(b)),
+            (Some(a), None) | (None, Some(a)) => Flow::WakeIn(a),
+            (None, None) => Flow::Continue,
         })
     })
 }

@@ -72,6 +72,18 @@ impl ImageCamera {
         self.renderer.geometry()
     }
 
+    /// Draws the next frame's background (level + noise) into `out` ahead of its exposure;
+    /// [`expose`](Self::expose) then draws the scene on it. The bytes are those of
+    /// [`capture`](Self::capture).
+    pub fn background(&mut self, out: &mut [u8]) -> Result<(), FrameError> {
+        self.renderer.background(out)
+    }
+
+    /// Draws the scene onto a frame whose background [`background`](Self::background) drew.
+    pub fn expose(&self, robot: &Vec2, target: &Vec2, out: &mut [u8]) -> Result<(), FrameError> {
+        self.renderer.markers(robot, target, out)
+    }
+
     /// Renders the scene into `out` (exactly one frame).
     pub fn capture(
         &mut self,

@@ -1,6 +1,7 @@
 //! The real `uvs-camera` binary under an isolated prefix renders, into shared memory, exactly the
-//! bytes the in-process renderer makes for the same scene and seed, and its direct features
-//! equal the in-process projection.
+//! bytes the in-process renderer makes for the same scene and seed (in lock-step, and in real
+//! time, where it draws each background ahead of the exposure), and its direct features equal
+//! the in-process projection.
 
 use uvs_camera::{DirectCamera, ImageCamera};
 use uvs_core::Vec2;
@@ -65,6 +66,132 @@ fn rendered_frames_equal_the_in_process_renderer() {
         );
     }
     drop((frames, truths));
+    finish(h);
+}
+
+#[test]
+fn real_time_frames_drawn_ahead_equal_the_in_process_renderer_and_expose_on_the_clock() {
+    // Slow periods: a debug build renders a 640×480 frame in milliseconds.
+    let (period_ms, phase_ms, steps) = (60u64, 30u64, 6u64);
+    let h = Harness::start(
+        env!("CARGO_BIN_EXE_uvs-camera"),
+        "camr",
+        &[
+            "run.features=\"image\"",
+            "pipeline.mode=\"realtime\"",
+            &format!("pipeline.period_ms={period_ms}"),
+            &format!("pipeline.camera_period_ms={period_ms}"),
+            &format!("pipeline.camera_phase_ms={phase_ms}"),
+            &format!("run.steps={steps}"),
+        ],
+    );
+    let s = &h.scenario;
+    let frames = h
+        .bus
+        .frame_subscriber(topic::FRAME, &uvs_service::frame_qos(s))
+        .expect("sub");
+    let truths = h
+        .bus
+        .publisher::<Truth>(topic::TRUTH, &uvs_service::data_qos(s))
+        .expect("pub");
+    let seed = 3;
+    h.begin(0, Method::Paper, seed);
+    // The robot's ticks, each truth stamped with its odometry hop as the odometry service does.
+    let ms = 1_000_000u64;
+    let t0 = uvs_msg::monotonic_ns() + 20 * ms;
+    let mut sent = Vec::new();
+    let mut got = Vec::new();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    // Until the frame of the last tick (after which the camera stops).
+    while got
+        .last()
+        .is_none_or(|(fh, _): &(uvs_msg::FrameHeader, _)| fh.header.frame() != Some(steps - 1))
+    {
+        assert!(std::time::Instant::now() < deadline, "{} frames", got.len());
+        let now = uvs_msg::monotonic_ns();
+        let k = sent.len() as u64;
+        if k < steps && now >= t0 + k * period_ms * ms {
+            let mut t = truth(k);
+            t.header
+                .push_hop(uvs_msg::StageId::Odometry, t0 + k * period_ms * ms, now);
+            truths.send(t).expect("send");
+            sent.push(t);
+        }
+        while let Some(f) = frames.receive().expect("receive") {
+            got.push((*f.user_header(), f.payload().to_vec()));
+        }
+        std::thread::sleep(std::time::Duration::from_micros(500));
+    }
+    let geometry = s.frame_geometry();
+    let mut cam = ImageCamera::new(s.camera_model().expect("camera"), geometry, s.render, seed);
+    let mut want = vec![0u8; geometry.byte_len().expect("geometry")];
+    for (i, (fh, bytes)) in got.iter().enumerate() {
+        // Exposure i is due phase + i periods after the robot's first tick, and shows the pose
+        // of the newest tick before it the camera has: tick i (the clocks share their period),
+        // or an older one if this test sent tick i's truth late (a loaded machine).
+        let i = i as u64;
+        assert_eq!(
+            fh.header.capture_ns,
+            t0 + (phase_ms + i * period_ms) * ms,
+            "frame {i}"
+        );
+        let k = fh.header.frame().expect("a frame");
+        assert!(k <= i, "frame {i} shows tick {k}, after its exposure");
+        let seen = fh.header.frame_seq;
+        assert!(
+            i == 0 || got[i as usize - 1].0.header.frame_seq <= seen,
+            "frame {i} shows an older pose than the frame before"
+        );
+        let t = sent[k as usize];
+        cam.capture(&Vec2::from(t.robot), &Vec2::from(t.target), &mut want)
+            .expect("render");
+        assert!(bytes == &want, "frame {i} differs from the renderer's");
+    }
+    drop((frames, truths));
+    finish(h);
+}
+
+#[test]
+fn a_camera_slower_than_its_clock_still_obeys_exit() {
+    // A 1 ms clock: a debug build renders a 640×480 frame in far longer, so exposures are
+    // always due; the camera must still get back to its control port.
+    let h = Harness::start(
+        env!("CARGO_BIN_EXE_uvs-camera"),
+        "cams",
+        &[
+            "run.features=\"image\"",
+            "pipeline.mode=\"realtime\"",
+            "pipeline.period_ms=1",
+            "pipeline.camera_period_ms=1",
+            "pipeline.camera_phase_ms=0.5",
+            "pipeline.latency.delay_ms=0",
+        ],
+    );
+    let s = &h.scenario;
+    let frames = h
+        .bus
+        .frame_subscriber(topic::FRAME, &uvs_service::frame_qos(s))
+        .expect("sub");
+    let truths = h
+        .bus
+        .publisher::<Truth>(topic::TRUTH, &uvs_service::data_qos(s))
+        .expect("pub");
+    h.begin(0, Method::Paper, 1);
+    let mut t = truth(0);
+    let now = uvs_msg::monotonic_ns();
+    t.header.push_hop(uvs_msg::StageId::Odometry, now, now);
+    truths.send(t).expect("send");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let mut seen = 0;
+    while seen < 3 {
+        assert!(std::time::Instant::now() < deadline, "{seen} frames");
+        while frames.receive().expect("receive").is_some() {
+            seen += 1;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    drop((frames, truths));
+    // Exits cleanly (not killed after the harness's 5 s).
     finish(h);
 }
 
