@@ -9,11 +9,12 @@
 //!   sequence number, however old they are).
 //! * Real time, `estimate_on = "frame"`: the first frame to arrive in a tick → the tick's
 //!   estimate at once (the frame does not wait for the next tick); a tick without a frame is
-//!   estimated when the next tick begins, the run's last tick when it begins. One estimate per
-//!   tick either way, so the compensator sees each tick's odometry once, in order.
+//!   estimated when the next tick begins (the run's last tick: a period after it began). One
+//!   estimate per tick either way, so the compensator sees each tick's odometry once, in order.
 
 use crate::EstimatorStage;
 use anyhow::Result;
+use std::time::Duration;
 use uvs_config::{EstimateOn, Link};
 use uvs_core::Vec2;
 use uvs_core::delay::{FrameFeatures, Method};
@@ -33,6 +34,9 @@ struct Run {
     truths: [Option<Truth>; TRUTHS],
     /// Real time: the frames that arrived since the last tick, oldest first.
     pending: Vec<FrameFeatures<2>>,
+    /// Real time, frame mode: when the run's last tick ends (CLOCK_MONOTONIC ns), while it
+    /// waits for its frame (no next tick will end it).
+    last_end_ns: Option<u64>,
 }
 
 /// Real time: truths kept for the oracle, by tick.
@@ -61,6 +65,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     // before it are drained then.
     let estimate_on = s.pipeline.estimate_on;
     let steps = s.run.steps;
+    let period_ns = uvs_service::millis(s.pipeline.period_ms).as_nanos() as u64;
     let inputs = if realtime {
         match estimate_on {
             EstimateOn::Tick => vec![odometry.listener()],
@@ -82,6 +87,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     truth: None,
                     truths: [None; TRUTHS],
                     pending: Vec::with_capacity(MAX_PENDING),
+                    last_end_ns: None,
                 });
             }
             return Ok(Flow::Continue);
@@ -189,8 +195,9 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                         // Frames left over from the tick before wait for this tick's first
                         // frame (or its end): taking them now would spend this tick's estimate
                         // on them, and every later frame would then wait a tick too.
+                        // The run's last tick has no next one to end it: it ends one period on.
                         if o.header.tick + 1 >= steps {
-                            estimate(r, &o)?;
+                            r.last_end_ns = Some(monotonic_ns() + period_ns);
                         }
                     }
                 }
@@ -202,6 +209,20 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 && r.pending.first().is_some_and(|f| f.seq <= o.header.tick)
             {
                 estimate(r, &o)?;
+            }
+            // Frame mode: the run's last tick, at its end if no frame came in it.
+            if let Some(end) = r.last_end_ns {
+                match r.odometry.filter(|o| o.header.tick >= r.next_tick) {
+                    None => r.last_end_ns = None,
+                    Some(o) => {
+                        let now = monotonic_ns();
+                        if now < end {
+                            return Ok(Flow::WakeIn(Duration::from_nanos(end - now)));
+                        }
+                        estimate(r, &o)?;
+                        r.last_end_ns = None;
+                    }
+                }
             }
             return Ok(Flow::Continue);
         }
