@@ -169,7 +169,11 @@ pub fn init_logging() {
         .try_init();
 }
 
-/// Loads the config, opens the node and the protocol ports.
+/// A real-time service's timer slack, ns: its timed waits may be this late by design.
+pub const TIMER_SLACK_NS: std::ffi::c_ulong = 1;
+
+/// Loads the config, opens the node and the protocol ports (and, in real time, sets the
+/// thread's timer slack to [`TIMER_SLACK_NS`]).
 pub fn start(args: &ServiceArgs, stage: StageId, name: &str) -> Result<Service> {
     start_instance(args, stage, 0, name)
 }
@@ -190,6 +194,11 @@ pub fn start_instance(
     }
     let scenario =
         Scenario::load(&args.config, &args.set).map_err(|e| UsageError(e.to_string()))?;
+    if scenario.realtime() {
+        // Timed waits (a clock's next tick) wake on time: the kernel's default 50 µs timer slack
+        // made them 90 µs late at the median on this machine, 40 µs without (`uvs bench wakeup`).
+        let _ = nix::sys::prctl::set_timerslack(TIMER_SLACK_NS);
+    }
     let wait = match args.wait.as_deref() {
         None => match scenario.pipeline.wait {
             uvs_config::WaitStrategy::Block => WaitMode::Block,

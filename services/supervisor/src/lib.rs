@@ -7,3 +7,4 @@ pub mod lockstep;
 pub mod output;
 pub mod pipeline;
 pub mod stage;
+pub mod wakeup;

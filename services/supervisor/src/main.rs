@@ -121,6 +121,19 @@ enum BenchCommand {
         #[command(flatten)]
         out: BenchArgs,
     },
+    /// How late this machine wakes a sleeping thread, per core (cyclictest's measure): the
+    /// floor under every hop of a blocking pipeline.
+    Wakeup {
+        /// Between wake-ups, µs.
+        #[arg(long, default_value_t = 1000.0)]
+        interval_us: f64,
+        /// Per core and timer slack, s.
+        #[arg(long, default_value_t = 10.0)]
+        duration: f64,
+        /// Also write the rows as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// CPU use of a real-time pipeline while it runs and while its camera is paused (SIGSTOP).
     Idle {
         /// The pipeline config (run in real time).
@@ -566,6 +579,24 @@ fn bench(cmd: BenchCommand) -> Result<()> {
                 pairs,
                 exe,
             })?;
+            print_report(&report.table(), &report, json.as_deref())
+        }
+        BenchCommand::Wakeup {
+            interval_us,
+            duration,
+            json,
+        } => {
+            check_duration(duration)?;
+            if !(10.0..=1e6).contains(&interval_us) {
+                return Err(UsageError(format!(
+                    "--interval-us {interval_us}: allowed 10 ..= 1000000"
+                ))
+                .into());
+            }
+            let report = uvs_supervisor::wakeup::run(
+                std::time::Duration::from_secs_f64(interval_us / 1e6),
+                std::time::Duration::from_secs_f64(duration),
+            )?;
             print_report(&report.table(), &report, json.as_deref())
         }
         BenchCommand::Idle {
