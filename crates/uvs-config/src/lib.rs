@@ -383,7 +383,14 @@ pub struct PipelineSection {
     /// Real time: further latency stages, one per edge, e.g.
     /// `links = { odometry = { delay_ms = 5.0 }, command = { delay_ms = 3.0, jitter_ms = 1.0 } }`.
     pub links: std::collections::BTreeMap<Link, LatencySection>,
+    /// The CPUs the pipeline's services run on (each service pins itself at start; empty, the
+    /// default: wherever the scheduler puts them). On a VM, where waking an idle vCPU costs
+    /// tens of µs, one core for a whole moderate-rate pipeline keeps every hop's wake-up local.
+    pub cpus: Vec<usize>,
 }
+
+/// The most CPUs `pipeline.cpus` may name (Linux's `cpu_set_t`).
+pub const MAX_CPUS: usize = 1024;
 
 impl Default for PipelineSection {
     fn default() -> Self {
@@ -396,6 +403,7 @@ impl Default for PipelineSection {
             wait: WaitStrategy::Block,
             estimate_on: EstimateOn::Tick,
             links: Default::default(),
+            cpus: Vec::new(),
         }
     }
 }
@@ -648,6 +656,13 @@ impl Scenario {
                 "pipeline.camera_phase_ms",
                 p.camera_phase_ms,
                 &format!("0 ≤ ms < camera_period_ms = {}", p.camera_period_ms),
+            ));
+        }
+        if let Some(&cpu) = p.cpus.iter().find(|&&c| c >= MAX_CPUS) {
+            return Err(range(
+                "pipeline.cpus",
+                cpu,
+                &format!("CPU numbers < {MAX_CPUS}"),
             ));
         }
         validate_latency("pipeline.latency", &p.latency)?;
@@ -1166,6 +1181,8 @@ mod tests {
                 "jitter_ms = 50 is out of range: allowed 0 ≤ ms ≤ delay_ms = 40",
             ),
             ("pipeline.wait=\"poll\"", "pipeline.wait"),
+            ("pipeline.cpus=[1, 4096]", "pipeline.cpus = 4096"),
+            ("pipeline.cpus=[-1]", "pipeline.cpus"),
             ("pipeline.latency.delays_ms=3", "pipeline.latency"),
         ] {
             let e = err(&[o]);

@@ -169,11 +169,36 @@ pub fn init_logging() {
         .try_init();
 }
 
+/// Pins the calling thread (and the threads it starts) to `cpus`, unless empty
+/// (`pipeline.cpus`). Fails if none of them is one this process may run on.
+pub fn pin_to(cpus: &[usize]) -> Result<(), String> {
+    use nix::sched::{CpuSet, sched_getaffinity, sched_setaffinity};
+    if cpus.is_empty() {
+        return Ok(());
+    }
+    let me = nix::unistd::Pid::from_raw(0);
+    let mut set = CpuSet::new();
+    for &c in cpus {
+        set.set(c)
+            .map_err(|e| format!("pipeline.cpus: CPU {c}: {e}"))?;
+    }
+    sched_setaffinity(me, &set).map_err(|e| {
+        let allowed: Vec<usize> = sched_getaffinity(me)
+            .map(|a| {
+                (0..CpuSet::count())
+                    .filter(|&c| a.is_set(c).unwrap_or(false))
+                    .collect()
+            })
+            .unwrap_or_default();
+        format!("pipeline.cpus {cpus:?}: cannot run there ({e}); this process may use {allowed:?}")
+    })
+}
+
 /// A real-time service's timer slack, ns: its timed waits may be this late by design.
 pub const TIMER_SLACK_NS: std::ffi::c_ulong = 1;
 
-/// Loads the config, opens the node and the protocol ports (and, in real time, sets the
-/// thread's timer slack to [`TIMER_SLACK_NS`]).
+/// Loads the config, pins the service to `pipeline.cpus` (if any), opens the node and the
+/// protocol ports (and, in real time, sets the thread's timer slack to [`TIMER_SLACK_NS`]).
 pub fn start(args: &ServiceArgs, stage: StageId, name: &str) -> Result<Service> {
     start_instance(args, stage, 0, name)
 }
@@ -194,6 +219,7 @@ pub fn start_instance(
     }
     let scenario =
         Scenario::load(&args.config, &args.set).map_err(|e| UsageError(e.to_string()))?;
+    pin_to(&scenario.pipeline.cpus).map_err(|e| UsageError(format!("{name}: {e}")))?;
     if scenario.realtime() {
         // Timed waits (a clock's next tick) wake on time: the kernel's default 50 µs timer slack
         // made them 90 µs late at the median on this machine, 40 µs without (`uvs bench wakeup`).

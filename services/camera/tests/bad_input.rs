@@ -1,5 +1,6 @@
-//! Bad input to a service binary: a bad or missing config, a bad prefix, or a prefix on which
-//! another run is live each give one line on stderr and exit status 2, and nothing stays behind.
+//! Bad input to a service binary: a bad or missing config, a bad prefix, CPUs it cannot be
+//! pinned to, or a prefix on which another run is live each give one line on stderr and exit
+//! status 2, and nothing stays behind.
 
 use std::process::Command;
 use uvs_testkit::{Harness, PAPER_CONFIG, unique_prefix};
@@ -51,6 +52,18 @@ fn bad_configs_and_prefixes_exit_with_one_line_and_status_2() {
     assert_usage_error(
         &camera(&["--config", PAPER_CONFIG, "--prefix", "no/slashes"]),
         "prefix",
+    );
+    // A CPU this machine does not have (valid in the config, refused when pinning).
+    assert_usage_error(
+        &camera(&[
+            "--config",
+            PAPER_CONFIG,
+            "--prefix",
+            &p,
+            "--set",
+            "pipeline.cpus=[1000]",
+        ]),
+        "pipeline.cpus [1000]",
     );
     assert!(
         uvs_bus::run_files(&p).is_empty(),

@@ -196,6 +196,30 @@ fn a_camera_slower_than_its_clock_still_obeys_exit() {
 }
 
 #[test]
+fn a_service_runs_on_the_cpus_the_config_names() {
+    let allowed = |pid: u32| {
+        let status = std::fs::read_to_string(format!("/proc/{pid}/status")).expect("status");
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+            .expect("Cpus_allowed_list")
+            .trim()
+            .to_owned()
+    };
+    let h = Harness::start(
+        env!("CARGO_BIN_EXE_uvs-camera"),
+        "camp",
+        &["pipeline.cpus=[0]"],
+    );
+    assert_eq!(allowed(h.pid()), "0");
+    finish(h);
+    // Without the key the service keeps what it was started with.
+    let h = Harness::start(env!("CARGO_BIN_EXE_uvs-camera"), "camq", &[]);
+    assert_eq!(allowed(h.pid()), allowed(std::process::id()));
+    finish(h);
+}
+
+#[test]
 fn direct_features_equal_the_in_process_projection() {
     let h = Harness::start(env!("CARGO_BIN_EXE_uvs-camera"), "camd", &[]);
     let s = &h.scenario;
