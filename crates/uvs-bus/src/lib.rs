@@ -447,6 +447,12 @@ impl<T: Debug + Copy + ZeroCopySend + Sequenced + 'static> Publisher<T> {
         try_ipc!(self.notifier.notify(), "notify on {}", self.topic)?;
         Ok(())
     }
+
+    /// Counts `n` samples this publisher was due to send and did not make (a clocked stage
+    /// that skipped ticks): their numbers are never sent, so subscribers count them as gaps.
+    pub fn skip(&self, n: u64) {
+        self.seq.fetch_add(n, Ordering::Relaxed);
+    }
 }
 
 /// Receives `T`.
@@ -565,6 +571,12 @@ impl FramePublisher {
         try_ipc!(frame.send(), "send on {}", self.topic)?;
         try_ipc!(self.notifier.notify(), "notify on {}", self.topic)?;
         Ok(())
+    }
+
+    /// Counts `n` frames this publisher was due to send and did not make (a camera that skipped
+    /// exposures): their numbers are never sent, so subscribers count them as gaps.
+    pub fn skip(&self, n: u64) {
+        self.seq.fetch_add(n, Ordering::Relaxed);
     }
 }
 

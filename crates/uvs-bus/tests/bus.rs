@@ -64,6 +64,25 @@ fn samples_and_frames_cross_and_nothing_is_left_behind() {
         assert_eq!(frame.payload().len(), 640);
         assert_eq!(frame.payload()[10], 77);
         assert_eq!(frame.user_header().width, 640);
+        assert_eq!(frame.user_header().header.seq, 0);
+        drop(frame);
+        // Frames the publisher skipped are numbers never sent: the next frame is number 3.
+        fpub.skip(2);
+        fpub.send(fpub.loan(640).expect("loan"))
+            .expect("send frame");
+        let frame = fsub.receive().expect("receive").expect("a frame");
+        assert_eq!(frame.user_header().header.seq, 3);
+        // The same for samples.
+        publ.skip(4);
+        publ.send(msg).expect("send");
+        assert_eq!(
+            sub.receive()
+                .expect("receive")
+                .expect("a sample")
+                .header
+                .seq,
+            5
+        );
         assert!(
             !run_files(&p).is_empty(),
             "the run has files while it is up"

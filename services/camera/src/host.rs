@@ -91,7 +91,8 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let period = millis(s.pipeline.camera_period_ms);
     let phase = millis(s.pipeline.camera_phase_ms);
     let robot_period = millis(s.pipeline.period_ms);
-    // Real time: the most exposures one wake-up catches up on.
+    // Real time: the most exposures one wake-up catches up on: a frame queue's worth (older
+    // ones would be dropped from the queues anyway).
     let burst = uvs_service::frame_qos(s).buffer as u64;
     // The next frame's slice with its background drawn (real time, ahead of the exposure).
     let draw_ahead = |cam: &mut ImageCamera| -> Result<Option<FrameLoan>> {
@@ -230,14 +231,20 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         }
         // Every exposure that is due, each with the pose of its own time (a camera exposes on
         // its clock however late this process runs; it then delivers late). Only those due now,
-        // and no more than a frame queue holds (older ones would be dropped from it anyway): a
-        // camera slower than its clock skips exposures, as a sensor does, and still gets back to
-        // its control port.
+        // and no more than a frame queue holds: a camera slower than its clock skips exposures,
+        // as a sensor drops frames, and still gets back to its control port. A skipped exposure
+        // is a number its publisher never sends: a gap to every subscriber (and the probe).
         let now = monotonic_ns();
         if let Some(clock) = r.clock.as_mut() {
             let skipped = clock.drop_behind(now, burst);
             if skipped > 0 {
                 tracing::warn!(skipped, "camera: behind its clock, exposures skipped");
+                if let Some(p) = &frames {
+                    p.skip(skipped);
+                }
+                if let Some(p) = &observed {
+                    p.skip(skipped);
+                }
             }
         }
         while let Some(mut clock) = r.clock {
