@@ -285,7 +285,7 @@ pub struct PipelineReport {
     pub with_probe: Quantiles,
     /// (with − without) / without, end-to-end p50, %.
     pub probe_effect_p50_pct: f64,
-    /// Sequence gaps the probe saw, summed over every topic (last probed run).
+    /// Sequence gaps the probe saw, summed over every topic and every probed run.
     pub gaps: u64,
     /// Raw iceoryx2 one-way p50 for the small samples' size, µs (measured by this bench).
     pub raw_small_p50_us: f64,
@@ -324,7 +324,7 @@ impl PipelineReport {
             );
         }
         s += &format!(
-            "probe effect on p50: {:+.1} %; gaps seen by the probe: {}\n",
+            "probe effect on p50: {:+.1} %; gaps seen by the probe (all probed runs): {}\n",
             self.probe_effect_p50_pct, self.gaps
         );
         s += &format!(
@@ -395,6 +395,7 @@ pub fn pipeline(b: &PipelineBench) -> Result<PipelineReport> {
     let mut without = uvs_probe::Latency::new();
     let mut with = uvs_probe::Latency::new();
     let mut probe = serde_json::Value::Null;
+    let mut gaps = 0;
     let dir = std::env::temp_dir().join(format!("uvs-bench-pipeline-{}", std::process::id()));
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     for i in 0..b.pairs.max(1) {
@@ -417,6 +418,10 @@ pub fn pipeline(b: &PipelineBench) -> Result<PipelineReport> {
                 let text = std::fs::read_to_string(&json)
                     .with_context(|| format!("the probe wrote no {}", json.display()))?;
                 probe = serde_json::from_str(&text)?;
+                gaps += probe["topics"]
+                    .as_array()
+                    .map(|t| t.iter().filter_map(|r| r["gaps"].as_u64()).sum::<u64>())
+                    .unwrap_or(0);
             }
         }
     }
@@ -452,10 +457,6 @@ pub fn pipeline(b: &PipelineBench) -> Result<PipelineReport> {
     let model_sum_us: f64 = model.iter().map(|t| t.model_us).sum();
     let end_to_end_p50_us =
         probe_p50(&probe, "end_to_end", "capture → command").unwrap_or(f64::NAN);
-    let gaps = probe["topics"]
-        .as_array()
-        .map(|t| t.iter().filter_map(|r| r["gaps"].as_u64()).sum())
-        .unwrap_or(0);
     let (without, with) = (without.quantiles(), with.quantiles());
     Ok(PipelineReport {
         config: b.config.display().to_string(),
