@@ -172,7 +172,7 @@ pub fn init_logging() {
 /// Pins the calling thread (and the threads it starts) to `cpus`, unless empty
 /// (`pipeline.cpus`). Fails if none of them is one this process may run on.
 pub fn pin_to(cpus: &[usize]) -> Result<(), String> {
-    use nix::sched::{CpuSet, sched_getaffinity, sched_setaffinity};
+    use nix::sched::{CpuSet, sched_setaffinity};
     if cpus.is_empty() {
         return Ok(());
     }
@@ -183,15 +183,23 @@ pub fn pin_to(cpus: &[usize]) -> Result<(), String> {
             .map_err(|e| format!("pipeline.cpus: CPU {c}: {e}"))?;
     }
     sched_setaffinity(me, &set).map_err(|e| {
-        let allowed: Vec<usize> = sched_getaffinity(me)
-            .map(|a| {
-                (0..CpuSet::count())
-                    .filter(|&c| a.is_set(c).unwrap_or(false))
-                    .collect()
-            })
-            .unwrap_or_default();
-        format!("pipeline.cpus {cpus:?}: cannot run there ({e}); this process may use {allowed:?}")
+        format!(
+            "pipeline.cpus {cpus:?}: cannot run there ({e}); this process may use {:?}",
+            allowed_cpus()
+        )
     })
+}
+
+/// The CPUs the calling thread may run on (empty if the kernel will not say).
+pub fn allowed_cpus() -> Vec<usize> {
+    use nix::sched::{CpuSet, sched_getaffinity};
+    sched_getaffinity(nix::unistd::Pid::from_raw(0))
+        .map(|a| {
+            (0..CpuSet::count())
+                .filter(|&c| a.is_set(c).unwrap_or(false))
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 /// A real-time service's timer slack, ns: its timed waits may be this late by design.

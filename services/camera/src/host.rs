@@ -17,7 +17,7 @@
 //! markers on it and sends. The bytes are the same as rendered at once.
 
 use crate::{DirectCamera, ImageCamera};
-use anyhow::Result;
+use anyhow::{Context, Result};
 use std::collections::VecDeque;
 use std::time::Duration;
 use uvs_bus::FrameLoan;
@@ -125,11 +125,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 let Some(p) = &frames else { return Ok(()) };
                 let mut loan = match ahead {
                     Some(loan) => loan,
-                    None => {
-                        let mut loan = p.loan(frame_len)?;
-                        cam.background(loan.payload_mut())?;
-                        loan
-                    }
+                    None => draw_ahead(cam)?.context("rendering without a frame topic")?,
                 };
                 cam.expose(&robot, &target, loan.payload_mut())?;
                 header.push_hop(StageId::Camera, header.capture_ns, monotonic_ns());

@@ -12,6 +12,11 @@ fn camera(args: &[&str]) -> std::process::Output {
         .expect("uvs-camera runs")
 }
 
+/// The camera on the paper config under `prefix`, with one `--set`.
+fn with_set(prefix: &str, set: &str) -> std::process::Output {
+    camera(&["--config", PAPER_CONFIG, "--prefix", prefix, "--set", set])
+}
+
 fn assert_usage_error(o: &std::process::Output, needle: &str) {
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{stderr}");
@@ -27,26 +32,9 @@ fn bad_configs_and_prefixes_exit_with_one_line_and_status_2() {
         &camera(&["--config", "/nonexistent.toml", "--prefix", &p]),
         "/nonexistent.toml",
     );
+    assert_usage_error(&with_set(&p, "camera.fx=-1"), "camera.fx");
     assert_usage_error(
-        &camera(&[
-            "--config",
-            PAPER_CONFIG,
-            "--prefix",
-            &p,
-            "--set",
-            "camera.fx=-1",
-        ]),
-        "camera.fx",
-    );
-    assert_usage_error(
-        &camera(&[
-            "--config",
-            PAPER_CONFIG,
-            "--prefix",
-            &p,
-            "--set",
-            "render.robot.channel=7",
-        ]),
+        &with_set(&p, "render.robot.channel=7"),
         "render.robot.channel",
     );
     assert_usage_error(
@@ -55,14 +43,7 @@ fn bad_configs_and_prefixes_exit_with_one_line_and_status_2() {
     );
     // A CPU this machine does not have (valid in the config, refused when pinning).
     assert_usage_error(
-        &camera(&[
-            "--config",
-            PAPER_CONFIG,
-            "--prefix",
-            &p,
-            "--set",
-            "pipeline.cpus=[1000]",
-        ]),
+        &with_set(&p, "pipeline.cpus=[1000]"),
         "pipeline.cpus [1000]",
     );
     assert!(

@@ -19,13 +19,15 @@ fn truth(k: u64) -> Truth {
     }
 }
 
-#[test]
-fn rendered_frames_equal_the_in_process_renderer() {
-    let h = Harness::start(
-        env!("CARGO_BIN_EXE_uvs-camera"),
-        "camf",
-        &["run.features=\"image\""],
-    );
+/// The camera binary rendering frames (with the paper config plus `overrides`), a subscriber
+/// to its frames and a publisher of its truths.
+fn rendering_camera(
+    tag: &str,
+    overrides: &[&str],
+) -> (Harness, uvs_bus::FrameSubscriber, uvs_bus::Publisher<Truth>) {
+    let mut all = vec!["run.features=\"image\""];
+    all.extend_from_slice(overrides);
+    let h = Harness::start(env!("CARGO_BIN_EXE_uvs-camera"), tag, &all);
     let s = &h.scenario;
     let frames = h
         .bus
@@ -35,6 +37,22 @@ fn rendered_frames_equal_the_in_process_renderer() {
         .bus
         .publisher::<Truth>(topic::TRUTH, &uvs_service::data_qos(s))
         .expect("pub");
+    (h, frames, truths)
+}
+
+/// Tick `k`'s truth stamped with its odometry hop (the robot's tick at `tick_ns`), as the
+/// odometry service sends it in real time.
+fn truth_at(k: u64, tick_ns: u64) -> Truth {
+    let mut t = truth(k);
+    t.header
+        .push_hop(uvs_msg::StageId::Odometry, tick_ns, uvs_msg::monotonic_ns());
+    t
+}
+
+#[test]
+fn rendered_frames_equal_the_in_process_renderer() {
+    let (h, frames, truths) = rendering_camera("camf", &[]);
+    let s = &h.scenario;
     let seed = 5;
     h.begin(0, Method::Paper, seed);
     let geometry = s.frame_geometry();
@@ -73,11 +91,9 @@ fn rendered_frames_equal_the_in_process_renderer() {
 fn real_time_frames_drawn_ahead_equal_the_in_process_renderer_and_expose_on_the_clock() {
     // Slow periods: a debug build renders a 640×480 frame in milliseconds.
     let (period_ms, phase_ms, steps) = (60u64, 30u64, 6u64);
-    let h = Harness::start(
-        env!("CARGO_BIN_EXE_uvs-camera"),
+    let (h, frames, truths) = rendering_camera(
         "camr",
         &[
-            "run.features=\"image\"",
             "pipeline.mode=\"realtime\"",
             &format!("pipeline.period_ms={period_ms}"),
             &format!("pipeline.camera_period_ms={period_ms}"),
@@ -86,14 +102,6 @@ fn real_time_frames_drawn_ahead_equal_the_in_process_renderer_and_expose_on_the_
         ],
     );
     let s = &h.scenario;
-    let frames = h
-        .bus
-        .frame_subscriber(topic::FRAME, &uvs_service::frame_qos(s))
-        .expect("sub");
-    let truths = h
-        .bus
-        .publisher::<Truth>(topic::TRUTH, &uvs_service::data_qos(s))
-        .expect("pub");
     let seed = 3;
     h.begin(0, Method::Paper, seed);
     // The robot's ticks, each truth stamped with its odometry hop as the odometry service does.
@@ -111,9 +119,7 @@ fn real_time_frames_drawn_ahead_equal_the_in_process_renderer_and_expose_on_the_
         let now = uvs_msg::monotonic_ns();
         let k = sent.len() as u64;
         if k < steps && now >= t0 + k * period_ms * ms {
-            let mut t = truth(k);
-            t.header
-                .push_hop(uvs_msg::StageId::Odometry, t0 + k * period_ms * ms, now);
+            let t = truth_at(k, t0 + k * period_ms * ms);
             truths.send(t).expect("send");
             sent.push(t);
         }
@@ -155,11 +161,9 @@ fn real_time_frames_drawn_ahead_equal_the_in_process_renderer_and_expose_on_the_
 fn a_camera_slower_than_its_clock_still_obeys_exit() {
     // A 1 ms clock: a debug build renders a 640×480 frame in far longer, so exposures are
     // always due; the camera must still get back to its control port.
-    let h = Harness::start(
-        env!("CARGO_BIN_EXE_uvs-camera"),
+    let (h, frames, truths) = rendering_camera(
         "cams",
         &[
-            "run.features=\"image\"",
             "pipeline.mode=\"realtime\"",
             "pipeline.period_ms=1",
             "pipeline.camera_period_ms=1",
@@ -167,19 +171,8 @@ fn a_camera_slower_than_its_clock_still_obeys_exit() {
             "pipeline.latency.delay_ms=0",
         ],
     );
-    let s = &h.scenario;
-    let frames = h
-        .bus
-        .frame_subscriber(topic::FRAME, &uvs_service::frame_qos(s))
-        .expect("sub");
-    let truths = h
-        .bus
-        .publisher::<Truth>(topic::TRUTH, &uvs_service::data_qos(s))
-        .expect("pub");
     h.begin(0, Method::Paper, 1);
-    let mut t = truth(0);
-    let now = uvs_msg::monotonic_ns();
-    t.header.push_hop(uvs_msg::StageId::Odometry, now, now);
+    let t = truth_at(0, uvs_msg::monotonic_ns());
     truths.send(t).expect("send");
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
     let mut seen = 0;

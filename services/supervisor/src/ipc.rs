@@ -114,7 +114,7 @@ const RECEIVER_CPU: usize = 1;
 
 /// Pins the calling thread to `cpu` (if `on` and the machine has it); returns the set to
 /// restore.
-pub(crate) fn pin(on: bool, cpu: usize) -> Option<nix::sched::CpuSet> {
+fn pin(on: bool, cpu: usize) -> Option<nix::sched::CpuSet> {
     use nix::sched::{CpuSet, sched_getaffinity, sched_setaffinity};
     if !on {
         return None;

@@ -9,7 +9,6 @@
 //! Measured twice per core: with the kernel's default timer slack (what a service's timed
 //! sleep gets; 50 µs for normal threads) and with the slack at 1 ns.
 
-use crate::ipc::pin;
 use anyhow::Result;
 use serde::Serialize;
 use std::time::{Duration, Instant};
@@ -41,20 +40,9 @@ pub struct WakeupReport {
     pub cores: Vec<CoreRow>,
 }
 
-/// Cores this process may run on.
-fn cores() -> Vec<usize> {
-    let me = nix::unistd::Pid::from_raw(0);
-    let Ok(set) = nix::sched::sched_getaffinity(me) else {
-        return vec![0];
-    };
-    (0..nix::sched::CpuSet::count())
-        .filter(|&c| set.is_set(c).unwrap_or(false))
-        .collect()
-}
-
 /// Sleeps to deadlines `interval` apart for `duration` on `cpu`, recording how late it woke.
 fn measure(cpu: usize, slack_ns: Option<u64>, interval: Duration, duration: Duration) -> CoreRow {
-    let pinned = pin(true, cpu).is_some();
+    let pinned = uvs_service::pin_to(&[cpu]).is_ok();
     if let Some(ns) = slack_ns {
         let _ = nix::sys::prctl::set_timerslack(ns as _);
     }
@@ -88,7 +76,10 @@ fn measure(cpu: usize, slack_ns: Option<u64>, interval: Duration, duration: Dura
 /// Measures every core at once (one thread each), first with the default timer slack, then
 /// with 1 ns.
 pub fn run(interval: Duration, duration: Duration) -> Result<WakeupReport> {
-    let cores = cores();
+    let mut cores = uvs_service::allowed_cpus();
+    if cores.is_empty() {
+        cores.push(0);
+    }
     let mut rows = Vec::new();
     for slack in [None, Some(1)] {
         let threads: Vec<_> = cores
