@@ -390,7 +390,8 @@ pub fn pipeline(b: &PipelineBench) -> Result<PipelineReport> {
     let frame_bytes = scenario.frame_geometry().byte_len()?;
     let small = std::mem::size_of::<uvs_msg::Features>();
     let raw = |bytes| -> Result<f64> {
-        Ok(crate::ipc::measure(&b.exe, "iceoryx2", "block", bytes, false)?.p50_us)
+        let payload = crate::ipc::Payload::plain(bytes);
+        Ok(crate::ipc::measure(&b.exe, "iceoryx2", "block", payload, false)?.p50_us)
     };
     let mut without = uvs_probe::Latency::new();
     let mut with = uvs_probe::Latency::new();

@@ -4,7 +4,9 @@
 //! spinning. Sender and receiver are separate processes (`uvs bench ipc-peer`), but for the
 //! channel. The sender writes the whole payload, stamps CLOCK_MONOTONIC into its first 8 bytes
 //! and sends; the receiver takes the time on receipt, then touches every byte. Samples are
-//! paced so that no queue fills; the first ones are discarded as warm-up.
+//! paced so that no queue fills; the first ones are discarded as warm-up. A control payload,
+//! 64 B sent right after the sender has written a frame's worth of memory elsewhere, tells
+//! what a large payload costs through the sender's caches apart from what it costs to move.
 
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
@@ -16,8 +18,53 @@ use uvs_msg::monotonic_ns;
 
 /// The transports compared.
 pub const TRANSPORTS: [&str; 4] = ["uvs-bus", "iceoryx2", "unix-socket", "crossbeam"];
-/// The payloads, bytes: 64 B, 640×480 u8, 1920×1080×3 u8.
-pub const SIZES: [usize; 3] = [64, 640 * 480, 1920 * 1080 * 3];
+/// The bytes of the largest payload, a 1920×1080×3 u8 frame.
+pub const FRAME_BYTES: usize = 1920 * 1080 * 3;
+
+/// One payload the bench sends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Payload {
+    /// Bytes of the sample.
+    pub bytes: usize,
+    /// Bytes of the sender's own memory (not the sample) it writes just before it writes the
+    /// sample: a small sample sent from caches full of a frame, the control for a frame.
+    pub written_elsewhere: usize,
+}
+
+impl Payload {
+    /// A sample of `bytes`, sent from the sender's ordinary state.
+    pub const fn plain(bytes: usize) -> Self {
+        Self {
+            bytes,
+            written_elsewhere: 0,
+        }
+    }
+
+    /// The column heading.
+    pub fn label(&self) -> String {
+        let size = |b: usize| match b {
+            FRAME_BYTES => "1920x1080x3".to_owned(),
+            307_200 => "640x480".to_owned(),
+            b => format!("{b} B"),
+        };
+        match self.written_elsewhere {
+            0 => size(self.bytes),
+            w => format!("{} after {}", size(self.bytes), size(w)),
+        }
+    }
+}
+
+/// The payloads: 64 B, 640×480 u8, 1920×1080×3 u8, and the control: 64 B after the sender has
+/// written 1920×1080×3 bytes elsewhere.
+pub const PAYLOADS: [Payload; 4] = [
+    Payload::plain(64),
+    Payload::plain(640 * 480),
+    Payload::plain(FRAME_BYTES),
+    Payload {
+        bytes: 64,
+        written_elsewhere: FRAME_BYTES,
+    },
+];
 /// Samples discarded at the start.
 pub const WARMUP: usize = 50;
 
@@ -30,6 +77,8 @@ pub struct IpcRow {
     pub wait: String,
     /// Payload bytes.
     pub bytes: usize,
+    /// Bytes the sender wrote elsewhere before each sample (0 but for the control).
+    pub written_elsewhere: usize,
     /// Samples measured (after warm-up).
     pub samples: usize,
     /// One-way latency, µs.
@@ -281,25 +330,40 @@ pub fn peer(
 
 fn sender(
     transport: &str,
-    bytes: usize,
+    payload: Payload,
     count: usize,
     pace: Duration,
     name: &str,
     pinned: bool,
 ) -> Result<()> {
     let before = pin(pinned, SENDER_CPU);
-    let result = send_paced(transport, bytes, count, pace, name);
+    let result = send_paced(transport, payload, count, pace, name);
     unpin(before);
     result
 }
 
+/// The sender's own memory it writes before each sample, for [`Payload::written_elsewhere`].
+struct Elsewhere(Vec<u8>);
+
+impl Elsewhere {
+    fn new(payload: Payload) -> Self {
+        Self(vec![0u8; payload.written_elsewhere])
+    }
+    fn write(&mut self, k: u64) {
+        fill(&mut self.0, k);
+        std::hint::black_box(&mut self.0);
+    }
+}
+
 fn send_paced(
     transport: &str,
-    bytes: usize,
+    payload: Payload,
     count: usize,
     pace: Duration,
     name: &str,
 ) -> Result<()> {
+    let bytes = payload.bytes;
+    let mut elsewhere = Elsewhere::new(payload);
     let mut k = 0u64;
     let mut next = std::time::Instant::now();
     let mut pace_wait = || {
@@ -316,6 +380,7 @@ fn send_paced(
             let publ = bus.frame_publisher("bench/ipc", bytes, &qos)?;
             for _ in 0..count {
                 let mut loan = publ.loan(bytes)?;
+                elsewhere.write(k);
                 fill(loan.payload_mut(), k);
                 stamp(loan.payload_mut());
                 publ.send(loan)?;
@@ -338,6 +403,7 @@ fn send_paced(
                 .map_err(err("notifier"))?;
             for _ in 0..count {
                 let mut loan = publ.loan_slice(bytes).map_err(err("loan"))?;
+                elsewhere.write(k);
                 fill(loan.payload_mut(), k);
                 stamp(loan.payload_mut());
                 loan.send().map_err(err("send"))?;
@@ -351,6 +417,7 @@ fn send_paced(
                 .with_context(|| format!("connect {name}"))?;
             let mut buf = vec![0u8; bytes];
             for _ in 0..count {
+                elsewhere.write(k);
                 fill(&mut buf, k);
                 stamp(&mut buf);
                 stream.write_all(&buf)?;
@@ -365,11 +432,13 @@ fn send_paced(
 
 fn crossbeam(
     spin: bool,
-    bytes: usize,
+    payload: Payload,
     count: usize,
     pace: Duration,
     pinned: bool,
 ) -> Result<(f64, f64)> {
+    let bytes = payload.bytes;
+    let mut elsewhere = Elsewhere::new(payload);
     let (tx, rx) = crossbeam_channel::bounded::<Vec<u8>>(4);
     let (back_tx, back_rx) = crossbeam_channel::bounded::<Vec<u8>>(4);
     for _ in 0..4 {
@@ -404,6 +473,7 @@ fn crossbeam(
     let mut next = std::time::Instant::now();
     for k in 0..count as u64 {
         let mut buf = back_rx.recv()?;
+        elsewhere.write(k);
         fill(&mut buf, k);
         stamp(&mut buf);
         tx.send(buf)?;
@@ -426,13 +496,14 @@ pub fn measure(
     uvs: &Path,
     transport: &str,
     wait: &str,
-    bytes: usize,
+    payload: Payload,
     pinned: bool,
 ) -> Result<IpcRow> {
+    let bytes = payload.bytes;
     let (count, pace) = samples_for(bytes);
     let mut received = count - WARMUP;
     let (p50, p99) = if transport == "crossbeam" {
-        crossbeam(wait == "spin", bytes, count, pace, pinned)?
+        crossbeam(wait == "spin", payload, count, pace, pinned)?
     } else {
         let name = match transport {
             "unix-socket" => std::env::temp_dir()
@@ -457,7 +528,7 @@ pub fn measure(
             Some(Ok(l)) if l == "ready" => {}
             other => bail!("{transport}: peer not ready: {other:?}"),
         }
-        sender(transport, bytes, count, pace, &name, pinned)?;
+        sender(transport, payload, count, pace, &name, pinned)?;
         let result = lines.next().context("no result")??;
         let _ = child.wait();
         let _ = uvs_bus::remove_run_files(&name);
@@ -472,6 +543,7 @@ pub fn measure(
         transport: transport.to_owned(),
         wait: wait.to_owned(),
         bytes,
+        written_elsewhere: payload.written_elsewhere,
         samples: received,
         p50_us: p50,
         p99_us: p99,
@@ -534,8 +606,8 @@ pub fn run(uvs: &Path, only: Option<&str>, rounds: usize, pinned: bool) -> Resul
                 continue;
             }
             for wait in ["block", "spin"] {
-                for bytes in SIZES {
-                    rows.push(measure(uvs, transport, wait, bytes, pinned)?);
+                for payload in PAYLOADS {
+                    rows.push(measure(uvs, transport, wait, payload, pinned)?);
                 }
             }
         }
@@ -551,10 +623,15 @@ pub fn run(uvs: &Path, only: Option<&str>, rounds: usize, pinned: bool) -> Resul
             ..first.clone()
         })
         .collect();
-    let p50 = |round: &[IpcRow], t: &str, w: &str, b: usize| {
+    let p50 = |round: &[IpcRow], t: &str, w: &str, p: Payload| {
         round
             .iter()
-            .find(|r| r.transport == t && r.wait == w && r.bytes == b)
+            .find(|r| {
+                r.transport == t
+                    && r.wait == w
+                    && r.bytes == p.bytes
+                    && r.written_elsewhere == p.written_elsewhere
+            })
             .map(|r| r.p50_us)
     };
     let mut ratios = Vec::new();
@@ -569,20 +646,27 @@ pub fn run(uvs: &Path, only: Option<&str>, rounds: usize, pinned: bool) -> Resul
             });
         }
     };
-    let big = SIZES[SIZES.len() - 1];
+    let [small, _, big, control] = PAYLOADS;
     for wait in ["block", "spin"] {
-        for bytes in SIZES {
-            ratio(format!("uvs-bus / iceoryx2, {wait}, {bytes} B"), &|r| {
-                Some(p50(r, "uvs-bus", wait, bytes)? / p50(r, "iceoryx2", wait, bytes)?)
-            });
+        for payload in PAYLOADS {
+            ratio(
+                format!("uvs-bus / iceoryx2, {wait}, {}", payload.label()),
+                &|r| Some(p50(r, "uvs-bus", wait, payload)? / p50(r, "iceoryx2", wait, payload)?),
+            );
         }
-        ratio(format!("unix-socket / uvs-bus, {wait}, {big} B"), &|r| {
-            Some(p50(r, "unix-socket", wait, big)? / p50(r, "uvs-bus", wait, big)?)
-        });
+        ratio(
+            format!("unix-socket / uvs-bus, {wait}, {}", big.label()),
+            &|r| Some(p50(r, "unix-socket", wait, big)? / p50(r, "uvs-bus", wait, big)?),
+        );
         for t in ["uvs-bus", "iceoryx2"] {
-            ratio(format!("{t} {big} B / 64 B, {wait}"), &|r| {
-                Some(p50(r, t, wait, big)? / p50(r, t, wait, 64)?)
-            });
+            ratio(
+                format!("{t} {} / {}, {wait}", big.label(), small.label()),
+                &|r| Some(p50(r, t, wait, big)? / p50(r, t, wait, small)?),
+            );
+            ratio(
+                format!("{t} {} / {}, {wait}", big.label(), control.label()),
+                &|r| Some(p50(r, t, wait, big)? / p50(r, t, wait, control)?),
+            );
         }
     }
     Ok(IpcReport {
@@ -598,7 +682,7 @@ pub fn run(uvs: &Path, only: Option<&str>, rounds: usize, pinned: bool) -> Resul
 pub fn table(report: &IpcReport) -> String {
     let rows = &report.rows;
     let mut s = format!(
-        "one-way latency, µs (p50 / p99, median of {} rounds, {})\n{:<12} {:<6} {:>18} {:>18} {:>18}\n",
+        "one-way latency, µs (p50 / p99, median of {} rounds, {})\n{:<12} {:<6}",
         report.rounds,
         if report.pinned {
             "ends pinned to cores 0 and 1"
@@ -607,25 +691,26 @@ pub fn table(report: &IpcReport) -> String {
         },
         "transport",
         "wait",
-        "64 B",
-        "640x480",
-        "1920x1080x3"
     );
-    for chunk in rows.chunks(SIZES.len()) {
+    for p in PAYLOADS {
+        s += &format!(" {:>22}", p.label());
+    }
+    s += "\n";
+    for chunk in rows.chunks(PAYLOADS.len()) {
         let Some(first) = chunk.first() else { continue };
         s += &format!("{:<12} {:<6}", first.transport, first.wait);
         for r in chunk {
-            s += &format!(" {:>8.1} / {:>7.1}", r.p50_us, r.p99_us);
+            s += &format!("     {:>8.1} / {:>7.1}", r.p50_us, r.p99_us);
         }
         s += "\n";
     }
     s += &format!(
-        "{:<44} {:>8} {:>8} {:>8}\n",
+        "{:<56} {:>8} {:>8} {:>8}\n",
         "ratio of p50s (within a round)", "median", "min", "max"
     );
     for r in &report.ratios {
         s += &format!(
-            "{:<44} {:>8.2} {:>8.2} {:>8.2}\n",
+            "{:<56} {:>8.2} {:>8.2} {:>8.2}\n",
             r.what, r.median, r.min, r.max
         );
     }
