@@ -387,6 +387,11 @@ pub struct PipelineSection {
     /// default: wherever the scheduler puts them). On a VM, where waking an idle vCPU costs
     /// tens of µs, one core for a whole moderate-rate pipeline keeps every hop's wake-up local.
     pub cpus: Vec<usize>,
+    /// Real time: how long each subscriber's frame queue holds frames, ms (default 20; at least
+    /// 4 frames). A camera that falls further behind its clock than this (a stalled machine)
+    /// skips the older exposures. Shared memory grows with it: per frame topic about
+    /// 2 × `frame_queue_ms` / `camera_period_ms` frames.
+    pub frame_queue_ms: f64,
 }
 
 /// The most CPUs `pipeline.cpus` may name (Linux's `cpu_set_t`).
@@ -404,6 +409,7 @@ impl Default for PipelineSection {
             estimate_on: EstimateOn::Tick,
             links: Default::default(),
             cpus: Vec::new(),
+            frame_queue_ms: 20.0,
         }
     }
 }
@@ -656,6 +662,13 @@ impl Scenario {
                 "pipeline.camera_phase_ms",
                 p.camera_phase_ms,
                 &format!("0 ≤ ms < camera_period_ms = {}", p.camera_period_ms),
+            ));
+        }
+        if !(1.0..=1000.0).contains(&p.frame_queue_ms) {
+            return Err(range(
+                "pipeline.frame_queue_ms",
+                p.frame_queue_ms,
+                "1 ≤ ms ≤ 1000",
             ));
         }
         if let Some(&cpu) = p.cpus.iter().find(|&&c| c >= MAX_CPUS) {
@@ -1183,6 +1196,14 @@ mod tests {
             ("pipeline.wait=\"poll\"", "pipeline.wait"),
             ("pipeline.cpus=[1, 4096]", "pipeline.cpus = 4096"),
             ("pipeline.cpus=[-1]", "pipeline.cpus"),
+            (
+                "pipeline.frame_queue_ms=0.5",
+                "pipeline.frame_queue_ms = 0.5 is out of range: allowed 1 ≤ ms ≤ 1000",
+            ),
+            (
+                "pipeline.frame_queue_ms=2000",
+                "pipeline.frame_queue_ms = 2000",
+            ),
             ("pipeline.latency.delays_ms=3", "pipeline.latency"),
         ] {
             let e = err(&[o]);

@@ -439,19 +439,17 @@ pub fn input_topic(scenario: &Scenario, link: Link) -> &'static str {
     }
 }
 
-/// How long a frame topic's queue can hold frames for a subscriber that is not scheduled
-/// (the probe drains on its own 2 ms clock; on a loaded 2-core machine any stage may wait a few
-/// ms for a core).
-pub const FRAME_QUEUE_MS: f64 = 20.0;
-
 /// Queue sizes of the frame topics, kept small because every sample is a whole frame: each
-/// subscriber's queue holds [`FRAME_QUEUE_MS`] of frames (at least 4), and the latency stage
+/// subscriber's queue holds `pipeline.frame_queue_ms` of frames (default 20 ms, at least 4;
+/// the probe drains on its own 2 ms clock, and on a loaded 2-core machine any stage may wait a
+/// few ms for a core), and the latency stage
 /// holds its frames in flight borrowed while they wait. The shared memory of a frame topic is
 /// (subscribers × (buffer + borrowed) + loans) frames; two subscribers: the stage and the probe.
 pub fn frame_qos(scenario: &Scenario) -> Qos {
     let h = scenario.frames_in_flight();
     let buffer = if scenario.realtime() {
-        ((FRAME_QUEUE_MS / scenario.pipeline.camera_period_ms).ceil() as usize).max(4)
+        ((scenario.pipeline.frame_queue_ms / scenario.pipeline.camera_period_ms).ceil() as usize)
+            .max(4)
     } else {
         4
     };

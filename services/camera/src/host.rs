@@ -49,8 +49,9 @@ struct Run {
     ahead_ns: Option<u64>,
 }
 
-/// Real time: poses kept to pick each exposure's from.
-const POSES: usize = 16;
+/// Real time: the fewest poses kept to pick each exposure's from (more when a burst of late
+/// exposures spans more robot ticks).
+const MIN_POSES: usize = 16;
 
 /// When the robot's tick of `t` happened: its odometry hop's receive time (the odometry's
 /// clock tick).
@@ -94,6 +95,10 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     // Real time: the most exposures one wake-up catches up on: a frame queue's worth (older
     // ones would be dropped from the queues anyway).
     let burst = uvs_service::frame_qos(s).buffer as u64;
+    // Poses enough for the oldest exposure of such a burst to find its own.
+    let poses_kept = MIN_POSES.max(
+        (burst as f64 * s.pipeline.camera_period_ms / s.pipeline.period_ms).ceil() as usize + 2,
+    );
     // The next frame's slice with its background drawn (real time, ahead of the exposure).
     let draw_ahead = |cam: &mut ImageCamera| -> Result<Option<FrameLoan>> {
         let Some(p) = &frames else { return Ok(None) };
@@ -182,7 +187,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 let mut r = Run {
                     run,
                     eye,
-                    poses: VecDeque::with_capacity(POSES),
+                    poses: VecDeque::with_capacity(poses_kept),
                     going: false,
                     clock: None,
                     ahead: None,
@@ -207,7 +212,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 capture(r.run, &mut r.eye, None, &t, monotonic_ns())?;
                 continue;
             }
-            if r.poses.len() == POSES {
+            if r.poses.len() == poses_kept {
                 r.poses.pop_front();
             }
             r.poses.push_back(t);
@@ -230,19 +235,25 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         // and no more than a frame queue holds: a camera slower than its clock skips exposures,
         // as a sensor drops frames, and still gets back to its control port. A skipped exposure
         // is a number its publisher never sends: a gap to every subscriber (and the probe).
+        let skip = |n: u64| {
+            if let Some(p) = &frames {
+                p.skip(n);
+            }
+            if let Some(p) = &observed {
+                p.skip(n);
+            }
+        };
         let now = monotonic_ns();
         if let Some(clock) = r.clock.as_mut() {
             let skipped = clock.drop_behind(now, burst);
             if skipped > 0 {
                 tracing::warn!(skipped, "camera: behind its clock, exposures skipped");
-                if let Some(p) = &frames {
-                    p.skip(skipped);
-                }
-                if let Some(p) = &observed {
-                    p.skip(skipped);
-                }
+                skip(skipped);
             }
         }
+        // An exposure with no pose of its time (the truths of a stall longer than their queue)
+        // is skipped too, never dropped unseen.
+        let mut poseless = 0;
         while let Some(mut clock) = r.clock {
             let exposure = clock.due_ns();
             if clock.take(now).is_none() {
@@ -274,7 +285,17 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     r.clock = None;
                     r.ahead_ns = None;
                 }
+            } else {
+                // Its number, in its place among the exposures sent.
+                skip(1);
+                poseless += 1;
             }
+        }
+        if poseless > 0 {
+            tracing::warn!(
+                poseless,
+                "camera: no pose for an exposure, exposures skipped"
+            );
         }
         if let (Eye::Image(cam), Some(at)) = (&mut r.eye, r.ahead_ns)
             && monotonic_ns() >= at

@@ -188,6 +188,116 @@ fn a_camera_slower_than_its_clock_still_obeys_exit() {
     finish(h);
 }
 
+/// One frame as a subscriber sees it: (publisher number, capture time, the tick it shows).
+type Seen = (u64, u64, u64);
+
+/// Frames of a real-time camera (20 ms clock, a robot ticking every 5 ms) that is stopped
+/// (SIGSTOP) for `stop_ms` after its first few exposures, with `overrides`, until five periods'
+/// frames more than the stall's have come since it was resumed.
+fn frames_around_a_stall(tag: &str, overrides: &[&str], stop_ms: u64) -> Vec<Seen> {
+    use nix::sys::signal::{Signal, kill};
+    use std::time::{Duration, Instant};
+    let mut all = vec![
+        "pipeline.mode=\"realtime\"",
+        "pipeline.period_ms=5",
+        "pipeline.camera_period_ms=20",
+        "pipeline.camera_phase_ms=2.5",
+        "pipeline.latency.delay_ms=0",
+        "run.steps=100000",
+        "camera.width=160",
+        "camera.height=120",
+    ];
+    all.extend_from_slice(overrides);
+    let (h, frames, truths) = rendering_camera(tag, &all);
+    h.begin(0, Method::Paper, 1);
+    let pid = nix::unistd::Pid::from_raw(h.pid() as i32);
+    // The robot's clock, run by this test: tick k's truth at t0 + k × 5 ms, stamped so.
+    let ms = 1_000_000u64;
+    let t0 = uvs_msg::monotonic_ns();
+    let mut ticks = 0u64;
+    let mut got = Vec::new();
+    let mut step = |got: &mut Vec<Seen>| {
+        while uvs_msg::monotonic_ns() >= t0 + ticks * 5 * ms {
+            truths
+                .send(truth_at(ticks, t0 + ticks * 5 * ms))
+                .expect("send");
+            ticks += 1;
+        }
+        while let Some(f) = frames.receive().expect("receive") {
+            let fh = f.user_header();
+            got.push((
+                fh.header.seq,
+                fh.header.capture_ns,
+                fh.header.frame().expect("a frame"),
+            ));
+        }
+        std::thread::sleep(Duration::from_micros(500));
+    };
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while got.len() < 3 {
+        assert!(
+            Instant::now() < deadline,
+            "{} frames before the stop",
+            got.len()
+        );
+        step(&mut got);
+    }
+    kill(pid, Signal::SIGSTOP).expect("SIGSTOP");
+    let resume = Instant::now() + Duration::from_millis(stop_ms);
+    while Instant::now() < resume {
+        step(&mut got);
+    }
+    let before = got.len();
+    kill(pid, Signal::SIGCONT).expect("SIGCONT");
+    // stop_ms / 20 exposures fell due during the stop.
+    while got.len() < before + (stop_ms / 20 + 5) as usize {
+        assert!(
+            Instant::now() < deadline,
+            "{} frames after the stop",
+            got.len() - before
+        );
+        step(&mut got);
+    }
+    drop((frames, truths));
+    finish(h);
+    // Every frame shows the newest tick at or before its exposure, as this test sent them.
+    for &(_, capture, tick) in &got {
+        let newest = (capture - t0) / (5 * ms);
+        assert!(
+            tick <= newest,
+            "tick {tick} after an exposure at tick {newest}'s time"
+        );
+    }
+    got
+}
+
+#[test]
+fn a_stalled_camera_catches_up_on_every_exposure_its_frame_queue_holds() {
+    // A 300 ms stall: 15 exposures (60 robot ticks) fall due while the camera cannot run.
+    // Queues of 1 s of frames hold them: it renders each one late, with its own exposure time
+    // and its own pose, and skips none.
+    let period = 20_000_000u64;
+    let got = frames_around_a_stall("camstall", &["pipeline.frame_queue_ms=1000"], 300);
+    for w in got.windows(2) {
+        assert_eq!(w[1].0, w[0].0 + 1, "publisher numbers {got:?}");
+        assert_eq!(w[1].1 - w[0].1, period, "capture times {got:?}");
+        assert!(w[1].2 > w[0].2, "each exposure a newer pose: {got:?}");
+    }
+    // The default 20 ms queues (4 frames at 20 ms): the camera takes only the newest 4 due
+    // exposures and skips the older, each a publisher number never sent, so a subscriber sees
+    // the gap; the clock is kept.
+    let got = frames_around_a_stall("camskip", &[], 300);
+    let skipped: u64 = got.windows(2).map(|w| w[1].0 - w[0].0 - 1).sum();
+    assert!((8..=13).contains(&skipped), "skipped {skipped}: {got:?}");
+    for w in got.windows(2) {
+        assert_eq!(
+            w[1].1 - w[0].1,
+            (w[1].0 - w[0].0) * period,
+            "a skipped exposure is a number and a period: {got:?}"
+        );
+    }
+}
+
 #[test]
 fn a_service_runs_on_the_cpus_the_config_names() {
     let allowed = |pid: u32| {
