@@ -387,10 +387,11 @@ pub struct PipelineSection {
     /// default: wherever the scheduler puts them). On a VM, where waking an idle vCPU costs
     /// tens of µs, one core for a whole moderate-rate pipeline keeps every hop's wake-up local.
     pub cpus: Vec<usize>,
-    /// Real time: how long each subscriber's frame queue holds frames, ms (default 20; at least
-    /// 4 frames). A camera that falls further behind its clock than this (a stalled machine)
-    /// skips the older exposures. Shared memory grows with it: per frame topic about
-    /// 2 × `frame_queue_ms` / `camera_period_ms` frames.
+    /// Real time: how long each subscriber's frame queue holds frames, ms (default 250; at
+    /// least 4 frames): how long a stall (of the machine, of a stage) the pipeline rides out
+    /// without losing a frame. A camera further behind its clock than this skips the older
+    /// exposures. Each frame topic reserves shared memory for about
+    /// 2 × `frame_queue_ms` / `camera_period_ms` frames; only what a stall fills is touched.
     pub frame_queue_ms: f64,
 }
 
@@ -409,7 +410,7 @@ impl Default for PipelineSection {
             estimate_on: EstimateOn::Tick,
             links: Default::default(),
             cpus: Vec::new(),
-            frame_queue_ms: 20.0,
+            frame_queue_ms: 250.0,
         }
     }
 }

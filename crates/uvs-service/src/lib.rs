@@ -440,9 +440,10 @@ pub fn input_topic(scenario: &Scenario, link: Link) -> &'static str {
 }
 
 /// Queue sizes of the frame topics, kept small because every sample is a whole frame: each
-/// subscriber's queue holds `pipeline.frame_queue_ms` of frames (default 20 ms, at least 4;
-/// the probe drains on its own 2 ms clock, and on a loaded 2-core machine any stage may wait a
-/// few ms for a core), and the latency stage
+/// subscriber's queue holds `pipeline.frame_queue_ms` of frames in real time (default 250 ms,
+/// at least 4: the probe drains on its own 2 ms clock, a loaded 2-core machine makes any stage
+/// wait a few ms for a core, and this VM stands still for up to ~0.12 s now and then), and the
+/// latency stage
 /// holds its frames in flight borrowed while they wait. The shared memory of a frame topic is
 /// (subscribers × (buffer + borrowed) + loans) frames; two subscribers: the stage and the probe.
 pub fn frame_qos(scenario: &Scenario) -> Qos {

@@ -49,6 +49,10 @@ struct Run {
     ahead_ns: Option<u64>,
 }
 
+/// Real time: the most late exposures taken in one pass; the rest are taken in the passes
+/// after it, so that a camera far behind its clock still answers its control port between.
+const EXPOSURES_PER_PASS: usize = 4;
+
 /// Real time: the fewest poses kept to pick each exposure's from (more when a burst of late
 /// exposures spans more robot ticks).
 const MIN_POSES: usize = 16;
@@ -231,8 +235,8 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             }
         }
         // Every exposure that is due, each with the pose of its own time (a camera exposes on
-        // its clock however late this process runs; it then delivers late). Only those due now,
-        // and no more than a frame queue holds: a camera slower than its clock skips exposures,
+        // its clock however late this process runs; it then delivers late), a few per pass.
+        // Only those due now, and no more than a frame queue holds: a camera slower than its clock skips exposures,
         // as a sensor drops frames, and still gets back to its control port. A skipped exposure
         // is a number its publisher never sends: a gap to every subscriber (and the probe).
         let skip = |n: u64| {
@@ -254,7 +258,11 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         // An exposure with no pose of its time (the truths of a stall longer than their queue)
         // is skipped too, never dropped unseen.
         let mut poseless = 0;
-        while let Some(mut clock) = r.clock {
+        let mut taken = 0;
+        while let Some(mut clock) = r.clock
+            && taken < EXPOSURES_PER_PASS
+        {
+            taken += 1;
             let exposure = clock.due_ns();
             if clock.take(now).is_none() {
                 break;

@@ -283,10 +283,10 @@ fn a_stalled_camera_catches_up_on_every_exposure_its_frame_queue_holds() {
         assert_eq!(w[1].1 - w[0].1, period, "capture times {got:?}");
         assert!(w[1].2 > w[0].2, "each exposure a newer pose: {got:?}");
     }
-    // The default 20 ms queues (4 frames at 20 ms): the camera takes only the newest 4 due
-    // exposures and skips the older, each a publisher number never sent, so a subscriber sees
-    // the gap; the clock is kept.
-    let got = frames_around_a_stall("camskip", &[], 300);
+    // 20 ms queues (4 frames at 20 ms): the camera takes only the newest 4 due exposures and
+    // skips the older, each a publisher number never sent, so a subscriber sees the gap in its
+    // place; the clock is kept.
+    let got = frames_around_a_stall("camskip", &["pipeline.frame_queue_ms=20"], 300);
     let skipped: u64 = got.windows(2).map(|w| w[1].0 - w[0].0 - 1).sum();
     assert!((8..=13).contains(&skipped), "skipped {skipped}: {got:?}");
     for w in got.windows(2) {
