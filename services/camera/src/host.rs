@@ -236,9 +236,10 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         }
         // Every exposure that is due, each with the pose of its own time (a camera exposes on
         // its clock however late this process runs; it then delivers late), a few per pass.
-        // Only those due now, and no more than a frame queue holds: a camera slower than its clock skips exposures,
-        // as a sensor drops frames, and still gets back to its control port. A skipped exposure
-        // is a number its publisher never sends: a gap to every subscriber (and the probe).
+        // Only those due now, and no more than a frame queue holds: a camera slower than its
+        // clock skips exposures, as a sensor drops frames, and still gets back to its control
+        // port. A skipped exposure is a number its publisher never sends: a gap to every
+        // subscriber (and the probe).
         let skip = |n: u64| {
             if let Some(p) = &frames {
                 p.skip(n);
