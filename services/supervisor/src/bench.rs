@@ -391,7 +391,8 @@ pub fn pipeline(b: &PipelineBench) -> Result<PipelineReport> {
     let small = std::mem::size_of::<uvs_msg::Features>();
     let raw = |bytes| -> Result<f64> {
         let payload = crate::ipc::Payload::plain(bytes);
-        Ok(crate::ipc::measure(&b.exe, "iceoryx2", "block", payload, false)?.p50_us)
+        let samples = crate::ipc::SAMPLES;
+        Ok(crate::ipc::measure(&b.exe, "iceoryx2", "block", payload, samples, false)?.p50_us)
     };
     let mut without = uvs_probe::Latency::new();
     let mut with = uvs_probe::Latency::new();

@@ -151,10 +151,15 @@ impl RawPorts {
     }
 }
 
-/// Samples per combination (warm-up included) and the pace between them: the same for every
-/// payload, since a blocked receiver's wake-up latency grows with how long it slept (the core's
-/// idle depth): paced at 1 ms, 64 B woke in ~15 µs; at 10 ms, ~30 µs, as long as 6 MB did. 10 ms
-/// leaves room for the sender to write and the receiver to touch 6 MB on two cores.
+/// Samples per combination by default, warm-up included.
+pub const SAMPLES: usize = 250;
+
+/// The pace between samples: the same for every payload, since a blocked receiver's wake-up
+/// latency grows with how long it slept (the core's idle depth): paced at 1 ms, 64 B woke in
+/// ~15 µs; at 10 ms, ~30 µs, as long as 6 MB did. 10 ms leaves room for the sender to write and
+/// the receiver to touch 6 MB on two cores.
+const PACE: Duration = Duration::from_millis(10);
+
 /// The sender's core and the receiver's: each end pinned to its own, so that where the
 /// scheduler happens to put them (both on one core, or migrating) does not vary the figures
 /// from one measurement to the next.
@@ -184,10 +189,6 @@ fn unpin(before: Option<nix::sched::CpuSet>) {
     if let Some(b) = before {
         let _ = nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &b);
     }
-}
-
-fn samples_for(_bytes: usize) -> (usize, Duration) {
-    (250, Duration::from_millis(10))
 }
 
 fn quantiles(mut v: Vec<u64>) -> (f64, f64) {
@@ -490,18 +491,19 @@ fn crossbeam(
     Ok(quantiles(lat.split_off(WARMUP.min(lat.len()))))
 }
 
-/// One transport, wait and payload, measured once: `count` samples, paced.
-/// With `pinned`, the sender runs on core 0 and the receiver on core 1.
+/// One transport, wait and payload, measured once: `count` samples (the first [`WARMUP`]
+/// dropped), paced. With `pinned`, the sender runs on core 0 and the receiver on core 1.
 pub fn measure(
     uvs: &Path,
     transport: &str,
     wait: &str,
     payload: Payload,
+    count: usize,
     pinned: bool,
 ) -> Result<IpcRow> {
     let bytes = payload.bytes;
-    let (count, pace) = samples_for(bytes);
-    let mut received = count - WARMUP;
+    let pace = PACE;
+    let mut received = count.saturating_sub(WARMUP);
     let (p50, p99) = if transport == "crossbeam" {
         crossbeam(wait == "spin", payload, count, pace, pinned)?
     } else {
@@ -592,7 +594,13 @@ pub struct IpcRatio {
 /// Measures every transport × wait × payload (or only `only`), `rounds` times, interleaved:
 /// round after round, each combination once, so that a slow spell of the machine spreads over
 /// all of them instead of biasing one.
-pub fn run(uvs: &Path, only: Option<&str>, rounds: usize, pinned: bool) -> Result<IpcReport> {
+pub fn run(
+    uvs: &Path,
+    only: Option<&str>,
+    rounds: usize,
+    samples: usize,
+    pinned: bool,
+) -> Result<IpcReport> {
     if let Some(o) = only
         && !TRANSPORTS.contains(&o)
     {
@@ -607,7 +615,7 @@ pub fn run(uvs: &Path, only: Option<&str>, rounds: usize, pinned: bool) -> Resul
             }
             for wait in ["block", "spin"] {
                 for payload in PAYLOADS {
-                    rows.push(measure(uvs, transport, wait, payload, pinned)?);
+                    rows.push(measure(uvs, transport, wait, payload, samples, pinned)?);
                 }
             }
         }

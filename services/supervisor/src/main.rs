@@ -66,6 +66,9 @@ enum BenchCommand {
         /// medians over the rounds.
         #[arg(long, default_value_t = 3)]
         rounds: usize,
+        /// Samples per combination and round, the first 50 dropped as warm-up.
+        #[arg(long, default_value_t = uvs_supervisor::ipc::SAMPLES)]
+        samples: usize,
         /// Leave both ends where the scheduler puts them (default: sender on core 0, receiver
         /// on core 1, so placement does not vary between measurements; unpinned, a blocked
         /// receiver is often woken on the sender's core, which is faster on this VM).
@@ -491,13 +494,29 @@ fn bench(cmd: BenchCommand) -> Result<()> {
             json,
             only,
             rounds,
+            samples,
             no_pin,
         } => {
+            use uvs_supervisor::ipc::{TRANSPORTS, WARMUP};
             if !(1..=100).contains(&rounds) {
                 return Err(UsageError(format!("--rounds {rounds}: allowed 1 ..= 100")).into());
             }
+            let fewest = WARMUP + 10;
+            if !(fewest..=100_000).contains(&samples) {
+                return Err(UsageError(format!(
+                    "--samples {samples}: allowed {fewest} ..= 100000"
+                ))
+                .into());
+            }
+            if let Some(o) = only.as_deref()
+                && !TRANSPORTS.contains(&o)
+            {
+                return Err(
+                    UsageError(format!("--only {o}: allowed {}", TRANSPORTS.join(", "))).into(),
+                );
+            }
             let (exe, _) = current_exe()?;
-            let report = uvs_supervisor::ipc::run(&exe, only.as_deref(), rounds, !no_pin)?;
+            let report = uvs_supervisor::ipc::run(&exe, only.as_deref(), rounds, samples, !no_pin)?;
             print_report(
                 &uvs_supervisor::ipc::table(&report),
                 &report,

@@ -1,0 +1,104 @@
+//! `uvs bench ipc`: one row per wait and payload (the control included), each from the samples
+//! left after warm-up, and ratios that are the quotients of the rows' p50s; bad arguments get
+//! one line and status 2. Behaviour only: how fast the transports are is the bench's to report.
+
+mod common;
+
+use common::{tmp, uvs};
+
+#[test]
+fn every_wait_and_payload_is_measured_and_the_ratios_are_their_quotients() {
+    let dir = tmp("ipcbench");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let json = dir.join("ipc.json");
+    // uvs-bus only (its receiver is a separate process), one round, 60 samples: 10 kept.
+    let o = uvs(&[
+        "bench",
+        "ipc",
+        "--only",
+        "uvs-bus",
+        "--rounds",
+        "1",
+        "--samples",
+        "60",
+        "--json",
+        json.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("valid json");
+    let _ = std::fs::remove_dir_all(&dir);
+    let rows = r["rows"].as_array().expect("rows");
+    // block, then spin; each 64 B, 640×480, 1920×1080×3, then 64 B after a frame's writes.
+    let payloads = [
+        (64, 0),
+        (640 * 480, 0),
+        (1920 * 1080 * 3, 0),
+        (64, 1920 * 1080 * 3),
+    ];
+    assert_eq!(rows.len(), 2 * payloads.len(), "{rows:?}");
+    let p50 = |wait: &str, p: (u64, u64)| -> f64 {
+        let row = rows
+            .iter()
+            .find(|r| r["wait"] == wait && r["bytes"] == p.0 && r["written_elsewhere"] == p.1)
+            .unwrap_or_else(|| panic!("no row for {wait} {p:?}: {rows:?}"));
+        assert_eq!(row["transport"], "uvs-bus");
+        // iceoryx2 may drop a first sample sent while the connection is set up.
+        let n = row["samples"].as_u64().expect("samples");
+        assert!((5..=10).contains(&n), "{n} samples kept: {row}");
+        let (a, b) = (
+            row["p50_us"].as_f64().expect("p50"),
+            row["p99_us"].as_f64().expect("p99"),
+        );
+        assert!(0.0 < a && a <= b, "{row}");
+        a
+    };
+    let ratios = r["ratios"].as_array().expect("ratios");
+    let ratio = |what: &str| -> f64 {
+        let x = ratios
+            .iter()
+            .find(|x| x["what"] == what)
+            .unwrap_or_else(|| panic!("no ratio {what}: {ratios:?}"));
+        // One round: its median, least and largest are that round's ratio.
+        assert_eq!(x["median"], x["min"]);
+        assert_eq!(x["median"], x["max"]);
+        x["median"].as_f64().expect("ratio")
+    };
+    for wait in ["block", "spin"] {
+        for p in payloads {
+            p50(wait, p);
+        }
+        let frame = p50(wait, payloads[2]);
+        let want = frame / p50(wait, payloads[0]);
+        let got = ratio(&format!("uvs-bus 1920x1080x3 / 64 B, {wait}"));
+        assert!((got - want).abs() <= 1e-9 * want, "{got} vs {want}");
+        let want = frame / p50(wait, payloads[3]);
+        let got = ratio(&format!(
+            "uvs-bus 1920x1080x3 / 64 B after 1920x1080x3, {wait}"
+        ));
+        assert!((got - want).abs() <= 1e-9 * want, "{got} vs {want}");
+    }
+    // No ratio against a transport that was not measured.
+    assert!(
+        ratios
+            .iter()
+            .all(|x| !x["what"].as_str().expect("what").contains("iceoryx2")),
+        "{ratios:?}"
+    );
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(table.lines().count(), 2 + 2 + 1 + ratios.len(), "{table}");
+}
+
+#[test]
+fn bad_arguments_get_one_line_and_status_2() {
+    for args in [
+        ["bench", "ipc", "--rounds", "0"],
+        ["bench", "ipc", "--samples", "20"],
+        ["bench", "ipc", "--only", "pigeon"],
+    ] {
+        let o = uvs(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    }
+}
