@@ -4,30 +4,24 @@
 
 mod common;
 
-use common::{tmp, uvs};
+use common::{assert_usage_error, bench_json};
 
 #[test]
 fn every_wait_and_payload_is_measured_and_the_ratios_are_their_quotients() {
-    let dir = tmp("ipcbench");
-    std::fs::create_dir_all(&dir).expect("dir");
-    let json = dir.join("ipc.json");
     // uvs-bus only (its receiver is a separate process), one round, 60 samples: 10 kept.
-    let o = uvs(&[
-        "bench",
-        "ipc",
-        "--only",
-        "uvs-bus",
-        "--rounds",
-        "1",
-        "--samples",
-        "60",
-        "--json",
-        json.to_str().expect("utf-8"),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("valid json");
-    let _ = std::fs::remove_dir_all(&dir);
+    let (o, r) = bench_json(
+        "ipcbench",
+        &[
+            "bench",
+            "ipc",
+            "--only",
+            "uvs-bus",
+            "--rounds",
+            "1",
+            "--samples",
+            "60",
+        ],
+    );
     let rows = r["rows"].as_array().expect("rows");
     // block, then spin; each 64 B, 640×480, 1920×1080×3, then 64 B after a frame's writes.
     let payloads = [
@@ -96,9 +90,6 @@ fn bad_arguments_get_one_line_and_status_2() {
         ["bench", "ipc", "--samples", "20"],
         ["bench", "ipc", "--only", "pigeon"],
     ] {
-        let o = uvs(&args);
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
-        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert_usage_error(&args);
     }
 }

@@ -4,12 +4,9 @@
 
 mod common;
 
-use common::{CONFIG, tmp, uvs};
+use common::{CONFIG, assert_usage_error, bench_json};
 
 fn bench(stage: &str, extra: &[&str]) -> serde_json::Value {
-    let dir = tmp(&format!("stage-{stage}"));
-    std::fs::create_dir_all(&dir).expect("dir");
-    let json = dir.join("stage.json");
     let mut args = vec![
         "bench",
         "stage",
@@ -18,20 +15,9 @@ fn bench(stage: &str, extra: &[&str]) -> serde_json::Value {
         CONFIG,
         "--duration",
         "0.3",
-        "--json",
-        json.to_str().expect("utf-8"),
     ];
     args.extend_from_slice(extra);
-    let o = uvs(&args);
-    assert!(
-        o.status.success(),
-        "{stage}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("valid json");
-    let _ = std::fs::remove_dir_all(&dir);
-    report
+    bench_json(&format!("stage-{stage}"), &args).1
 }
 
 fn count(r: &serde_json::Value, row: &str) -> u64 {
@@ -93,9 +79,6 @@ fn bad_arguments_get_one_line_and_status_2() {
             "0",
         ],
     ] {
-        let o = uvs(&args);
-        assert_eq!(o.status.code(), Some(2), "{args:?}");
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+        assert_usage_error(&args);
     }
 }

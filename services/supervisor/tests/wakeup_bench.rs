@@ -4,27 +4,21 @@
 
 mod common;
 
-use common::{tmp, uvs};
+use common::{assert_usage_error, bench_json};
 
 #[test]
 fn every_core_is_measured_under_both_slacks_with_consistent_figures() {
-    let dir = tmp("wakeup");
-    std::fs::create_dir_all(&dir).expect("dir");
-    let json = dir.join("wakeup.json");
-    let o = uvs(&[
-        "bench",
+    let (o, r) = bench_json(
         "wakeup",
-        "--duration",
-        "0.3",
-        "--interval-us",
-        "2000",
-        "--json",
-        json.to_str().expect("utf-8"),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("valid json");
-    let _ = std::fs::remove_dir_all(&dir);
+        &[
+            "bench",
+            "wakeup",
+            "--duration",
+            "0.3",
+            "--interval-us",
+            "2000",
+        ],
+    );
     let rows = r["cores"].as_array().expect("cores");
     assert!(!rows.is_empty() && rows.len().is_multiple_of(2), "{rows:?}");
     let half = rows.len() / 2;
@@ -60,9 +54,6 @@ fn bad_arguments_get_one_line_and_status_2() {
         ["bench", "wakeup", "--duration", "0"],
         ["bench", "wakeup", "--interval-us", "1"],
     ] {
-        let o = uvs(&args);
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
-        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert_usage_error(&args);
     }
 }

@@ -27,3 +27,31 @@ pub fn tmp(name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     dir
 }
+
+/// Runs a bench (`uvs` with `args`, plus `--json FILE` in a fresh directory named `name`),
+/// asserts it succeeded and returns its output and the JSON report.
+pub fn bench_json(name: &str, args: &[&str]) -> (Output, serde_json::Value) {
+    let dir = tmp(name);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let json = dir.join("report.json");
+    let mut all = args.to_vec();
+    all.extend_from_slice(&["--json", json.to_str().expect("utf-8")]);
+    let o = uvs(&all);
+    assert!(
+        o.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let report =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("valid json");
+    let _ = std::fs::remove_dir_all(&dir);
+    (o, report)
+}
+
+/// Asserts that `uvs` with `args` is refused as a usage error: status 2, one line on stderr.
+pub fn assert_usage_error(args: &[&str]) {
+    let o = uvs(args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+}
