@@ -21,6 +21,9 @@ pub const TRANSPORTS: [&str; 4] = ["uvs-bus", "iceoryx2", "unix-socket", "crossb
 /// The bytes of the largest payload, a 1920×1080×3 u8 frame.
 pub const FRAME_BYTES: usize = 1920 * 1080 * 3;
 
+/// The bytes of a 640×480 u8 frame.
+pub const VGA_BYTES: usize = 640 * 480;
+
 /// One payload the bench sends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Payload {
@@ -44,7 +47,7 @@ impl Payload {
     pub fn label(&self) -> String {
         let size = |b: usize| match b {
             FRAME_BYTES => "1920x1080x3".to_owned(),
-            307_200 => "640x480".to_owned(),
+            VGA_BYTES => "640x480".to_owned(),
             b => format!("{b} B"),
         };
         match self.written_elsewhere {
@@ -58,7 +61,7 @@ impl Payload {
 /// written 1920×1080×3 bytes elsewhere.
 pub const PAYLOADS: [Payload; 4] = [
     Payload::plain(64),
-    Payload::plain(640 * 480),
+    Payload::plain(VGA_BYTES),
     Payload::plain(FRAME_BYTES),
     Payload {
         bytes: 64,
@@ -329,16 +332,9 @@ pub fn peer(
     Ok(())
 }
 
-fn sender(
-    transport: &str,
-    payload: Payload,
-    count: usize,
-    pace: Duration,
-    name: &str,
-    pinned: bool,
-) -> Result<()> {
+fn sender(transport: &str, payload: Payload, count: usize, name: &str, pinned: bool) -> Result<()> {
     let before = pin(pinned, SENDER_CPU);
-    let result = send_paced(transport, payload, count, pace, name);
+    let result = send_paced(transport, payload, count, name);
     unpin(before);
     result
 }
@@ -356,19 +352,13 @@ impl Elsewhere {
     }
 }
 
-fn send_paced(
-    transport: &str,
-    payload: Payload,
-    count: usize,
-    pace: Duration,
-    name: &str,
-) -> Result<()> {
+fn send_paced(transport: &str, payload: Payload, count: usize, name: &str) -> Result<()> {
     let bytes = payload.bytes;
     let mut elsewhere = Elsewhere::new(payload);
     let mut k = 0u64;
     let mut next = std::time::Instant::now();
     let mut pace_wait = || {
-        next += pace;
+        next += PACE;
         let now = std::time::Instant::now();
         if next > now {
             std::thread::sleep(next - now);
@@ -431,13 +421,7 @@ fn send_paced(
     Ok(())
 }
 
-fn crossbeam(
-    spin: bool,
-    payload: Payload,
-    count: usize,
-    pace: Duration,
-    pinned: bool,
-) -> Result<(f64, f64)> {
+fn crossbeam(spin: bool, payload: Payload, count: usize, pinned: bool) -> Result<(f64, f64)> {
     let bytes = payload.bytes;
     let mut elsewhere = Elsewhere::new(payload);
     let (tx, rx) = crossbeam_channel::bounded::<Vec<u8>>(4);
@@ -478,7 +462,7 @@ fn crossbeam(
         fill(&mut buf, k);
         stamp(&mut buf);
         tx.send(buf)?;
-        next += pace;
+        next += PACE;
         let now = std::time::Instant::now();
         if next > now {
             std::thread::sleep(next - now);
@@ -502,10 +486,9 @@ pub fn measure(
     pinned: bool,
 ) -> Result<IpcRow> {
     let bytes = payload.bytes;
-    let pace = PACE;
     let mut received = count.saturating_sub(WARMUP);
     let (p50, p99) = if transport == "crossbeam" {
-        crossbeam(wait == "spin", payload, count, pace, pinned)?
+        crossbeam(wait == "spin", payload, count, pinned)?
     } else {
         let name = match transport {
             "unix-socket" => std::env::temp_dir()
@@ -530,7 +513,7 @@ pub fn measure(
             Some(Ok(l)) if l == "ready" => {}
             other => bail!("{transport}: peer not ready: {other:?}"),
         }
-        sender(transport, payload, count, pace, &name, pinned)?;
+        sender(transport, payload, count, &name, pinned)?;
         let result = lines.next().context("no result")??;
         let _ = child.wait();
         let _ = uvs_bus::remove_run_files(&name);
