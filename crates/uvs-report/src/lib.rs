@@ -1,12 +1,22 @@
-//! Run records of uvs and the files made from them.
+//! Run records of uvs and the files made from them: this crate owns every output format.
 //!
 //! * [`StepRow`]: one row of `steps.csv` per (seed, method, step);
 //! * [`write_steps_csv`]: the CSV, formatted deterministically (shortest round-trip floats), so
 //!   the same runs give byte-identical files;
 //! * [`MethodSummary`] and [`summarize_methods`]: medians over seeds for `summary.json`;
-//! * [`plot`]: the trajectory and error figures (SVG, plotters).
+//! * [`plot`]: the trajectory and error figures (SVG, plotters);
+//! * [`record`]: a finished run ([`RunRecord`]) and [`record_step`], which turns a step's
+//!   samples into its `steps.csv` row for `uvs sim` and the pipeline's recorder alike;
+//! * [`files`]: the files a run or a sweep writes ([`write_sim`], [`write_sweep`]).
 
+pub mod files;
 pub mod plot;
+pub mod record;
+
+pub use files::{
+    ReportError, SweepRow, delay_table, measured_delays, method_summaries, write_sim, write_sweep,
+};
+pub use record::{FrameDelay, RunRecord, StepInputs, record_step};
 
 use serde::Serialize;
 use std::io::{self, Write};

@@ -1,19 +1,53 @@
-//! What `uvs sim` and `uvs sweep` write.
+//! The files a run writes: `uvs sim` and `uvs run` write steps.csv, summary.json,
+//! trajectory.svg and error.svg ([`write_sim`]); `uvs sweep` writes sweep.json, sweep.csv and
+//! sweep.svg ([`write_sweep`]).
 
-use crate::lockstep::RunRecord;
-use anyhow::{Context, Result};
-use serde::Serialize;
-use std::fs::File;
-use std::io::{BufWriter, Write};
-use std::path::Path;
-use uvs_config::Scenario;
-use uvs_core::delay::Method;
-use uvs_core::metrics::median;
-use uvs_report::plot::{series_svg, trajectory_svg};
-use uvs_report::{
+use crate::plot::{PlotError, series_svg, trajectory_svg};
+use crate::record::RunRecord;
+use crate::{
     FrameDelaySummary, MethodSummary, summarize_frame_delays, summarize_runs, summary_table,
     write_steps_csv,
 };
+use serde::Serialize;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+use uvs_config::Scenario;
+use uvs_core::delay::Method;
+use uvs_core::metrics::median;
+
+/// A run's files could not be written.
+#[derive(Debug, Error)]
+pub enum ReportError {
+    /// A directory or file could not be created or written.
+    #[error("cannot write {}: {source}", path.display())]
+    Io {
+        /// The directory or file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A summary could not be serialised.
+    #[error("cannot serialise the summary: {0}")]
+    Json(#[from] serde_json::Error),
+    /// A figure could not be drawn.
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+}
+
+type Result<T> = std::result::Result<T, ReportError>;
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ReportError + '_ {
+    move |source| ReportError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn write_file(path: &Path, contents: impl AsRef<[u8]>) -> Result<()> {
+    std::fs::write(path, contents).map_err(io(path))
+}
 
 /// Per-method summaries of a batch, in method order.
 pub fn method_summaries(methods: &[Method], records: &[RunRecord]) -> Vec<(String, MethodSummary)> {
@@ -92,13 +126,12 @@ pub fn write_sim(
     methods: &[Method],
     records: &[RunRecord],
 ) -> Result<String> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
     let csv = dir.join("steps.csv");
-    let mut out = BufWriter::new(
-        File::create(&csv).with_context(|| format!("cannot create {}", csv.display()))?,
-    );
-    write_steps_csv(&mut out, records.iter().flat_map(|r| r.rows.iter()))?;
-    out.flush()?;
+    let mut out = BufWriter::new(File::create(&csv).map_err(io(&csv))?);
+    write_steps_csv(&mut out, records.iter().flat_map(|r| r.rows.iter()))
+        .and_then(|()| out.flush())
+        .map_err(io(&csv))?;
     let summaries = method_summaries(methods, records);
     let delays = measured_delays(methods, records);
     let file = SummaryFile {
@@ -107,17 +140,16 @@ pub fn write_sim(
         measured_delay: delays
             .iter()
             .map(|(m, d)| Ok((m.clone(), serde_json::to_value(d)?)))
-            .collect::<Result<_, serde_json::Error>>()?,
+            .collect::<std::result::Result<_, serde_json::Error>>()?,
         delay_ticks: scenario.delay(),
         seeds: scenario.run.seeds,
         methods: summaries
             .iter()
             .map(|(m, s)| Ok((m.clone(), serde_json::to_value(s)?)))
-            .collect::<Result<_, serde_json::Error>>()?,
+            .collect::<std::result::Result<_, serde_json::Error>>()?,
     };
     let json = dir.join("summary.json");
-    std::fs::write(&json, serde_json::to_string_pretty(&file)? + "\n")
-        .with_context(|| format!("cannot write {}", json.display()))?;
+    write_file(&json, serde_json::to_string_pretty(&file)? + "\n")?;
     // Figures: the first seed's paths, and the per-step median error over seeds.
     let first_seed = scenario.run.seed;
     let path = scenario.target_path();
@@ -217,10 +249,10 @@ fn opt(v: Option<f64>) -> String {
 
 /// Writes `sweep.json`, `sweep.csv` and `sweep.svg` into `dir`.
 pub fn write_sweep(dir: &Path, scenario: &Scenario, rows: &[SweepRow]) -> Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
     let json = serde_json::json!({ "config": scenario, "seeds": scenario.run.seeds, "rows": rows });
-    std::fs::write(
-        dir.join("sweep.json"),
+    write_file(
+        &dir.join("sweep.json"),
         serde_json::to_string_pretty(&json)? + "\n",
     )?;
     let mut csv = String::from(
@@ -242,7 +274,7 @@ pub fn write_sweep(dir: &Path, scenario: &Scenario, rows: &[SweepRow]) -> Result
             s.runs
         );
     }
-    std::fs::write(dir.join("sweep.csv"), csv)?;
+    write_file(&dir.join("sweep.csv"), csv)?;
     let mut delays: Vec<usize> = rows.iter().map(|r| r.delay).collect();
     delays.dedup();
     let mut methods: Vec<String> = Vec::new();

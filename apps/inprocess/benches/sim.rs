@@ -5,7 +5,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use uvs_config::Scenario;
 use uvs_core::delay::Method;
-use uvs_supervisor::lockstep::{run_batch, run_lockstep};
+use uvs_inprocess::{run_batch, run_lockstep};
 
 const PAPER: &str = include_str!("../../../configs/paper-ring.toml");
 

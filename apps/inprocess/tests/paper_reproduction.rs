@@ -3,9 +3,9 @@
 
 use uvs_config::Scenario;
 use uvs_core::delay::Method;
+use uvs_inprocess::run_batch;
 use uvs_report::MethodSummary;
-use uvs_supervisor::lockstep::run_batch;
-use uvs_supervisor::output::method_summaries;
+use uvs_report::method_summaries;
 
 const PAPER: &str = include_str!("../../../configs/paper-ring.toml");
 

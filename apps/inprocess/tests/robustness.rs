@@ -3,8 +3,8 @@
 
 use uvs_config::Scenario;
 use uvs_core::delay::Method;
+use uvs_inprocess::run_lockstep;
 use uvs_report::StepRow;
-use uvs_supervisor::lockstep::run_lockstep;
 
 const PAPER: &str = include_str!("../../../configs/paper-ring.toml");
 

@@ -13,8 +13,6 @@
 //! throughput. A latency stage is benched with zero delay (in lock-step its hop would span the
 //! hold); the camera's hop starts at its exposure, so its transport in includes the wait for it.
 
-use crate::lockstep::run_lockstep_traced;
-use crate::pipeline::{Children, Launch, SERVICES, ServiceSpec, spawn, wait_ready};
 use anyhow::{Result, bail};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -22,11 +20,13 @@ use std::time::{Duration, Instant};
 use uvs_bus::{Bus, FramePublisher, FrameSubscriber, Publisher, Subscriber, Wakeup, serve};
 use uvs_config::{FeatureSource, Scenario};
 use uvs_core::delay::Method;
+use uvs_inprocess::run_lockstep_traced;
 use uvs_msg::{
     CONTROL_GO, CONTROL_START, CommandMsg, Control, EstimateMsg, Features, FrameHeader, Header,
     NO_TICK, Odometry, Ready, Recorded, StageId, Stamped, Truth, monotonic_ns, topic,
 };
 use uvs_probe::{Latency, Quantiles};
+use uvs_supervisor::{Children, Launch, SERVICES, ServiceSpec, spawn, wait_ready};
 
 /// The stages `uvs bench stage` can drive: every service of a pipeline.
 pub fn stages() -> Vec<&'static str> {
@@ -302,7 +302,7 @@ pub fn run(b: &StageBench) -> Result<StageReport> {
         config: b.config.clone(),
         overrides,
         prefix: prefix(&b.stage),
-        services: crate::pipeline::ServiceExe::SelfExe(b.exe.clone()),
+        services: uvs_supervisor::ServiceExe::SelfExe(b.exe.clone()),
         ready_timeout: Duration::from_secs(10),
         probe: None,
     };
@@ -450,7 +450,7 @@ fn drive(
                 recorded.send(Recorded {
                     run,
                     upto: k - 1,
-                    window: crate::pipeline::RECORDER_WINDOW,
+                    window: uvs_supervisor::RECORDER_WINDOW,
                 })?;
                 let c = &rec.ticks[k as usize - 1].command;
                 command.send(stamped(c, run, now, |x, r| x.run = r))?;
@@ -492,7 +492,7 @@ fn drive(
             recorded.send(Recorded {
                 run,
                 upto: NO_TICK,
-                window: crate::pipeline::RECORDER_WINDOW,
+                window: uvs_supervisor::RECORDER_WINDOW,
             })?;
         }
         control.send(c(CONTROL_GO))?;

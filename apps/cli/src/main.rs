@@ -1,0 +1,179 @@
+//! `uvs`: uncalibrated visual servoing with a delayed network camera. The command line only:
+//! it parses the arguments, dispatches to the crates that do the work, and prints their tables.
+//!
+//! * `uvs sim CONFIG`: a scenario's methods over its seeds in one process (lock-step, through
+//!   `uvs-inprocess`); writes steps.csv, summary.json, trajectory.svg and error.svg;
+//! * `uvs sweep CONFIG --delays 0..=6`: the same over a grid of delays; writes sweep.json,
+//!   sweep.csv and sweep.svg;
+//! * `uvs run CONFIG`: the scenario as a multi-process pipeline (`uvs-supervisor`); writes the
+//!   same files as `uvs sim`, byte-identical in lock-step;
+//! * `uvs probe --prefix P`: the latency probe on a running pipeline (`uvs-probe`);
+//! * `uvs bench ipc | wakeup | stage | pipeline | idle`: the benchmarks (`uvs-bench`);
+//! * `uvs service NAME`: one service of a pipeline in this process (what `uvs run` starts).
+
+mod bench;
+mod run;
+mod sim;
+
+use anyhow::Result;
+use bench::BenchCommand;
+use clap::{Args, Parser, Subcommand};
+use run::RunArgs;
+use sim::{SimArgs, SweepArgs};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use uvs_config::{ConfigError, Scenario};
+use uvs_core::delay::Method;
+
+#[derive(Parser)]
+#[command(
+    name = "uvs",
+    version,
+    about = "Uncalibrated visual servoing with a delayed network camera"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario in one process (lock-step) and write steps.csv, summary.json and figures.
+    Sim(SimArgs),
+    /// Run a scenario over a grid of delays and write sweep.json, sweep.csv and sweep.svg.
+    Sweep(SweepArgs),
+    /// Run a scenario as a multi-process pipeline over iceoryx2 shared memory.
+    Run(RunArgs),
+    /// Attach to a running pipeline and measure every hop (the latency probe).
+    Probe(uvs_probe::host::ProbeArgs),
+    /// Measure the pipeline (`uvs bench idle`).
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// Run one pipeline service in this process (what `uvs run` starts).
+    Service {
+        /// odometry, camera, latency, features, estimator or controller.
+        name: String,
+        #[command(flatten)]
+        args: uvs_service::ServiceArgs,
+    },
+}
+
+#[derive(Args)]
+pub(crate) struct Common {
+    /// The scenario TOML file.
+    pub(crate) config: PathBuf,
+    /// Base estimator: broyden, rls or kalman (sets estimator.kind).
+    #[arg(long)]
+    pub(crate) estimator: Option<String>,
+    /// Number of seeds (sets run.seeds).
+    #[arg(long)]
+    pub(crate) seeds: Option<u64>,
+    /// Override a config key, e.g. --set controller.gain=0.5 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub(crate) set: Vec<String>,
+    /// Worker threads (default: available cores).
+    #[arg(long)]
+    pub(crate) threads: Option<usize>,
+}
+
+/// A user error that exits with status 2.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub(crate) struct UsageError(pub(crate) String);
+
+pub(crate) fn overrides(common: &Common, methods: &[Method], delay: Option<i64>) -> Vec<String> {
+    let mut o = Vec::new();
+    if let Some(e) = &common.estimator {
+        o.push(format!("estimator.kind={e:?}"));
+    }
+    if let Some(n) = common.seeds {
+        o.push(format!("run.seeds={n}"));
+    }
+    if let Some(h) = delay {
+        o.push(format!("run.delay_ticks={h}"));
+    }
+    if !methods.is_empty() {
+        let list: Vec<String> = methods.iter().map(|m| format!("{:?}", m.name())).collect();
+        o.push(format!("run.methods=[{}]", list.join(",")));
+    }
+    o.extend(common.set.iter().cloned());
+    o
+}
+
+pub(crate) fn load(common: &Common, methods: &[Method], delay: Option<i64>) -> Result<Scenario> {
+    Scenario::load(&common.config, &overrides(common, methods, delay))
+        .map_err(|e| UsageError(e.to_string()).into())
+}
+
+pub(crate) fn threads(common: &Common) -> usize {
+    common
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+pub(crate) fn default_out(config: &Path, suffix: &str) -> PathBuf {
+    let stem = config
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "run".into());
+    PathBuf::from("runs").join(format!("{stem}{suffix}"))
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    if let Command::Service { name, args } = &cli.command {
+        let label = format!("uvs-{name}");
+        let result = match name.as_str() {
+            "odometry" => uvs_odometry::host::run(args),
+            "camera" => uvs_camera::host::run(args),
+            "latency" => uvs_latency::host::run(args),
+            "features" => uvs_features::host::run(args),
+            "estimator" => uvs_estimator::host::run(args),
+            "controller" => uvs_controller::host::run(args),
+            other => Err(uvs_service::UsageError(format!(
+                "unknown service {other:?}: allowed odometry, camera, latency, features, estimator, controller"
+            ))
+            .into()),
+        };
+        return uvs_service::exit(&label, result);
+    }
+    let result = match cli.command {
+        Command::Sim(a) => sim::sim(a),
+        Command::Sweep(a) => sim::sweep(a),
+        Command::Run(a) => run::run(a),
+        Command::Bench(b) => bench::bench(b),
+        Command::Probe(a) => match uvs_probe::host::run(&a) {
+            Ok(report) => {
+                print!("{}", report.table());
+                Ok(())
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                return ExitCode::from(uvs_probe::host::exit_status(&e));
+            }
+        },
+        Command::Service { .. } => Ok(()),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            if let Some(u) = e.downcast_ref::<UsageError>() {
+                eprintln!("error: {u}");
+                ExitCode::from(2)
+            } else if let Some(c) = e.downcast_ref::<ConfigError>() {
+                eprintln!("error: {c}");
+                ExitCode::from(2)
+            } else {
+                eprintln!("error: {e:#}");
+                ExitCode::from(1)
+            }
+        }
+    }
+}

@@ -1,0 +1,116 @@
+//! `uvs run`: a scenario as a multi-process pipeline, through the supervisor.
+
+use crate::{Common, UsageError, default_out, load, overrides};
+use anyhow::Result;
+use clap::Args;
+use std::path::PathBuf;
+use uvs_core::delay::Method;
+use uvs_report::{delay_table, measured_delays, write_sim};
+use uvs_supervisor::{Launch, ServiceExe, current_exe, run_pipeline};
+
+#[derive(Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    common: Common,
+    /// Methods to run (repeatable; default: the config's run.methods).
+    #[arg(long = "method", value_name = "M")]
+    methods: Vec<Method>,
+    /// Camera delay h in ticks (sets run.delay_ticks).
+    #[arg(long, allow_negative_numbers = true)]
+    delay: Option<i64>,
+    /// The run's iceoryx2 prefix (default: one of its own).
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Output directory (default: runs/<config name>-run).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Start the standalone service binaries (uvs-camera, …) next to uvs instead of
+    /// `uvs service NAME`.
+    #[arg(long)]
+    service_binaries: bool,
+    /// Attach the latency probe for the whole run; it writes DIR/probe.json.
+    #[arg(long)]
+    probe: bool,
+}
+
+/// The probe's end-to-end row in one line.
+pub fn probe_line(report: &serde_json::Value) -> String {
+    let rows = report["latencies"].as_array().cloned().unwrap_or_default();
+    match rows.iter().find(|r| r["kind"] == "end_to_end") {
+        Some(r) => format!(
+            "capture → command p50 {:.1} µs, p99 {:.1} µs over {} commands",
+            r["p50_us"].as_f64().unwrap_or(f64::NAN),
+            r["p99_us"].as_f64().unwrap_or(f64::NAN),
+            r["count"]
+        ),
+        None => "no end-to-end samples".to_owned(),
+    }
+}
+
+pub fn run(args: RunArgs) -> Result<()> {
+    let overrides = overrides(&args.common, &args.methods, args.delay);
+    let scenario = load(&args.common, &args.methods, args.delay)?;
+    let methods = scenario.run.methods.clone();
+    let prefix = args
+        .prefix
+        .clone()
+        .unwrap_or_else(|| format!("run{}", std::process::id()));
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| default_out(&args.common.config, "-run"));
+    if args.probe {
+        std::fs::create_dir_all(&out)
+            .map_err(|e| UsageError(format!("cannot create {}: {e}", out.display())))?;
+    }
+    let launch = Launch {
+        config: args.common.config.clone(),
+        overrides,
+        prefix,
+        services: {
+            let (exe, dir) = current_exe()?;
+            if args.service_binaries {
+                ServiceExe::Binaries(dir)
+            } else {
+                ServiceExe::SelfExe(exe)
+            }
+        },
+        ready_timeout: std::time::Duration::from_secs(10),
+        probe: args.probe.then(|| out.join("probe.json")),
+    };
+    let started = std::time::Instant::now();
+    let records =
+        run_pipeline(&scenario, &methods, &launch).map_err(|e| match e
+            .downcast_ref::<uvs_supervisor::PipelineError>()
+        {
+            Some(p) => UsageError(p.to_string()).into(),
+            None => e,
+        })?;
+    let table = write_sim(&out, &scenario, &methods, &records)?;
+    if scenario.realtime() {
+        let p = &scenario.pipeline;
+        println!(
+            "real time: robot period {} ms, camera period {} ms, camera delay {} ms ± {} ms, drop {}",
+            p.period_ms,
+            p.camera_period_ms,
+            p.latency.delay_ms,
+            p.latency.jitter_ms,
+            p.latency.drop
+        );
+    }
+    print!("{table}");
+    print!("{}", delay_table(&measured_delays(&methods, &records)));
+    if let Some(json) = &launch.probe
+        && let Ok(text) = std::fs::read_to_string(json)
+        && let Ok(report) = serde_json::from_str::<serde_json::Value>(&text)
+    {
+        println!("probe: {} (see {})", probe_line(&report), json.display());
+    }
+    println!(
+        "{} runs through the pipeline in {:.2} s; wrote {}/{{steps.csv,summary.json,trajectory.svg,error.svg}}",
+        records.len(),
+        started.elapsed().as_secs_f64(),
+        out.display()
+    );
+    Ok(())
+}

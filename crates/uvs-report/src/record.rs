@@ -1,0 +1,110 @@
+//! A finished run as the recorder keeps it, and the one function that turns a step's samples
+//! into its errors and its `steps.csv` row: `uvs sim` and the pipeline's recorder both use it,
+//! so their files agree bit for bit.
+
+use crate::StepRow;
+use uvs_core::camera::Camera;
+use uvs_core::delay::{Estimate, FrameFeatures, Method};
+use uvs_core::metrics::{RunSummary, StepErrors};
+use uvs_core::{Mat2, Vec2};
+
+/// One finished run.
+#[derive(Debug, Clone)]
+pub struct RunRecord {
+    /// The method.
+    pub method: Method,
+    /// The seed.
+    pub seed: u64,
+    /// Per-step rows (empty unless recorded).
+    pub rows: Vec<StepRow>,
+    /// Per-step errors.
+    pub errors: Vec<StepErrors>,
+    /// The run's figures.
+    pub summary: RunSummary,
+    /// Each frame the estimator took, as measured on the bus (empty for `uvs sim`).
+    pub frames: Vec<FrameDelay>,
+    /// Capture → command, ns, of every command that derives from a frame, from the recorder's
+    /// copy of the commands (empty for `uvs sim`): what `uvs bench pipeline` compares with and
+    /// without the probe.
+    pub end_to_end_ns: Vec<u64>,
+}
+
+/// How old a frame was when the estimator took it, measured from the samples' stamps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameDelay {
+    /// The tick that took it minus the frame's own tick.
+    pub lag_ticks: u64,
+    /// From its capture to the estimator's receipt of the tick that took it, ns.
+    pub age_ns: u64,
+}
+
+fn arr(v: Vec2) -> [f64; 2] {
+    [v.x, v.y]
+}
+
+fn row_major(j: &Mat2) -> [f64; 4] {
+    [j[(0, 0)], j[(0, 1)], j[(1, 0)], j[(1, 1)]]
+}
+
+/// What one step of a run consists of, as the recorder sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct StepInputs<'a> {
+    /// The run's seed.
+    pub seed: u64,
+    /// The run's method.
+    pub method: Method,
+    /// The tick.
+    pub tick: u64,
+    /// True robot position, mm.
+    pub robot: Vec2,
+    /// True target position, mm.
+    pub target: Vec2,
+    /// The features delivered to the estimator this tick (`None`: no frame yet).
+    pub delivered: Option<&'a FrameFeatures<2>>,
+    /// The estimate.
+    pub estimate: &'a Estimate<2, 2>,
+    /// The command.
+    pub command: Vec2,
+}
+
+/// Turns one step into its errors and its `steps.csv` row, measuring with the true camera.
+/// `uvs sim` and the pipeline's recorder both use this, so their files agree bit for bit.
+pub fn record_step(camera: &Camera, s: StepInputs<'_>) -> (StepErrors, StepRow) {
+    let true_j = camera.plane_jacobian(&s.robot);
+    let robot_px = camera.project_plane(&s.robot);
+    let target_px = camera.project_plane(&s.target);
+    let image_px = match (robot_px, target_px) {
+        (Some(a), Some(b)) => (a - b).norm(),
+        _ => f64::NAN,
+    };
+    let est = s.estimate;
+    let jacobian_rel = true_j
+        .map(|j| (est.jacobian - j).norm() / j.norm())
+        .unwrap_or(f64::NAN);
+    let e = StepErrors {
+        image_px,
+        workspace_mm: (s.robot - s.target).norm(),
+        jacobian_rel,
+    };
+    let row = StepRow {
+        seed: s.seed,
+        method: s.method.name(),
+        step: s.tick,
+        frame_seq: est.frame_seq,
+        robot: arr(s.robot),
+        target: arr(s.target),
+        robot_px: robot_px.map(arr),
+        target_px: target_px.map(arr),
+        observed_robot_px: s.delivered.and_then(|f| f.robot).map(arr),
+        observed_target_px: s.delivered.and_then(|f| f.target).map(arr),
+        predicted_robot_px: arr(est.robot),
+        predicted_target_px: arr(est.target),
+        jacobian: row_major(&est.jacobian),
+        true_jacobian: true_j.as_ref().map(row_major),
+        command: arr(s.command),
+        image_err_px: e.image_px,
+        workspace_err_mm: e.workspace_mm,
+        jacobian_rel_err: e.jacobian_rel,
+    };
+    (e, row)
+}
