@@ -178,3 +178,39 @@ fn bad_config_gives_one_line_and_status_2() {
     }
     assert!(!out.exists(), "nothing written on bad input");
 }
+
+/// A broken `extends` chain, a missing base or a cycle, is one line and status 2 for `uvs sim`
+/// and for `uvs run` (before any process starts), and nothing is written.
+#[test]
+fn a_broken_extends_chain_gives_one_line_and_status_2() {
+    let dir = tmp("extends");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let missing = dir.join("missing.toml");
+    std::fs::write(&missing, "extends = \"no-such-base.toml\"\n").expect("write");
+    let (a, b) = (dir.join("a.toml"), dir.join("b.toml"));
+    std::fs::write(&a, "extends = \"b.toml\"\n").expect("write");
+    std::fs::write(&b, "extends = \"a.toml\"\n").expect("write");
+    let out = dir.join("out");
+    let o = out.to_str().expect("utf-8");
+    for (config, needles) in [
+        (&missing, &["missing.toml", "no-such-base.toml"][..]),
+        (&a, &["a cycle (a.toml → b.toml → a.toml)"][..]),
+    ] {
+        let c = config.to_str().expect("utf-8");
+        for args in [
+            vec!["sim", c, "--out", o],
+            vec!["run", c, "--out", o, "--prefix", "extendsbad"],
+        ] {
+            let r = uvs(&args);
+            let stderr = String::from_utf8_lossy(&r.stderr);
+            assert_eq!(r.status.code(), Some(2), "{args:?}: {stderr}");
+            assert_eq!(stderr.trim_end().lines().count(), 1, "{args:?}: {stderr}");
+            assert!(r.stdout.is_empty(), "{args:?}: no process started");
+            for n in needles {
+                assert!(stderr.contains(n), "{args:?}: {stderr:?} lacks {n:?}");
+            }
+        }
+    }
+    assert!(!out.exists(), "nothing written on a broken chain");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -100,17 +100,9 @@ fn the_delay_sweep_behaves_as_the_paper_says() {
 /// Beyond the paper: a differential-drive robot on the ring and a figure-eight target.
 #[test]
 fn the_advantage_holds_for_a_unicycle_and_a_figure_eight() {
-    for (name, text) in [
-        (
-            "unicycle-ring",
-            include_str!("../../../configs/unicycle-ring.toml"),
-        ),
-        (
-            "figure-eight",
-            include_str!("../../../configs/figure-eight.toml"),
-        ),
-    ] {
-        let scenario = Scenario::from_toml(text, &[]).expect("valid scenario");
+    for name in ["unicycle-ring", "figure-eight"] {
+        let path = format!("{}/../../configs/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+        let scenario = Scenario::load(std::path::Path::new(&path), &[]).expect("valid scenario");
         let records = run_batch(&scenario, &Method::ALL, false, 2, &|| {}).expect("runs");
         let s = method_summaries(&Method::ALL, &records);
         let (paper, trad) = (get(&s, Method::Paper), get(&s, Method::Traditional));

@@ -1,0 +1,181 @@
+//! What a validated scenario gives the stages: the camera model, the estimator and compensator
+//! settings, the plant's start and noise, the target path, and the sizes the real-time pipeline
+//! derives from its periods and delays. The in-process runner and the service binaries build
+//! their stages through these, so both build them the same way.
+
+use crate::error::range;
+use crate::{ConfigError, InitSection, Link, PipelineMode, Scenario};
+use uvs_core::Vec2;
+use uvs_core::camera::{Camera, Distortion, Intrinsics, Pose};
+use uvs_core::delay::{Compensation, CompensatorConfig, InitialJacobian, Method};
+use uvs_core::estimator::EstimatorSpec;
+use uvs_core::image::FrameGeometry;
+use uvs_core::nalgebra::Matrix2;
+use uvs_sim::path::TargetPath;
+
+impl Scenario {
+    /// Real time: the most ticks a frame can be behind the robot when it is used (delay and
+    /// jitter, one camera period of exposure phase, one tick of waiting for the next estimate).
+    pub fn realtime_delay_ticks(&self) -> usize {
+        let p = &self.pipeline;
+        let link = |l: Link| p.links.get(&l).map_or(0.0, |l| l.delay_ms + l.jitter_ms);
+        let worst_ms =
+            p.latency.delay_ms + p.latency.jitter_ms + p.camera_period_ms + link(Link::Features);
+        (worst_ms / p.period_ms).ceil() as usize + 1
+    }
+
+    /// Samples held by any latency stage at once (sizes the borrow limits): the camera edge's
+    /// [`Scenario::frames_in_flight`], or a link's samples within its longest delay.
+    pub fn samples_in_flight(&self) -> usize {
+        let p = &self.pipeline;
+        let links = p.links.iter().map(|(link, l)| {
+            let period = match link {
+                Link::Features => p.camera_period_ms,
+                _ => p.period_ms,
+            };
+            ((l.delay_ms + l.jitter_ms) / period).ceil() as usize + 1
+        });
+        links.fold(self.frames_in_flight(), usize::max)
+    }
+
+    /// Frames in flight in the latency stage at once (sizes its shared memory): lock-step h,
+    /// real time the frames captured within the longest delay.
+    pub fn frames_in_flight(&self) -> usize {
+        match self.pipeline.mode {
+            PipelineMode::Lockstep => self.delay(),
+            PipelineMode::Realtime => {
+                let p = &self.pipeline;
+                ((p.latency.delay_ms + p.latency.jitter_ms) / p.camera_period_ms).ceil() as usize
+                    + 1
+            }
+        }
+    }
+
+    /// True in real-time mode.
+    pub fn realtime(&self) -> bool {
+        self.pipeline.mode == PipelineMode::Realtime
+    }
+
+    /// The camera model.
+    pub fn camera_model(&self) -> Result<Camera, ConfigError> {
+        let c = &self.camera;
+        Camera::new(
+            Intrinsics {
+                fx: c.fx,
+                fy: c.fy,
+                cx: c.cx,
+                cy: c.cy,
+            },
+            Distortion {
+                k1: c.k1,
+                k2: c.k2,
+                p1: c.p1,
+                p2: c.p2,
+                k3: c.k3,
+            },
+            Pose {
+                position: c.position,
+                look_at: c.look_at,
+            },
+        )
+        .map_err(|e| match e {
+            uvs_core::camera::CameraError::Invalid {
+                field,
+                value,
+                allowed,
+            } => range(&format!("camera.{field}"), value, allowed),
+            uvs_core::camera::CameraError::Degenerate(why) => range(
+                "camera.position",
+                format!("{:?} looking at {:?}", c.position, c.look_at),
+                why,
+            ),
+        })
+    }
+
+    /// The frame geometry (tightly packed).
+    pub fn frame_geometry(&self) -> FrameGeometry {
+        FrameGeometry::packed(self.camera.width, self.camera.height, self.camera.format)
+    }
+
+    /// The chosen base estimator.
+    pub fn estimator_spec(&self) -> Result<EstimatorSpec, ConfigError> {
+        let e = &self.estimator;
+        Ok(match e.kind.as_str() {
+            "broyden" => EstimatorSpec::Broyden {
+                alpha: e.broyden.alpha,
+            },
+            "rls" => EstimatorSpec::Rls {
+                lambda: e.rls.lambda,
+                p0: e.rls.p0,
+            },
+            "kalman" => EstimatorSpec::Kalman {
+                q: e.kalman.q,
+                r: e.kalman.r,
+                p0: e.kalman.p0,
+            },
+            other => {
+                return Err(range(
+                    "estimator.kind",
+                    format!("{other:?}"),
+                    "broyden, rls, kalman",
+                ));
+            }
+        })
+    }
+
+    /// The delay h in ticks (validated ≥ 0).
+    pub fn delay(&self) -> usize {
+        self.run.delay_ticks.max(0) as usize
+    }
+
+    /// The compensator configuration for `method`.
+    pub fn compensator(&self, method: Method) -> Result<CompensatorConfig<2, 2>, ConfigError> {
+        let e = &self.estimator;
+        let init = match e.init {
+            InitSection::Guess { jacobian: g } => {
+                InitialJacobian::Guess(Matrix2::new(g[0][0], g[0][1], g[1][0], g[1][1]))
+            }
+            InitSection::Explore { step_mm } => {
+                InitialJacobian::Explore(Matrix2::identity() * step_mm)
+            }
+        };
+        Ok(CompensatorConfig {
+            method,
+            compensation: method.compensation(),
+            estimator: self.estimator_spec()?,
+            fit: self.compensation.fit,
+            target: self.compensation.target,
+            init,
+            min_step_mm: e.min_step_mm,
+            max_delay_ticks: self.compensation.max_delay_ticks,
+        })
+    }
+
+    /// The switches of `method` (for reports).
+    pub fn compensation_of(method: Method) -> Compensation {
+        method.compensation()
+    }
+
+    /// The robot's start position.
+    pub fn robot_start(&self) -> Vec2 {
+        Vec2::from(self.robot.start)
+    }
+
+    /// The target's path.
+    pub fn target_path(&self) -> TargetPath {
+        TargetPath::new(self.target.path)
+    }
+
+    /// The odometry noise.
+    pub fn odometry_noise(&self) -> uvs_sim::plant::OdometryNoise {
+        uvs_sim::plant::OdometryNoise {
+            noise_mm: self.robot.odometry_noise_mm,
+            noise_frac: self.robot.odometry_noise_frac,
+        }
+    }
+
+    /// The whole scenario as a TOML value (for `summary.json`).
+    pub fn to_toml_value(&self) -> toml::Value {
+        toml::Value::try_from(self).unwrap_or(toml::Value::Table(toml::Table::new()))
+    }
+}

@@ -1,0 +1,384 @@
+//! The sections of a scenario, as they are in the TOML file: every key, its type and its
+//! default. Unknown keys are rejected.
+
+use serde::{Deserialize, Serialize};
+use uvs_core::control::ControllerConfig;
+use uvs_core::delay::{FitConfig, Method, TargetConfig};
+use uvs_core::image::{ExtractorConfig, PixelFormat};
+use uvs_core::metrics::MetricsConfig;
+use uvs_sim::path::PathSpec;
+use uvs_sim::plant::PlantSpec;
+use uvs_sim::render::RenderConfig;
+
+/// How features reach the estimator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeatureSource {
+    /// Render frames and extract the markers.
+    Image,
+    /// Project the markers and add pixel noise (fast, for sweeps).
+    Direct,
+}
+
+/// `[run]`: length, seeds, delay, methods.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Ticks per run.
+    pub steps: u64,
+    /// First seed; seed i of a multi-seed run is `seed + i`.
+    pub seed: u64,
+    /// Number of seeds.
+    pub seeds: u64,
+    /// Camera delay h, ticks.
+    pub delay_ticks: i64,
+    /// Rendered frames or directly projected features.
+    pub features: FeatureSource,
+    /// Methods to run, in report order.
+    pub methods: Vec<Method>,
+}
+
+/// `[camera]`: OpenCV intrinsics and distortion, image size, pose.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Image width, px.
+    pub width: u32,
+    /// Image height, px.
+    pub height: u32,
+    /// Pixel format of rendered frames.
+    pub format: PixelFormat,
+    /// Focal length x, px.
+    pub fx: f64,
+    /// Focal length y, px.
+    pub fy: f64,
+    /// Principal point x, px.
+    pub cx: f64,
+    /// Principal point y, px.
+    pub cy: f64,
+    /// Radial distortion r².
+    #[serde(default)]
+    pub k1: f64,
+    /// Radial distortion r⁴.
+    #[serde(default)]
+    pub k2: f64,
+    /// Tangential distortion 1.
+    #[serde(default)]
+    pub p1: f64,
+    /// Tangential distortion 2.
+    #[serde(default)]
+    pub p2: f64,
+    /// Radial distortion r⁶.
+    #[serde(default)]
+    pub k3: f64,
+    /// Optical centre, world mm.
+    pub position: [f64; 3],
+    /// Point looked at, world mm.
+    pub look_at: [f64; 3],
+}
+
+/// `[robot]`: plant, start and odometry noise.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    /// Start position, mm.
+    pub start: [f64; 2],
+    /// The plant.
+    pub plant: PlantSpec,
+    /// Odometry noise σ per axis and tick, mm.
+    #[serde(default)]
+    pub odometry_noise_mm: f64,
+    /// Odometry noise σ per mm moved.
+    #[serde(default)]
+    pub odometry_noise_frac: f64,
+}
+
+/// `[target]`: the target's path.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetSection {
+    /// The path.
+    pub path: PathSpec,
+}
+
+/// `[noise]`: pixel noise of directly projected features.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseConfig {
+    /// σ of the pixel noise per coordinate, px (`features = "direct"`).
+    pub pixel_sigma_px: f64,
+}
+
+/// Parameters of the three base estimators; `kind` chooses one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorSection {
+    /// `broyden`, `rls` or `kalman`.
+    pub kind: String,
+    /// Updates with ‖Δp‖ below this are skipped, mm.
+    pub min_step_mm: f64,
+    /// Where the initial Ĵ comes from.
+    pub init: InitSection,
+    /// Broyden's step α ∈ (0, 1].
+    pub broyden: BroydenSection,
+    /// RLS: forgetting factor λ ∈ (0, 1] and P₀.
+    pub rls: RlsSection,
+    /// Kalman: q, r, P₀.
+    pub kalman: KalmanSection,
+}
+
+/// `estimator.init`: exploratory moves or a given guess.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum InitSection {
+    /// Two orthogonal exploratory moves (along x, then y) of `step_mm` each; Ĵ₀ = ΔF·ΔP⁻¹.
+    Explore {
+        /// Size of each move, mm.
+        step_mm: f64,
+    },
+    /// A given initial Ĵ, rows in px/mm.
+    Guess {
+        /// [[j11, j12], [j21, j22]].
+        jacobian: [[f64; 2]; 2],
+    },
+}
+
+/// `[estimator.broyden]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BroydenSection {
+    /// Step α ∈ (0, 1].
+    pub alpha: f64,
+}
+
+/// `[estimator.rls]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RlsSection {
+    /// Forgetting factor λ ∈ (0, 1].
+    pub lambda: f64,
+    /// P₀ = p0·I, mm⁻².
+    pub p0: f64,
+}
+
+/// `[estimator.kalman]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KalmanSection {
+    /// Process noise per update, (px/mm)².
+    pub q: f64,
+    /// Measurement noise of Δf, px².
+    pub r: f64,
+    /// Initial covariance, (px/mm)².
+    pub p0: f64,
+}
+
+/// `[compensation]`: the fit, the target predictor and the odometry history.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CompensationSection {
+    /// The polynomial fit of Ĵ.
+    pub fit: FitConfig,
+    /// The target predictor.
+    pub target: TargetConfig,
+    /// Largest delay odometry is kept for, ticks.
+    pub max_delay_ticks: usize,
+}
+
+/// How the pipeline runs (`uvs run`; `uvs sim` is always lock-step).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PipelineMode {
+    /// Every stage emits one sample per tick; the run is deterministic and matches `uvs sim`
+    /// bit for bit, however loaded the machine is.
+    #[default]
+    Lockstep,
+    /// The robot ticks on `period_ms`, the camera on `camera_period_ms`, the latency stage
+    /// delays by a duration: what a robot on a network camera lives with.
+    Realtime,
+}
+
+/// How a service waits for its inputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum WaitStrategy {
+    /// Sleep on iceoryx2 events (a WaitSet): no CPU while idle.
+    #[default]
+    Block,
+    /// Poll without sleeping: one core per service, for latency measurements only.
+    Spin,
+}
+
+/// Real time: what makes the estimator compute an estimate (and so the controller a command).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimateOn {
+    /// Every robot tick, with the frames that arrived since the last (the paper's sampled
+    /// loop): a frame waits for the next tick.
+    #[default]
+    Tick,
+    /// The first frame to arrive in a tick, at once, with the tick's odometry; a tick that
+    /// gets no frame is estimated when the next begins (and the run's last tick when it
+    /// begins). At most one estimate per tick, so the compensator still sees every tick's
+    /// odometry once, in order; the command then waits only for the robot's next tick.
+    Frame,
+}
+
+/// The real-time network camera's delay: each frame is released `delay_ms` after its capture,
+/// plus a uniform jitter in ±`jitter_ms`, in capture order; a frame is lost with probability
+/// `drop`. Jitter and drops are drawn from the run's seed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LatencySection {
+    /// Delay from capture to release, ms.
+    pub delay_ms: f64,
+    /// Half-width of the uniform jitter, ms (≤ `delay_ms`).
+    pub jitter_ms: f64,
+    /// Probability that a frame is lost, 0 ≤ drop < 1.
+    pub drop: f64,
+}
+
+impl Default for LatencySection {
+    fn default() -> Self {
+        Self {
+            delay_ms: 40.0,
+            jitter_ms: 0.0,
+            drop: 0.0,
+        }
+    }
+}
+
+/// An edge of the pipeline a further latency stage can be injected on (real time). The camera
+/// edge's is `pipeline.latency`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Link {
+    /// Features → estimator.
+    Features,
+    /// Odometry → estimator (a robot reporting over a network).
+    Odometry,
+    /// Estimator → controller.
+    Estimate,
+    /// Controller → robot (commands over a network).
+    Command,
+}
+
+impl Link {
+    /// Every link, in pipeline order.
+    pub const ALL: [Link; 4] = [
+        Link::Features,
+        Link::Odometry,
+        Link::Estimate,
+        Link::Command,
+    ];
+
+    /// The link's name in the config and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Link::Features => "features",
+            Link::Odometry => "odometry",
+            Link::Estimate => "estimate",
+            Link::Command => "command",
+        }
+    }
+
+    /// A small code ≥ 1 that tells the link's latency stage apart from the camera edge's (0).
+    pub fn code(self) -> u32 {
+        self as u32 + 1
+    }
+}
+
+impl std::str::FromStr for Link {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Link::ALL
+            .into_iter()
+            .find(|l| l.name() == s)
+            .ok_or_else(|| format!("{s}: allowed features, odometry, estimate, command"))
+    }
+}
+
+/// `[pipeline]`: how `uvs run` runs the scenario. Optional; the defaults are lock-step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineSection {
+    /// `lockstep` or `realtime`.
+    pub mode: PipelineMode,
+    /// Real time: the robot's sample period (one tick), ms. A run lasts `run.steps` ticks.
+    pub period_ms: f64,
+    /// Real time: the camera's frame period, ms (its own clock).
+    pub camera_period_ms: f64,
+    /// Real time: the camera's first exposure, ms after the robot's first tick.
+    pub camera_phase_ms: f64,
+    /// Real time: the camera edge's delay (lock-step uses `run.delay_ticks`).
+    pub latency: LatencySection,
+    /// How every service waits: `block` (default) or `spin`.
+    pub wait: WaitStrategy,
+    /// Real time: `tick` (default: the estimator runs on each robot tick) or `frame` (on the
+    /// first frame of each tick, at once).
+    pub estimate_on: EstimateOn,
+    /// Real time: further latency stages, one per edge, e.g.
+    /// `links = { odometry = { delay_ms = 5.0 }, command = { delay_ms = 3.0, jitter_ms = 1.0 } }`.
+    pub links: std::collections::BTreeMap<Link, LatencySection>,
+    /// The CPUs the pipeline's services run on (each service pins itself at start; empty, the
+    /// default: wherever the scheduler puts them). On a VM, where waking an idle vCPU costs
+    /// tens of µs, one core for a whole moderate-rate pipeline keeps every hop's wake-up local.
+    pub cpus: Vec<usize>,
+    /// Real time: how long each subscriber's frame queue holds frames, ms (default 250; at
+    /// least 4 frames): how long a stall (of the machine, of a stage) the pipeline rides out
+    /// without losing a frame. A camera further behind its clock than this skips the older
+    /// exposures. Each frame topic reserves shared memory for about
+    /// 2 × `frame_queue_ms` / `camera_period_ms` frames; only what a stall fills is touched.
+    pub frame_queue_ms: f64,
+}
+
+/// The most CPUs `pipeline.cpus` may name (Linux's `cpu_set_t`).
+pub const MAX_CPUS: usize = 1024;
+
+impl Default for PipelineSection {
+    fn default() -> Self {
+        Self {
+            mode: PipelineMode::Lockstep,
+            period_ms: 20.0,
+            camera_period_ms: 20.0,
+            camera_phase_ms: 1.0,
+            latency: LatencySection::default(),
+            wait: WaitStrategy::Block,
+            estimate_on: EstimateOn::Tick,
+            links: Default::default(),
+            cpus: Vec::new(),
+            frame_queue_ms: 250.0,
+        }
+    }
+}
+
+/// A whole scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// `[run]`.
+    pub run: RunConfig,
+    /// `[camera]`.
+    pub camera: CameraConfig,
+    /// `[robot]`.
+    pub robot: RobotConfig,
+    /// `[target]`.
+    pub target: TargetSection,
+    /// `[noise]`.
+    pub noise: NoiseConfig,
+    /// `[render]`.
+    pub render: RenderConfig,
+    /// `[features]`.
+    pub features: ExtractorConfig,
+    /// `[estimator]`.
+    pub estimator: EstimatorSection,
+    /// `[compensation]`.
+    pub compensation: CompensationSection,
+    /// `[controller]`.
+    pub controller: ControllerConfig,
+    /// `[metrics]`.
+    pub metrics: MetricsConfig,
+    /// `[pipeline]` (optional).
+    #[serde(default)]
+    pub pipeline: PipelineSection,
+}

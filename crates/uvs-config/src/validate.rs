@@ -1,0 +1,416 @@
+//! Validation: every range of a deserialized scenario, the first violation returned as one line
+//! that names the key and the allowed values.
+
+use crate::error::range;
+use crate::{ConfigError, InitSection, LatencySection, MAX_CPUS, PipelineMode, Scenario};
+use uvs_core::polyfit::{MAX_DEGREE, MAX_WINDOW};
+use uvs_sim::path::PathSpec;
+use uvs_sim::plant::PlantSpec;
+
+impl Scenario {
+    /// Checks every range; the first violation is returned.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let r = &self.run;
+        if !(1..=1_000_000).contains(&r.steps) {
+            return Err(range("run.steps", r.steps, "1 ≤ steps ≤ 1000000"));
+        }
+        if !(1..=10_000).contains(&r.seeds) {
+            return Err(range("run.seeds", r.seeds, "1 ≤ seeds ≤ 10000"));
+        }
+        let max_delay = self.compensation.max_delay_ticks;
+        if !(0..=max_delay as i64).contains(&r.delay_ticks) {
+            return Err(range(
+                "run.delay_ticks",
+                r.delay_ticks,
+                &format!("0 ≤ delay_ticks ≤ compensation.max_delay_ticks = {max_delay}"),
+            ));
+        }
+        if !(1..=1024).contains(&max_delay) {
+            return Err(range(
+                "compensation.max_delay_ticks",
+                max_delay,
+                "1 ≤ max_delay_ticks ≤ 1024",
+            ));
+        }
+        if r.methods.is_empty() {
+            return Err(range(
+                "run.methods",
+                "[]",
+                "a non-empty list of traditional, aligned, smith, paper, oracle",
+            ));
+        }
+        let c = &self.camera;
+        if !(1..=16384).contains(&c.width) {
+            return Err(range("camera.width", c.width, "1 ≤ width ≤ 16384"));
+        }
+        if !(1..=16384).contains(&c.height) {
+            return Err(range("camera.height", c.height, "1 ≤ height ≤ 16384"));
+        }
+        self.camera_model()?;
+        let finite_pos = |key: &str, v: f64| -> Result<(), ConfigError> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(range(key, v, "a finite number ≥ 0"))
+            }
+        };
+        finite_pos("robot.odometry_noise_mm", self.robot.odometry_noise_mm)?;
+        finite_pos("robot.odometry_noise_frac", self.robot.odometry_noise_frac)?;
+        finite_pos("noise.pixel_sigma_px", self.noise.pixel_sigma_px)?;
+        finite_pos("render.noise_sigma", self.render.noise_sigma)?;
+        if !self.robot.start.iter().all(|v| v.is_finite()) {
+            return Err(range(
+                "robot.start",
+                format!("{:?}", self.robot.start),
+                "finite mm",
+            ));
+        }
+        if let PlantSpec::Unicycle {
+            max_speed_mm,
+            max_turn_deg,
+            heading_deg,
+        } = self.robot.plant
+        {
+            if !(max_speed_mm > 0.0 && max_speed_mm.is_finite()) {
+                return Err(range("robot.plant.max_speed_mm", max_speed_mm, "> 0"));
+            }
+            if !(max_turn_deg > 0.0 && max_turn_deg <= 180.0) {
+                return Err(range(
+                    "robot.plant.max_turn_deg",
+                    max_turn_deg,
+                    "0 < max_turn_deg ≤ 180",
+                ));
+            }
+            if !heading_deg.is_finite() {
+                return Err(range(
+                    "robot.plant.heading_deg",
+                    heading_deg,
+                    "finite degrees",
+                ));
+            }
+        }
+        self.validate_path()?;
+        self.validate_pipeline()?;
+        self.validate_image()?;
+        self.validate_estimator()?;
+        let ctl = &self.controller;
+        if !(ctl.gain > 0.0 && ctl.gain <= 2.0) {
+            return Err(range("controller.gain", ctl.gain, "0 < gain ≤ 2"));
+        }
+        if !(ctl.max_step_mm > 0.0 && ctl.max_step_mm.is_finite()) {
+            return Err(range(
+                "controller.max_step_mm",
+                ctl.max_step_mm,
+                "a finite number > 0",
+            ));
+        }
+        finite_pos("controller.sigma_floor", ctl.sigma_floor)?;
+        let m = &self.metrics;
+        if m.steady_from > m.steady_to {
+            return Err(range(
+                "metrics.steady_from",
+                m.steady_from,
+                &format!("≤ metrics.steady_to = {}", m.steady_to),
+            ));
+        }
+        for (key, v) in [
+            ("metrics.reach_mm", m.reach_mm),
+            ("metrics.settle_px", m.settle_px),
+            ("metrics.diverge_mm", m.diverge_mm),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(range(key, v, "a finite number > 0"));
+            }
+        }
+        Ok(())
+    }
+
+    fn validate_pipeline(&self) -> Result<(), ConfigError> {
+        fn validate_latency(key: &str, l: &LatencySection) -> Result<(), ConfigError> {
+            if !(0.0..=10_000.0).contains(&l.delay_ms) {
+                return Err(range(
+                    &format!("{key}.delay_ms"),
+                    l.delay_ms,
+                    "0 ≤ ms ≤ 10000",
+                ));
+            }
+            if !(0.0..=l.delay_ms).contains(&l.jitter_ms) {
+                return Err(range(
+                    &format!("{key}.jitter_ms"),
+                    l.jitter_ms,
+                    &format!("0 ≤ ms ≤ delay_ms = {}", l.delay_ms),
+                ));
+            }
+            if !(0.0..1.0).contains(&l.drop) {
+                return Err(range(&format!("{key}.drop"), l.drop, "0 ≤ drop < 1"));
+            }
+            Ok(())
+        }
+        let p = &self.pipeline;
+        for (key, v) in [
+            ("pipeline.period_ms", p.period_ms),
+            ("pipeline.camera_period_ms", p.camera_period_ms),
+        ] {
+            if !(0.1..=10_000.0).contains(&v) {
+                return Err(range(key, v, "0.1 ≤ ms ≤ 10000"));
+            }
+        }
+        if !(0.0..p.camera_period_ms).contains(&p.camera_phase_ms) {
+            return Err(range(
+                "pipeline.camera_phase_ms",
+                p.camera_phase_ms,
+                &format!("0 ≤ ms < camera_period_ms = {}", p.camera_period_ms),
+            ));
+        }
+        if !(1.0..=1000.0).contains(&p.frame_queue_ms) {
+            return Err(range(
+                "pipeline.frame_queue_ms",
+                p.frame_queue_ms,
+                "1 ≤ ms ≤ 1000",
+            ));
+        }
+        if let Some(&cpu) = p.cpus.iter().find(|&&c| c >= MAX_CPUS) {
+            return Err(range(
+                "pipeline.cpus",
+                cpu,
+                &format!("CPU numbers < {MAX_CPUS}"),
+            ));
+        }
+        validate_latency("pipeline.latency", &p.latency)?;
+        for (link, l) in &p.links {
+            validate_latency(&format!("pipeline.links.{}", link.name()), l)?;
+        }
+        if !p.links.is_empty() && p.mode != PipelineMode::Realtime {
+            return Err(range(
+                "pipeline.links",
+                format!("{} link(s)", p.links.len()),
+                "only with mode = \"realtime\" (lock-step delays the camera edge by run.delay_ticks)",
+            ));
+        }
+        if p.mode == PipelineMode::Realtime {
+            let need = self.realtime_delay_ticks();
+            let max_delay = self.compensation.max_delay_ticks;
+            if need > max_delay {
+                return Err(range(
+                    "compensation.max_delay_ticks",
+                    max_delay,
+                    &format!(
+                        "≥ {need}: frames may be that many ticks old with pipeline.latency (delay + jitter + camera period)"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn validate_path(&self) -> Result<(), ConfigError> {
+        type Checks = Vec<(&'static str, f64)>;
+        let (step, finite, lengths): (f64, Checks, Checks) = match self.target.path {
+            PathSpec::Ring {
+                start,
+                length_mm,
+                step_mm,
+                heading_deg,
+                ..
+            } => (
+                step_mm,
+                vec![
+                    ("target.path.start", start[0] + start[1]),
+                    ("target.path.heading_deg", heading_deg),
+                ],
+                vec![("target.path.length_mm", length_mm)],
+            ),
+            PathSpec::Line {
+                start,
+                step_mm,
+                heading_deg,
+            } => (
+                step_mm,
+                vec![
+                    ("target.path.start", start[0] + start[1]),
+                    ("target.path.heading_deg", heading_deg),
+                ],
+                vec![],
+            ),
+            PathSpec::FigureEight {
+                centre,
+                width_mm,
+                step_mm,
+            } => (
+                step_mm,
+                vec![("target.path.centre", centre[0] + centre[1])],
+                vec![("target.path.width_mm", width_mm)],
+            ),
+        };
+        if !(step >= 0.0 && step.is_finite()) {
+            return Err(range("target.path.step_mm", step, "a finite number ≥ 0"));
+        }
+        for (key, v) in finite {
+            if !v.is_finite() {
+                return Err(range(key, v, "finite numbers"));
+            }
+        }
+        for (key, v) in lengths {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(range(key, v, "a finite length > 0 mm"));
+            }
+        }
+        Ok(())
+    }
+
+    fn validate_image(&self) -> Result<(), ConfigError> {
+        let ch = self.camera.format.channels();
+        for (key, m) in [
+            ("render.robot", &self.render.robot),
+            ("render.target", &self.render.target),
+        ] {
+            if m.channel >= ch {
+                return Err(range(
+                    &format!("{key}.channel"),
+                    m.channel,
+                    &format!("< {ch} for camera.format = {:?}", self.camera.format),
+                ));
+            }
+            if !(m.diameter_mm > 0.0 && m.diameter_mm.is_finite()) {
+                return Err(range(&format!("{key}.diameter_mm"), m.diameter_mm, "> 0"));
+            }
+        }
+        if !(1..=16).contains(&self.render.supersample) {
+            return Err(range(
+                "render.supersample",
+                self.render.supersample,
+                "1 ≤ supersample ≤ 16",
+            ));
+        }
+        let f = &self.features;
+        for (key, m) in [("features.robot", &f.robot), ("features.target", &f.target)] {
+            if m.channel >= ch {
+                return Err(range(
+                    &format!("{key}.channel"),
+                    m.channel,
+                    &format!("< {ch} for camera.format = {:?}", self.camera.format),
+                ));
+            }
+        }
+        if !(1..=64).contains(&f.coarse_step) {
+            return Err(range(
+                "features.coarse_step",
+                f.coarse_step,
+                "1 ≤ coarse_step ≤ 64",
+            ));
+        }
+        if f.min_area_px > f.max_area_px {
+            return Err(range(
+                "features.min_area_px",
+                f.min_area_px,
+                "≤ features.max_area_px",
+            ));
+        }
+        Ok(())
+    }
+
+    fn validate_estimator(&self) -> Result<(), ConfigError> {
+        let e = &self.estimator;
+        self.estimator_spec()?;
+        if !(e.min_step_mm >= 0.0 && e.min_step_mm.is_finite()) {
+            return Err(range(
+                "estimator.min_step_mm",
+                e.min_step_mm,
+                "a finite number ≥ 0",
+            ));
+        }
+        match e.init {
+            InitSection::Explore { step_mm } if !(step_mm > 0.0 && step_mm.is_finite()) => {
+                return Err(range(
+                    "estimator.init.step_mm",
+                    step_mm,
+                    "a finite number > 0",
+                ));
+            }
+            InitSection::Guess { jacobian }
+                if !jacobian.iter().flatten().all(|v| v.is_finite()) =>
+            {
+                return Err(range(
+                    "estimator.init.jacobian",
+                    format!("{jacobian:?}"),
+                    "finite px/mm",
+                ));
+            }
+            _ => {}
+        }
+        let b = e.broyden.alpha;
+        if !(b > 0.0 && b <= 1.0) {
+            return Err(range("estimator.broyden.alpha", b, "0 < alpha ≤ 1"));
+        }
+        let rls = e.rls;
+        if !(rls.lambda > 0.0 && rls.lambda <= 1.0) {
+            return Err(range("estimator.rls.lambda", rls.lambda, "0 < lambda ≤ 1"));
+        }
+        if !(rls.p0 > 0.0 && rls.p0.is_finite()) {
+            return Err(range("estimator.rls.p0", rls.p0, "a finite number > 0"));
+        }
+        let k = e.kalman;
+        if !(k.q >= 0.0 && k.q.is_finite()) {
+            return Err(range("estimator.kalman.q", k.q, "a finite number ≥ 0"));
+        }
+        if !(k.r > 0.0 && k.r.is_finite()) {
+            return Err(range("estimator.kalman.r", k.r, "a finite number > 0"));
+        }
+        if !(k.p0 > 0.0 && k.p0.is_finite()) {
+            return Err(range("estimator.kalman.p0", k.p0, "a finite number > 0"));
+        }
+        let fit = &self.compensation.fit;
+        if !(1..=MAX_WINDOW).contains(&fit.window) {
+            return Err(range(
+                "compensation.fit.window",
+                fit.window,
+                &format!("1 ≤ window ≤ {MAX_WINDOW}"),
+            ));
+        }
+        if fit.degree >= fit.window || fit.degree > MAX_DEGREE {
+            return Err(range(
+                "compensation.fit.degree",
+                fit.degree,
+                &format!(
+                    "0 ≤ degree < compensation.fit.window = {} and degree ≤ {MAX_DEGREE}",
+                    fit.window
+                ),
+            ));
+        }
+        if !(fit.weight_decay > 0.0 && fit.weight_decay <= 1.0) {
+            return Err(range(
+                "compensation.fit.weight_decay",
+                fit.weight_decay,
+                "0 < weight_decay ≤ 1",
+            ));
+        }
+        if !(fit.min_spread_mm >= 0.0 && fit.min_spread_mm.is_finite()) {
+            return Err(range(
+                "compensation.fit.min_spread_mm",
+                fit.min_spread_mm,
+                "a finite number ≥ 0",
+            ));
+        }
+        if !(fit.max_extrapolation >= 1.0 && fit.max_extrapolation.is_finite()) {
+            return Err(range(
+                "compensation.fit.max_extrapolation",
+                fit.max_extrapolation,
+                "a finite number ≥ 1 (half-spreads of the window)",
+            ));
+        }
+        let t = &self.compensation.target;
+        let need = match t.model {
+            uvs_core::delay::TargetModel::None => 1,
+            uvs_core::delay::TargetModel::ConstantVelocity => 2,
+            uvs_core::delay::TargetModel::ConstantAcceleration => 3,
+        };
+        if !(need..=MAX_WINDOW).contains(&t.window) {
+            return Err(range(
+                "compensation.target.window",
+                t.window,
+                &format!("{need} ≤ window ≤ {MAX_WINDOW} for model {:?}", t.model),
+            ));
+        }
+        Ok(())
+    }
+}
