@@ -1,7 +1,7 @@
 //! `uvs bench ipc | wakeup | stage | pipeline | idle`: the arguments, their checks, and the
 //! dispatch to the benches of `uvs-bench`.
 
-use crate::UsageError;
+use crate::args::UsageError;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};

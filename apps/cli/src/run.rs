@@ -1,6 +1,6 @@
 //! `uvs run`: a scenario as a multi-process pipeline, through the supervisor.
 
-use crate::{Common, UsageError, default_out, load, overrides};
+use crate::args::{Common, UsageError, default_out, load, overrides};
 use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;

@@ -1,6 +1,6 @@
 //! `uvs sim` and `uvs sweep`: a scenario in one process, through the in-process runner.
 
-use crate::{Common, UsageError, default_out, load, threads};
+use crate::args::{Common, UsageError, default_out, load, threads};
 use anyhow::Result;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};

@@ -43,6 +43,23 @@ fn results(config: &Path) -> serde_json::Value {
     })
 }
 
+/// The figures agree: the same keys, numbers within 1e-12 relative (serde_json's float parser
+/// may miss the stored value by an ulp; the digest holds every bit), the rest equal.
+fn same_figures(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+    match (a.as_object(), b.as_object()) {
+        (Some(a), Some(b)) => {
+            a.len() == b.len()
+                && a.iter().all(|(k, x)| {
+                    b.get(k).is_some_and(|y| match (x.as_f64(), y.as_f64()) {
+                        (Some(x), Some(y)) => (x - y).abs() <= 1e-12 * x.abs().max(y.abs()),
+                        _ => x == y,
+                    })
+                })
+        }
+        _ => false,
+    }
+}
+
 #[test]
 fn every_shipped_config_gives_its_golden_results() {
     let bless = std::env::var_os("UVS_BLESS").is_some();
@@ -75,7 +92,7 @@ fn every_shipped_config_gives_its_golden_results() {
         };
         let want: serde_json::Value = serde_json::from_str(&text).expect("golden json");
         for (method, figures) in want["methods"].as_object().expect("methods") {
-            if &got["methods"][method] != figures {
+            if !same_figures(&got["methods"][method], figures) {
                 failures.push(format!(
                     "{name} {method}: golden {figures}\n    now {}",
                     got["methods"][method]

@@ -7,6 +7,7 @@
 //! `max_step_mm`. Anything non-finite yields a zero command.
 
 use crate::delay::{Estimate, Phase};
+use crate::linalg::min_symmetric_eigenvalue;
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
@@ -33,47 +34,6 @@ impl Default for ControllerConfig {
             feed_forward: true,
         }
     }
-}
-
-/// Smallest eigenvalue of a symmetric N×N matrix (cyclic Jacobi rotations).
-pub fn min_symmetric_eigenvalue<const N: usize>(a: &SMatrix<f64, N, N>) -> f64 {
-    let mut a = *a;
-    let scale = a.norm().max(f64::MIN_POSITIVE);
-    for _ in 0..64 {
-        let mut off = 0.0;
-        for p in 0..N {
-            for q in (p + 1)..N {
-                off += a[(p, q)] * a[(p, q)];
-            }
-        }
-        if off.sqrt() <= 1e-15 * scale {
-            break;
-        }
-        for p in 0..N {
-            for q in (p + 1)..N {
-                let apq = a[(p, q)];
-                if apq == 0.0 {
-                    continue;
-                }
-                let theta = (a[(q, q)] - a[(p, p)]) / (2.0 * apq);
-                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
-                let t = if theta == 0.0 { 1.0 } else { t };
-                let c = 1.0 / (t * t + 1.0).sqrt();
-                let s = t * c;
-                for r in 0..N {
-                    let (arp, arq) = (a[(r, p)], a[(r, q)]);
-                    a[(r, p)] = c * arp - s * arq;
-                    a[(r, q)] = s * arp + c * arq;
-                }
-                for r in 0..N {
-                    let (apr, aqr) = (a[(p, r)], a[(q, r)]);
-                    a[(p, r)] = c * apr - s * aqr;
-                    a[(q, r)] = s * apr + c * aqr;
-                }
-            }
-        }
-    }
-    (0..N).map(|i| a[(i, i)]).fold(f64::INFINITY, f64::min)
 }
 
 /// Damped pseudo-inverse applied to a vector: (ĴᵀĴ + μ²I)⁻¹Ĵᵀ v (see the module docs).
@@ -144,7 +104,7 @@ impl ImageController {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{Matrix2, Matrix3, Vector2};
+    use nalgebra::{Matrix2, Vector2};
     use proptest::prelude::*;
 
     fn estimate(j: Matrix2<f64>, robot: Vector2<f64>, target: Vector2<f64>) -> Estimate<2, 2> {
@@ -190,13 +150,6 @@ mod tests {
             Vector2::zeros(),
         );
         assert_eq!(ctl.command(&nan), Vector2::zeros());
-    }
-
-    #[test]
-    fn jacobi_finds_the_smallest_eigenvalue() {
-        let a = Matrix3::new(4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 1.0);
-        let expected = a.symmetric_eigenvalues().min();
-        assert!((min_symmetric_eigenvalue(&a) - expected).abs() < 1e-12);
     }
 
     proptest! {

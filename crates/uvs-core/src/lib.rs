@@ -7,6 +7,7 @@
 //! * [`polyfit`]: stable weighted least-squares polynomial fits (paper eq. 9–12).
 //! * [`delay`]: the paper's time-delay compensation as a wrapper around any base estimator.
 //! * [`control`]: the image-based control law with a damped pseudo-inverse.
+//! * [`linalg`]: the small linear algebra both of them share.
 //! * [`image`]: 8-bit frame geometry shared by the renderer and the feature extractor.
 //! * [`metrics`]: per-step errors and per-run summary figures.
 //!
@@ -18,6 +19,7 @@ pub mod control;
 pub mod delay;
 pub mod estimator;
 pub mod image;
+pub mod linalg;
 pub mod metrics;
 pub mod polyfit;
 

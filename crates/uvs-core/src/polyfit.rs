@@ -215,6 +215,12 @@ impl PolyDesign {
 }
 
 impl PolyFit {
+    /// Clamps `x` to within `limit` half-spreads of the fit window's centre.
+    pub fn clamp_abscissa(&self, x: f64, limit: f64) -> f64 {
+        let (c, h) = self.centre_scale();
+        x.clamp(c - limit * h, c + limit * h)
+    }
+
     /// A constant polynomial.
     pub fn constant(value: f64) -> Self {
         let mut coeffs = [0.0; COLS];

@@ -4,9 +4,9 @@
 
 use crate::plot::{PlotError, series_svg, trajectory_svg};
 use crate::record::RunRecord;
-use crate::{
+use crate::steps::write_steps_csv;
+use crate::summary::{
     FrameDelaySummary, MethodSummary, summarize_frame_delays, summarize_runs, summary_table,
-    write_steps_csv,
 };
 use serde::Serialize;
 use std::fs::File;

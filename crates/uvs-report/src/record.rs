@@ -2,7 +2,7 @@
 //! into its errors and its `steps.csv` row: `uvs sim` and the pipeline's recorder both use it,
 //! so their files agree bit for bit.
 
-use crate::StepRow;
+use crate::steps::StepRow;
 use uvs_core::camera::Camera;
 use uvs_core::delay::{Estimate, FrameFeatures, Method};
 use uvs_core::metrics::{RunSummary, StepErrors};

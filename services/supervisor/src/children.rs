@@ -3,7 +3,7 @@
 //! exited, and stopping them (SIGTERM, then SIGKILL after a grace period). Also the probe a run
 //! may start beside them, which is no part of the pipeline.
 
-use crate::{Launch, PipelineError, ServiceExe, ServiceSpec};
+use crate::launch::{Launch, PipelineError, ServiceExe, ServiceSpec};
 use anyhow::{Context, Result, bail};
 use std::collections::BTreeMap;
 use std::os::unix::process::CommandExt;

@@ -10,101 +10,25 @@
 //! (SIGTERM, then SIGKILL after a timeout) and removes the prefix's files.
 
 pub mod children;
+pub mod launch;
 pub mod recorder;
 
 pub use children::{Children, spawn, wait_ready};
+pub use launch::{Launch, PipelineError, SERVICES, ServiceExe, ServiceSpec, current_exe, services};
 pub use recorder::RECORDER_WINDOW;
 
-use anyhow::{Context, Result};
-use recorder::{Ports, record_run, to_record};
-use std::path::{Path, PathBuf};
+use crate::children::{ProbeChild, wait_probe};
+use crate::recorder::{Ports, record_run, to_record};
+use anyhow::Result;
 use std::time::Duration;
 use uvs_bus::Bus;
-use uvs_config::{Link, Scenario};
+use uvs_config::Scenario;
 use uvs_core::delay::Method;
 use uvs_msg::{
     CONTROL_GO, CONTROL_START, CommandMsg, Control, EstimateMsg, Features, NO_TICK, Ready,
-    Recorded, StageId, Truth, topic,
+    Recorded, Truth, topic,
 };
 use uvs_report::RunRecord;
-
-/// A pipeline failure that is the user's to fix (exit status 2).
-#[derive(Debug, thiserror::Error)]
-pub enum PipelineError {
-    /// Bad input: a prefix in use, an invalid prefix.
-    #[error("{0}")]
-    Usage(String),
-}
-
-/// The services of a pipeline, in start order.
-pub const SERVICES: [(&str, StageId); 6] = [
-    ("odometry", StageId::Odometry),
-    ("camera", StageId::Camera),
-    ("latency", StageId::Latency),
-    ("features", StageId::Features),
-    ("estimator", StageId::Estimator),
-    ("controller", StageId::Controller),
-];
-
-/// One service process of a pipeline.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ServiceSpec {
-    /// Its name: the stage's, or `latency-LINK` for a latency stage on a link.
-    pub name: String,
-    /// Its stage.
-    pub stage: StageId,
-    /// 0, or the link's code for a latency stage on a link.
-    pub instance: u32,
-    /// The link it delays (a further latency stage).
-    pub link: Option<Link>,
-}
-
-/// The services `scenario` runs, in start order: the six stages, then a latency stage for each
-/// of `pipeline.links`.
-pub fn services(scenario: &Scenario) -> Vec<ServiceSpec> {
-    let mut v: Vec<ServiceSpec> = SERVICES
-        .iter()
-        .map(|&(name, stage)| ServiceSpec {
-            name: name.to_owned(),
-            stage,
-            instance: 0,
-            link: None,
-        })
-        .collect();
-    v.extend(scenario.pipeline.links.keys().map(|&link| ServiceSpec {
-        name: format!("latency-{}", link.name()),
-        stage: StageId::Latency,
-        instance: link.code(),
-        link: Some(link),
-    }));
-    v
-}
-
-/// Which executables the services run as.
-#[derive(Debug, Clone)]
-pub enum ServiceExe {
-    /// `uvs service NAME` of this very executable: always the same build as the supervisor.
-    SelfExe(PathBuf),
-    /// The standalone binaries `uvs-NAME` in this directory.
-    Binaries(PathBuf),
-}
-
-/// How to launch a pipeline.
-#[derive(Debug, Clone)]
-pub struct Launch {
-    /// The config file the services read.
-    pub config: PathBuf,
-    /// The overrides given to `uvs run`, passed on to every service.
-    pub overrides: Vec<String>,
-    /// The run prefix.
-    pub prefix: String,
-    /// How to start the services.
-    pub services: ServiceExe,
-    /// How long a service may take to become ready.
-    pub ready_timeout: Duration,
-    /// Start the latency probe with the run, writing its figures here as JSON.
-    pub probe: Option<PathBuf>,
-}
 
 /// Runs every (method, seed) of `scenario` through the pipeline; prints the processes it starts.
 pub fn run_pipeline(
@@ -157,8 +81,8 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
     // Stopped (SIGINT: it writes its JSON) when this returns, however it returns.
     let _probe = match &launch.probe {
         Some(json) => {
-            let probe = children::ProbeChild::spawn(launch, json)?;
-            children::wait_probe(&ports.ready, launch.ready_timeout);
+            let probe = ProbeChild::spawn(launch, json)?;
+            wait_probe(&ports.ready, launch.ready_timeout);
             Some(probe)
         }
         None => None,
@@ -204,11 +128,4 @@ fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result
     ports.control.send(Control::exit(run))?;
     children.join(Duration::from_secs(3));
     Ok(records)
-}
-
-/// The running `uvs` executable and its directory (where cargo puts the service binaries too).
-pub fn current_exe() -> Result<(PathBuf, PathBuf)> {
-    let exe = std::env::current_exe().context("cannot find the uvs executable")?;
-    let dir = exe.parent().map(Path::to_path_buf).unwrap_or_default();
-    Ok((exe, dir))
 }
