@@ -58,13 +58,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    uvs_service::init_logging();
     let cli = Cli::parse();
     if let Command::Service { name, args } = &cli.command {
         let label = format!("uvs-{name}");

@@ -182,3 +182,65 @@ fn killing_the_probe_mid_run_changes_nothing_and_a_new_one_reattaches() {
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_file(&json);
 }
+
+/// Only the project's own lines: a real-time run with the probe prints no iceoryx2 line, and
+/// neither does a probe that cleans up after a dead node whose details are gone (where iceoryx2
+/// falls back on its global config: unset, it searches for a config file and warns that there
+/// is none, once per dead port).
+#[test]
+fn iceoryx2_prints_nothing_with_the_probe_nor_when_it_cleans_up_a_dead_node() {
+    let iceoryx2_lines = |stderr: &[u8]| -> Vec<String> {
+        String::from_utf8_lossy(stderr)
+            .lines()
+            .filter(|l| l.contains("WARN") || l.contains("iceoryx2"))
+            .map(|l| l.chars().take(200).collect())
+            .collect()
+    };
+    let out = tmp("probe-quiet");
+    let prefix = format!("prq{}", std::process::id());
+    let o = uvs(&[
+        "run",
+        REALTIME,
+        "--probe",
+        "--seeds",
+        "1",
+        "--set",
+        "run.steps=40",
+        "--prefix",
+        &prefix,
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(iceoryx2_lines(&o.stderr), Vec::<String>::new());
+    let _ = std::fs::remove_dir_all(&out);
+
+    // A service killed mid-run leaves a dead node; without its details iceoryx2 cannot read the
+    // node's own config when the probe's node cleans up after it.
+    let dead = format!("prd{}", std::process::id());
+    let mut service = Command::new(env!("CARGO_BIN_EXE_uvs"))
+        .args(["service", "odometry", "--config", CONFIG, "--prefix", &dead])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("service");
+    let started = std::time::Instant::now();
+    while uvs_bus::live_nodes(&dead).expect("nodes").is_empty() {
+        assert!(started.elapsed() < Duration::from_secs(20), "no node");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    service.kill().expect("SIGKILL");
+    let _ = service.wait();
+    let details: Vec<_> = uvs_bus::run_files(&dead)
+        .into_iter()
+        .filter(|p| p.to_string_lossy().ends_with("_node.details"))
+        .collect();
+    assert!(!details.is_empty(), "the dead node's details");
+    for d in &details {
+        std::fs::remove_file(d).expect("remove details");
+    }
+    let probe = uvs(&["probe", "--prefix", &dead, "--quiet", "--duration", "0.3"]);
+    let lines = iceoryx2_lines(&probe.stderr);
+    let _ = uvs_bus::remove_run_files(&dead);
+    assert_eq!(lines, Vec::<String>::new());
+}

@@ -11,7 +11,10 @@
 //!   for measurement) and calls back on every wake-up;
 //! * [`remove_run_files`]: removes what a run's prefix left in /dev/shm and /tmp/iceoryx2.
 //!
-//! iceoryx2's own log goes to `tracing` (the `tracing` feature of iceoryx2).
+//! iceoryx2's own log goes to `tracing` (the `tracing` feature of iceoryx2), errors only unless
+//! `IOX2_LOG_LEVEL` asks for more ([`quiet_iceoryx2`]); and the first [`Bus`] a process opens
+//! makes its config iceoryx2's global one, so iceoryx2 never looks for a config file of its own
+//! (and warns that it found none) when it cleans up after a dead node.
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -141,6 +144,43 @@ fn file_prefix(prefix: &str) -> String {
     format!("uvs_{prefix}_")
 }
 
+/// Lets iceoryx2 log errors only (its warnings are about its own state, which uvs reports in
+/// its own words), unless the environment variable `IOX2_LOG_LEVEL` sets another level. Every
+/// process of uvs calls this when it sets up its logging.
+pub fn quiet_iceoryx2() {
+    set_log_level_from_env_or(LogLevel::Error);
+}
+
+/// Makes `config` iceoryx2's global config, once per process. iceoryx2 falls back on its global
+/// config where a call has none (cleaning up a dead node whose details are gone); left unset, it
+/// would search the system for a config file, warn that there is none, and use the defaults
+/// without the run's prefix. iceoryx2 takes a global config only from a file, so the config is
+/// written to a private temporary file, loaded and removed.
+fn set_global_config(config: &Config) {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let path = std::env::temp_dir().join(format!(
+            "uvs-iceoryx2-{}-{}.toml",
+            std::process::id(),
+            uvs_msg::monotonic_ns()
+        ));
+        let loaded = toml::to_string(config)
+            .map_err(|e| e.to_string())
+            .and_then(|text| std::fs::write(&path, text).map_err(|e| e.to_string()))
+            .and_then(|()| {
+                let file = FilePath::new(path.as_os_str().as_encoded_bytes())
+                    .map_err(|e| format!("{e:?}"))?;
+                Config::setup_global_config_from_file(&file)
+                    .map(|_| ())
+                    .map_err(|e| format!("{e:?}"))
+            });
+        let _ = std::fs::remove_file(&path);
+        if let Err(e) = loaded {
+            tracing::debug!(error = %e, "iceoryx2's global config left to iceoryx2");
+        }
+    });
+}
+
 impl Bus {
     /// Opens a node named `name` under the run prefix `prefix`.
     pub fn open(prefix: &str, name: &str) -> Result<Self, BusError> {
@@ -151,6 +191,7 @@ impl Bus {
             FileName::new(file_prefix(prefix).as_bytes()),
             "prefix {prefix}"
         )?;
+        set_global_config(&config);
         let node_name = try_ipc!(NodeName::new(name), "node name {name}")?;
         let mut live = None;
         let _ = Node::<Ipc>::list(&config, |state| {

@@ -158,8 +158,10 @@ pub fn millis(ms: f64) -> std::time::Duration {
     std::time::Duration::from_secs_f64(ms.max(0.0) / 1000.0)
 }
 
-/// Logging to stderr, filtered by `RUST_LOG` (default `warn`).
+/// Logging to stderr, filtered by `RUST_LOG` (default `warn`); iceoryx2 logs errors only, unless
+/// `IOX2_LOG_LEVEL` says otherwise ([`uvs_bus::quiet_iceoryx2`]).
 pub fn init_logging() {
+    uvs_bus::quiet_iceoryx2();
     let _ = tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()

@@ -13,6 +13,7 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    uvs_service::init_logging();
     match uvs_probe::host::run(&cli.args) {
         Ok(report) => {
             print!("{}", report.table());
