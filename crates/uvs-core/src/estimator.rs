@@ -383,6 +383,127 @@ mod tests {
         );
     }
 
+    /// The hand-computed step of the tests below: J₀ = diag(0.5, −0.5), Δp = (2, 1),
+    /// Δf = (3, −1), so the innovation Δf − J₀Δp = (2, −0.5).
+    fn one_step() -> (Matrix2<f64>, Vector2<f64>, Vector2<f64>) {
+        (
+            Matrix2::new(0.5, 0.0, 0.0, -0.5),
+            Vector2::new(2.0, 1.0),
+            Vector2::new(3.0, -1.0),
+        )
+    }
+
+    /// One step of eq. 6–7 by hand: λ = 0.8, P₀ = 0.5·I, so PΔp = (1, 0.5), ΔpᵀPΔp = 2.5 and
+    /// the denominator λ + ΔpᵀPΔp = 3.3; Ĵ₁ = J₀ + (2, −0.5)(1, 0.5)ᵀ / 3.3 and
+    /// P₁ = (P₀ − (1, 0.5)(1, 0.5)ᵀ / 3.3) / 0.8 (trace 0.7765 < the cap 1.0).
+    #[test]
+    fn one_rls_step_is_eq_6_and_7() {
+        let (j0, dp, df) = one_step();
+        let mut est = RlsEstimator::<2, 2>::new(j0, 0.8, 0.5, 1e-6);
+        assert_eq!(est.update(&df, &dp), UpdateOutcome::Applied);
+        let d = 3.3;
+        let j1 = Matrix2::new(0.5 + 2.0 / d, 1.0 / d, -0.5 / d, -0.5 - 0.25 / d);
+        assert!((est.jacobian() - j1).norm() < 1e-14, "{}", est.jacobian());
+        let p1 = Matrix2::new(0.5 - 1.0 / d, -0.5 / d, -0.5 / d, 0.5 - 0.25 / d) / 0.8;
+        assert!(
+            (est.covariance() - p1).norm() < 1e-14,
+            "{}",
+            est.covariance()
+        );
+    }
+
+    /// With λ < 1 and motion along x only, P's y–y entry grows by 1/λ each step until the
+    /// trace reaches its cap p_cap · trace(P₀) = 1 · 0.5 · 2, where it is held.
+    #[test]
+    fn rls_covariance_wind_up_is_capped_at_the_initial_trace() {
+        let mut est = RlsEstimator::<2, 2>::new(Matrix2::identity(), 0.5, 0.5, 1e-6);
+        est.update(&Vector2::new(1.0, 0.0), &Vector2::new(1.0, 0.0));
+        // One step: P_yy = 0.5 / 0.5 = 1 and P_xx = (0.5 − 0.25 / 1) / 0.5 = 0.5: trace 1.5,
+        // scaled to 1.
+        let p = est.covariance();
+        assert!((p.trace() - 1.0).abs() < 1e-14, "{p}");
+        assert!((p[(1, 1)] / p[(0, 0)] - 2.0).abs() < 1e-12, "{p}");
+        for _ in 0..20 {
+            est.update(&Vector2::new(1.0, 0.0), &Vector2::new(1.0, 0.0));
+            assert!(est.covariance().trace() <= 1.0 + 1e-12);
+        }
+    }
+
+    /// One Kalman step by hand: P₀ = 0.5·I, q = 0.1 gives P⁻ = 0.6·I, P⁻Δp = (1.2, 0.6),
+    /// S = ΔpᵀP⁻Δp + r = 3 + 1 = 4, gain (0.3, 0.15); Ĵ₁ = J₀ + (2, −0.5)(0.3, 0.15)ᵀ and
+    /// P₁ = P⁻ − P⁻ΔpΔpᵀP⁻ / S = [[0.24, −0.18], [−0.18, 0.51]] (Joseph's form, same value).
+    #[test]
+    fn one_kalman_step_by_hand() {
+        let (j0, dp, df) = one_step();
+        let mut est = KalmanEstimator::<2, 2>::new(j0, 0.1, 1.0, 0.5, 1e-6);
+        assert_eq!(est.update(&df, &dp), UpdateOutcome::Applied);
+        let j1 = j0 + Matrix2::new(0.6, 0.3, -0.15, -0.075);
+        assert!((est.jacobian() - j1).norm() < 1e-14, "{}", est.jacobian());
+        let p1 = Matrix2::new(0.24, -0.18, -0.18, 0.51);
+        assert!(
+            (est.covariance() - p1).norm() < 1e-14,
+            "{}",
+            est.covariance()
+        );
+    }
+
+    /// One Broyden step by hand: α = 0.5, ΔpᵀΔp = 5: Ĵ₁ = J₀ + 0.5 (2, −0.5)(2, 1)ᵀ / 5.
+    #[test]
+    fn one_broyden_step_by_hand() {
+        let (j0, dp, df) = one_step();
+        let mut est = BroydenEstimator::<2, 2>::new(j0, 0.5, 1e-6);
+        assert_eq!(est.update(&df, &dp), UpdateOutcome::Applied);
+        let j1 = j0 + Matrix2::new(0.4, 0.2, -0.1, -0.05);
+        assert!((est.jacobian() - j1).norm() < 1e-14, "{}", est.jacobian());
+    }
+
+    /// On noisy data (σ = 0.5 px on every Δf, r = σ², q = 0) the Kalman estimate converges and its
+    /// error stays within 4 standard deviations its own covariance gives, element by element; the
+    /// covariance shrinks like 1 / samples.
+    #[test]
+    fn kalman_on_noisy_data_is_within_its_own_covariance() {
+        let sigma = 0.5;
+        let mut est = KalmanEstimator::<2, 2>::new(Matrix2::zeros(), 0.0, sigma * sigma, 1.0, 1e-6);
+        let mut noise = Lcg(12345);
+        for dp in motions().into_iter().cycle().take(400) {
+            let df = true_j() * dp + Vector2::new(noise.gauss(), noise.gauss()) * sigma;
+            est.update(&df, &dp);
+        }
+        let err = est.jacobian() - true_j();
+        let p = est.covariance();
+        for m in 0..2 {
+            for n in 0..2 {
+                let sd = p[(n, n)].sqrt();
+                assert!(
+                    err[(m, n)].abs() < 4.0 * sd,
+                    "J[{m}{n}] off by {} with σ {sd}",
+                    err[(m, n)]
+                );
+            }
+        }
+        // 400 steps of ~12 mm: the per-element deviation is σ / (√400 · ~10 mm), ≈ 0.003 px/mm.
+        assert!(err.norm() < 0.01, "{err}");
+        assert!(p.trace() < 1e-4, "{p}");
+    }
+
+    /// A small deterministic Gaussian source for the tests (LCG + Box–Muller).
+    struct Lcg(u64);
+
+    impl Lcg {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        }
+
+        fn gauss(&mut self) -> f64 {
+            let (u, v) = (self.uniform(), self.uniform());
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        }
+    }
+
     #[test]
     fn generic_dimensions_work_for_an_arm_with_four_points() {
         let j = SMatrix::<f64, 8, 6>::from_fn(|r, c| ((r * 7 + c * 3) % 11) as f64 * 0.1 - 0.4);

@@ -299,6 +299,29 @@ mod tests {
         assert!((fit.eval(10.0) - 5.0).abs() < 1e-12);
     }
 
+    /// Weighted least squares (eq. 10–12) by hand: x = (0, 1, 2), y = (0, 1, 5), β = (1, 1, 4).
+    /// Σβ = 6, Σβx = 9, Σβx² = 17, Σβy = 21, Σβxy = 41, so [6 9; 9 17](a, b) = (21, 41):
+    /// a = −4/7, b = 19/7 (unweighted it would be a = −0.5, b = 2.5). A degree-0 fit of
+    /// (0, 10) with β = (1, 3) is the weighted mean 7.5.
+    #[test]
+    fn fractional_weights_give_the_weighted_least_squares_fit() {
+        let fit = PolyDesign::new(&[0.0, 1.0, 2.0], &[1.0, 1.0, 4.0], 1, 0.0)
+            .unwrap()
+            .fit(&[0.0, 1.0, 5.0]);
+        let (a, b) = (-4.0 / 7.0, 19.0 / 7.0);
+        for x in [-1.0, 0.0, 0.5, 2.0, 3.0] {
+            assert!(
+                (fit.eval(x) - (a + b * x)).abs() < 1e-12,
+                "x = {x}: {}",
+                fit.eval(x)
+            );
+        }
+        let mean = PolyDesign::new(&[0.0, 5.0], &[1.0, 3.0], 0, 0.0)
+            .unwrap()
+            .fit(&[0.0, 10.0]);
+        assert!((mean.eval(2.0) - 7.5).abs() < 1e-12);
+    }
+
     #[test]
     fn degenerate_window_falls_back_to_the_mean() {
         // The robot did not move: every abscissa equal.

@@ -94,6 +94,11 @@ pub struct DelayCompensator<const M: usize, const N: usize> {
 }
 
 impl<const M: usize, const N: usize> DelayCompensator<M, N> {
+    /// The Jacobian fit's window (empty unless the method fits).
+    pub fn fit(&self) -> &JacobianFit<M, N> {
+        &self.fit
+    }
+
     /// Builds a compensator; validates the fit and target windows and the exploratory moves.
     pub fn new(config: CompensatorConfig<M, N>) -> Result<Self, CompensatorError> {
         let FitConfig { degree, window, .. } = config.fit;

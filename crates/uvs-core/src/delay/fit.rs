@@ -73,6 +73,13 @@ impl<const M: usize, const N: usize> JacobianFit<M, N> {
         self.len == 0
     }
 
+    /// The window, oldest first: each aligned estimate Ĵ_i with the position p_i it is fitted at.
+    pub fn points(&self) -> impl Iterator<Item = (&SVector<f64, N>, &SMatrix<f64, M, N>)> {
+        self.positions[..self.len]
+            .iter()
+            .zip(&self.jacobians[..self.len])
+    }
+
     /// Empties the window.
     pub fn clear(&mut self) {
         self.len = 0;
