@@ -152,6 +152,68 @@ mod tests {
         assert_eq!(ctl.command(&nan), Vector2::zeros());
     }
 
+    /// Below the floor the damping is μ² = floor² − σ_min², by hand: Ĵ = diag(1, 0.01) with
+    /// floor 0.02 gives μ² = 3·10⁻⁴, so Ĵ⁺v = (v₁ / (1 + μ²), v₂ · 0.01 / 4·10⁻⁴) = (…, 25 v₂):
+    /// the weak direction is amplified 25×, not the 100× of the exact inverse and below
+    /// 1 / floor = 50. Above the floor nothing is damped.
+    #[test]
+    fn a_singular_value_below_the_floor_is_damped_to_floor_squared() {
+        let j = Matrix2::new(1.0, 0.0, 0.0, 0.01);
+        let v = Vector2::new(2.0, 1.0);
+        let x = damped_solve(&j, &v, 0.02).unwrap();
+        assert!((x.x - 2.0 / (1.0 + 3e-4)).abs() < 1e-9, "{x}");
+        assert!((x.y - 25.0).abs() < 1e-9, "{x}");
+        let exact = damped_solve(&j, &v, 0.005).unwrap();
+        assert!((exact - Vector2::new(2.0, 100.0)).norm() < 1e-9, "{exact}");
+    }
+
+    /// The feed-forward adds the predicted target motion: with Ĵ = diag(0.5, −0.25), K = 0.5,
+    /// e = ĝ − f̂ = (4, 2) and a target motion (1, −1), Δp = Ĵ⁻¹(K·e + m) = (6, −0). Without
+    /// it, Δp = Ĵ⁻¹(K·e) = (4, −4).
+    #[test]
+    fn the_feed_forward_adds_the_predicted_target_motion() {
+        let j = Matrix2::new(0.5, 0.0, 0.0, -0.25);
+        let mut e = estimate(j, Vector2::new(10.0, 10.0), Vector2::new(14.0, 12.0));
+        e.target_motion = Vector2::new(1.0, -1.0);
+        let cfg = ControllerConfig {
+            gain: 0.5,
+            max_step_mm: 80.0,
+            sigma_floor: 0.02,
+            feed_forward: true,
+        };
+        let with = ImageController::new(cfg).command(&e);
+        assert!((with - Vector2::new(6.0, 0.0)).norm() < 1e-12, "{with}");
+        let without = ImageController::new(ControllerConfig {
+            feed_forward: false,
+            ..cfg
+        })
+        .command(&e);
+        assert!((without - Vector2::new(4.0, -4.0)).norm() < 1e-12, "{without}");
+    }
+
+    /// A command longer than `max_step_mm` keeps its direction at that length; exploratory
+    /// moves pass through (saturated too) and holding is still.
+    #[test]
+    fn commands_saturate_along_their_direction_and_phases_pass_through() {
+        let ctl = ImageController::new(ControllerConfig {
+            gain: 1.0,
+            max_step_mm: 10.0,
+            sigma_floor: 0.02,
+            feed_forward: false,
+        });
+        let e = estimate(Matrix2::identity(), Vector2::zeros(), Vector2::new(30.0, 40.0));
+        let dp = ctl.command(&e);
+        assert!((dp - Vector2::new(6.0, 8.0)).norm() < 1e-12, "{dp}");
+        let mut explore = e;
+        explore.phase = Phase::Explore(Vector2::new(3.0, 0.0));
+        assert_eq!(ctl.command(&explore), Vector2::new(3.0, 0.0));
+        explore.phase = Phase::Explore(Vector2::new(0.0, 30.0));
+        assert_eq!(ctl.command(&explore), Vector2::new(0.0, 10.0));
+        let mut hold = e;
+        hold.phase = Phase::Hold;
+        assert_eq!(ctl.command(&hold), Vector2::zeros());
+    }
+
     proptest! {
         #[test]
         fn commands_are_always_finite_and_saturated(
@@ -163,6 +225,19 @@ mod tests {
             let dp = ctl.command(&est);
             prop_assert!(dp.iter().all(|x| x.is_finite()));
             prop_assert!(dp.norm() <= 80.0 + 1e-9);
+        }
+
+        /// No direction is amplified by more than 1 / sigma_floor (the module's claim).
+        #[test]
+        fn the_damped_inverse_amplifies_no_direction_beyond_one_over_the_floor(
+            j in prop::array::uniform4(-2.0f64..2.0),
+            v in prop::array::uniform2(-100.0f64..100.0),
+            floor in 0.005f64..0.5,
+        ) {
+            let v = Vector2::from(v);
+            if let Some(x) = damped_solve(&Matrix2::from_row_slice(&j), &v, floor) {
+                prop_assert!(x.norm() <= v.norm() / floor * (1.0 + 1e-9) + 1e-12);
+            }
         }
     }
 }
