@@ -188,7 +188,10 @@ mod tests {
             ..cfg
         })
         .command(&e);
-        assert!((without - Vector2::new(4.0, -4.0)).norm() < 1e-12, "{without}");
+        assert!(
+            (without - Vector2::new(4.0, -4.0)).norm() < 1e-12,
+            "{without}"
+        );
     }
 
     /// A command longer than `max_step_mm` keeps its direction at that length; exploratory
@@ -201,7 +204,11 @@ mod tests {
             sigma_floor: 0.02,
             feed_forward: false,
         });
-        let e = estimate(Matrix2::identity(), Vector2::zeros(), Vector2::new(30.0, 40.0));
+        let e = estimate(
+            Matrix2::identity(),
+            Vector2::zeros(),
+            Vector2::new(30.0, 40.0),
+        );
         let dp = ctl.command(&e);
         assert!((dp - Vector2::new(6.0, 8.0)).norm() < 1e-12, "{dp}");
         let mut explore = e;

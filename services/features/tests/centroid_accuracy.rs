@@ -135,8 +135,10 @@ fn noisy_renders_stay_sub_pixel() {
     }
     let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
     eprintln!("noise sigma 3: rms centroid error {rms:.4} px");
+    // README: RMS 0.030 px with σ = 3 gray levels (and the steady-state figures on rendered
+    // frames rest on it); twice that is the bound.
     assert!(
-        rms < 0.3,
+        rms < 0.06,
         "rms centroid error with σ = 3 levels of noise: {rms} px"
     );
 }

@@ -1,0 +1,167 @@
+//! README's claims about the science, at the tolerances README states them (`configs/paper-ring.toml`,
+//! 20 seeds, direct features with 0.5 px of pixel noise): the paper's point, the estimators end
+//! to end, the delay sweep's orderings (`aligned` vs `traditional`, `paper` vs `smith`, the
+//! oracle as the floor) and the ablation. The figures quoted beside each bound are README's;
+//! a change to the science that moves them past the bound fails here (and any change at all
+//! fails the golden test).
+
+use uvs_config::Scenario;
+use uvs_core::delay::Method;
+use uvs_inprocess::run_batch;
+use uvs_report::{MethodSummary, method_summaries};
+
+const PAPER: &str = include_str!("../../../configs/paper-ring.toml");
+
+fn summaries(overrides: &[&str]) -> Vec<(String, MethodSummary)> {
+    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    let scenario = Scenario::from_toml(PAPER, &o).expect("valid scenario");
+    assert_eq!(scenario.run.seeds, 20);
+    let records = run_batch(&scenario, &Method::ALL, false, 2, &|| {}).expect("runs");
+    method_summaries(&Method::ALL, &records)
+}
+
+fn get(s: &[(String, MethodSummary)], m: Method) -> &MethodSummary {
+    &s.iter().find(|(n, _)| n == m.name()).expect("method ran").1
+}
+
+fn steady(m: &MethodSummary) -> f64 {
+    m.steady_rms_mm.unwrap_or(f64::INFINITY)
+}
+
+fn jerr(m: &MethodSummary) -> f64 {
+    m.jacobian_rel_err_median.unwrap_or(f64::INFINITY)
+}
+
+/// "paper … 6.75 mm against traditional's 1364 mm (12 of 20 traditional runs diverge) … the
+/// traditional Jacobian error is 0.877, 9.6 × paper's 0.092", reach 14, 2.5 × the oracle.
+#[test]
+fn the_papers_point_as_readme_states_it() {
+    let s = summaries(&[]);
+    let (paper, trad, oracle) = (
+        get(&s, Method::Paper),
+        get(&s, Method::Traditional),
+        get(&s, Method::Oracle),
+    );
+    assert!(
+        steady(paper) / steady(trad) <= 0.01,
+        "paper / traditional: README 0.005"
+    );
+    assert!(
+        trad.diverged_runs >= 10,
+        "traditional diverged {}/20: README 12/20",
+        trad.diverged_runs
+    );
+    assert_eq!(paper.diverged_runs, 0);
+    assert!(
+        jerr(trad) >= 8.0 * jerr(paper),
+        "J error {} vs {}: README 9.6×",
+        jerr(trad),
+        jerr(paper)
+    );
+    assert!(
+        jerr(paper) <= 0.12,
+        "paper J error {}: README 0.092",
+        jerr(paper)
+    );
+    assert!(
+        paper.reach_step.expect("reaches") <= 15.0,
+        "README: 14 steps"
+    );
+    let above = steady(paper) / steady(oracle);
+    assert!(
+        (2.0..=3.0).contains(&above),
+        "paper / oracle {above}: README 2.5"
+    );
+}
+
+/// The variations table: every base estimator end to end, and the gains, with paper never
+/// diverging and paper / traditional at most twice README's ratio.
+#[test]
+fn every_base_estimator_and_gain_keeps_the_advantage() {
+    for (overrides, readme_ratio) in [
+        (&["estimator.kind=\"kalman\""][..], 0.002),
+        (&["estimator.kind=\"broyden\""][..], 0.015),
+        (&["controller.gain=0.2"][..], 0.091),
+        (&["controller.gain=0.3"][..], 0.023),
+        (&["camera.k1=-0.2"][..], 0.003),
+    ] {
+        let s = summaries(overrides);
+        let (paper, trad, smith) = (
+            get(&s, Method::Paper),
+            get(&s, Method::Traditional),
+            get(&s, Method::Smith),
+        );
+        assert_eq!(paper.diverged_runs, 0, "{overrides:?}: paper diverged");
+        assert_eq!(smith.diverged_runs, 0, "{overrides:?}: smith diverged");
+        let ratio = steady(paper) / steady(trad);
+        assert!(
+            ratio <= 2.0 * readme_ratio,
+            "{overrides:?}: paper / traditional {ratio}, README {readme_ratio}"
+        );
+    }
+}
+
+/// The delay sweep, h = 0 … 6: at h = 0 every method coincides; paper and aligned never
+/// diverge; aligned beats traditional and cuts its Jacobian error to ~0.05 (README: from ~0.9);
+/// on direct features paper is 10–13 % worse than smith at h ≥ 2 (the fit extrapolates noisy
+/// estimates); the oracle is the floor; paper sits 1.1 ×, 2.5 ×, 4.4 ×, 7.7 × above it at
+/// h = 0, 2, 4, 6.
+#[test]
+fn the_delay_sweep_keeps_readmes_orderings() {
+    for h in 0..=6u32 {
+        let s = summaries(&[&format!("run.delay_ticks={h}")]);
+        let m = |x| get(&s, x);
+        let (trad, aligned, smith, paper, oracle) = (
+            m(Method::Traditional),
+            m(Method::Aligned),
+            m(Method::Smith),
+            m(Method::Paper),
+            m(Method::Oracle),
+        );
+        assert_eq!(paper.diverged_runs, 0, "h = {h}: paper diverged");
+        assert_eq!(aligned.diverged_runs, 0, "h = {h}: aligned diverged");
+        for x in [trad, aligned, smith, paper] {
+            assert!(
+                steady(oracle) <= steady(x),
+                "h = {h}: the oracle is the floor"
+            );
+        }
+        if h == 0 {
+            for x in [aligned, smith, paper] {
+                let d = (steady(x) - steady(trad)).abs() / steady(trad);
+                assert!(
+                    d <= 0.02,
+                    "h = 0: all coincide (README 2.97 mm), off by {d}"
+                );
+            }
+            continue;
+        }
+        assert!(
+            steady(aligned) < steady(trad),
+            "h = {h}: aligned < traditional"
+        );
+        assert!(
+            jerr(aligned) <= 0.08,
+            "h = {h}: aligned J error {}",
+            jerr(aligned)
+        );
+        if h >= 2 {
+            assert!(
+                jerr(trad) >= 0.5,
+                "h = {h}: traditional J error {}",
+                jerr(trad)
+            );
+            let r = steady(paper) / steady(smith);
+            assert!(
+                (1.0..=1.25).contains(&r),
+                "h = {h}: paper / smith {r}: README 1.10–1.16"
+            );
+        }
+        let above = steady(paper) / steady(oracle);
+        let readme = [1.1, 1.66, 2.5, 3.4, 4.4, 6.1, 7.7][h as usize];
+        assert!(
+            above <= 1.2 * readme,
+            "h = {h}: paper / oracle {above}, README {readme}"
+        );
+    }
+}
