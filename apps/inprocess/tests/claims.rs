@@ -5,32 +5,10 @@
 //! a change to the science that moves them past the bound fails here (and any change at all
 //! fails the golden test).
 
-use uvs_config::Scenario;
+mod common;
+
+use common::{get, jerr, steady, summaries};
 use uvs_core::delay::Method;
-use uvs_inprocess::run_batch;
-use uvs_report::{MethodSummary, method_summaries};
-
-const PAPER: &str = include_str!("../../../configs/paper-ring.toml");
-
-fn summaries(overrides: &[&str]) -> Vec<(String, MethodSummary)> {
-    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    let scenario = Scenario::from_toml(PAPER, &o).expect("valid scenario");
-    assert_eq!(scenario.run.seeds, 20);
-    let records = run_batch(&scenario, &Method::ALL, false, 2, &|| {}).expect("runs");
-    method_summaries(&Method::ALL, &records)
-}
-
-fn get(s: &[(String, MethodSummary)], m: Method) -> &MethodSummary {
-    &s.iter().find(|(n, _)| n == m.name()).expect("method ran").1
-}
-
-fn steady(m: &MethodSummary) -> f64 {
-    m.steady_rms_mm.unwrap_or(f64::INFINITY)
-}
-
-fn jerr(m: &MethodSummary) -> f64 {
-    m.jacobian_rel_err_median.unwrap_or(f64::INFINITY)
-}
 
 /// "paper … 6.75 mm against traditional's 1364 mm (12 of 20 traditional runs diverge) … the
 /// traditional Jacobian error is 0.877, 9.6 × paper's 0.092", reach 14, 2.5 × the oracle.

@@ -1,31 +1,13 @@
 //! The paper's result, reproduced on `configs/paper-ring.toml` with direct features (0.5 px
 //! pixel noise, 20 seeds): the thresholds of the science issue, as assertions.
 
+mod common;
+
+use common::{get, steady, summaries};
 use uvs_config::Scenario;
 use uvs_core::delay::Method;
 use uvs_inprocess::run_batch;
-use uvs_report::MethodSummary;
 use uvs_report::method_summaries;
-
-const PAPER: &str = include_str!("../../../configs/paper-ring.toml");
-
-fn summaries(overrides: &[&str]) -> Vec<(String, MethodSummary)> {
-    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    let scenario = Scenario::from_toml(PAPER, &o).expect("valid scenario");
-    assert_eq!(scenario.run.seeds, 20);
-    assert_eq!(scenario.noise.pixel_sigma_px, 0.5);
-    let records = run_batch(&scenario, &Method::ALL, false, 2, &|| {}).expect("runs");
-    method_summaries(&Method::ALL, &records)
-}
-
-fn get(s: &[(String, MethodSummary)], m: Method) -> &MethodSummary {
-    &s.iter().find(|(n, _)| n == m.name()).expect("method ran").1
-}
-
-/// Steady RMS error, with a run whose median is undefined (diverged) counted as infinite.
-fn steady(m: &MethodSummary) -> f64 {
-    m.steady_rms_mm.unwrap_or(f64::INFINITY)
-}
 
 #[test]
 fn paper_beats_traditional_at_the_papers_point() {
