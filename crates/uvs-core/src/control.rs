@@ -219,6 +219,7 @@ mod tests {
         let mut hold = e;
         hold.phase = Phase::Hold;
         assert_eq!(ctl.command(&hold), Vector2::zeros());
+        assert_eq!(ctl.config().max_step_mm, 10.0);
     }
 
     proptest! {

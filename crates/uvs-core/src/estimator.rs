@@ -486,6 +486,94 @@ mod tests {
         assert!(p.trace() < 1e-4, "{p}");
     }
 
+    /// `reset` restarts from the given Ĵ and the initial covariance P₀ = p0·I.
+    #[test]
+    fn reset_restarts_from_the_given_jacobian_and_p0() {
+        let (j0, dp, df) = one_step();
+        let j_new = Matrix2::new(1.0, 2.0, 3.0, 4.0);
+        let mut b = BroydenEstimator::<2, 2>::new(j0, 0.5, 1e-6);
+        b.update(&df, &dp);
+        b.reset(j_new);
+        assert_eq!(*b.jacobian(), j_new);
+        let mut r = RlsEstimator::<2, 2>::new(j0, 0.8, 0.5, 1e-6);
+        r.update(&df, &dp);
+        r.reset(j_new);
+        assert_eq!(
+            (*r.jacobian(), *r.covariance()),
+            (j_new, Matrix2::identity() * 0.5)
+        );
+        let mut k = KalmanEstimator::<2, 2>::new(j0, 0.1, 1.0, 0.5, 1e-6);
+        k.update(&df, &dp);
+        k.reset(j_new);
+        assert_eq!(
+            (*k.jacobian(), *k.covariance()),
+            (j_new, Matrix2::identity() * 0.5)
+        );
+    }
+
+    /// An update whose Ĵ would overflow is rolled back and leaves the estimate as it was, for
+    /// every estimator (its covariance stays finite, so only Ĵ's check catches it); so is an RLS
+    /// update with a zero covariance, which can learn nothing.
+    #[test]
+    fn an_overflowing_or_empty_update_is_rolled_back() {
+        let j0 = Matrix2::new(1.5e308, 0.0, 0.0, 1.0);
+        let (dp, df) = (Vector2::new(1.0, 0.0), Vector2::new(-1.7e308, 0.0));
+        let mut ests: Vec<(&str, BaseEstimator<2, 2>)> = vec![
+            (
+                "broyden",
+                EstimatorSpec::Broyden { alpha: 1.0 }.build(j0, 1e-6),
+            ),
+            (
+                "rls",
+                EstimatorSpec::Rls {
+                    lambda: 0.9,
+                    p0: 1.0,
+                }
+                .build(j0, 1e-6),
+            ),
+            (
+                "kalman",
+                EstimatorSpec::Kalman {
+                    q: 0.0,
+                    r: 1.0,
+                    p0: 1.0,
+                }
+                .build(j0, 1e-6),
+            ),
+        ];
+        for (name, est) in &mut ests {
+            assert_eq!(est.update(&df, &dp), UpdateOutcome::RolledBack, "{name}");
+            assert_eq!(*est.jacobian(), j0, "{name}");
+        }
+        let mut empty = RlsEstimator::<2, 2>::new(Matrix2::identity(), 0.9, 0.0, 1e-6);
+        assert_eq!(
+            empty.update(&Vector2::new(1.0, 1.0), &Vector2::new(1.0, 0.0)),
+            UpdateOutcome::RolledBack
+        );
+    }
+
+    #[test]
+    fn specs_name_their_kind_as_the_config_does() {
+        assert_eq!(EstimatorSpec::Broyden { alpha: 0.5 }.name(), "broyden");
+        assert_eq!(
+            EstimatorSpec::Rls {
+                lambda: 0.9,
+                p0: 1.0
+            }
+            .name(),
+            "rls"
+        );
+        assert_eq!(
+            EstimatorSpec::Kalman {
+                q: 0.0,
+                r: 1.0,
+                p0: 1.0
+            }
+            .name(),
+            "kalman"
+        );
+    }
+
     /// A small deterministic Gaussian source for the tests (LCG + Box–Muller).
     struct Lcg(u64);
 

@@ -55,4 +55,32 @@ mod tests {
         let expected = a.symmetric_eigenvalues().min();
         assert!((min_symmetric_eigenvalue(&a) - expected).abs() < 1e-12);
     }
+
+    proptest::proptest! {
+        /// The smallest eigenvalue of any symmetric matrix up to 4×4 agrees with nalgebra's
+        /// eigen-decomposition.
+        #[test]
+        fn jacobi_agrees_with_nalgebra_on_any_symmetric_matrix(
+            entries in proptest::collection::vec(-100.0f64..100.0, 16),
+            n in 2usize..=4,
+        ) {
+            use nalgebra::{Matrix2, Matrix3, Matrix4};
+            let at = |r: usize, c: usize| entries[r.min(c) * 4 + r.max(c)];
+            let (got, want, scale) = match n {
+                2 => {
+                    let a = Matrix2::from_fn(at);
+                    (min_symmetric_eigenvalue(&a), a.symmetric_eigenvalues().min(), a.norm())
+                }
+                3 => {
+                    let a = Matrix3::from_fn(at);
+                    (min_symmetric_eigenvalue(&a), a.symmetric_eigenvalues().min(), a.norm())
+                }
+                _ => {
+                    let a = Matrix4::from_fn(at);
+                    (min_symmetric_eigenvalue(&a), a.symmetric_eigenvalues().min(), a.norm())
+                }
+            };
+            proptest::prop_assert!((got - want).abs() <= 1e-10 * scale.max(1.0), "{got} vs {want}");
+        }
+    }
 }

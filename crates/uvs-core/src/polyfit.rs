@@ -322,6 +322,26 @@ mod tests {
         assert!((mean.eval(2.0) - 7.5).abs() < 1e-12);
     }
 
+    /// A dropped point (weight 0) is never read, not even a non-finite ordinate of it; a fit to
+    /// a non-finite ordinate that is read says so; the fit reports the degree it determined.
+    #[test]
+    fn dropped_points_are_never_read_and_non_finite_fits_say_so() {
+        let design = PolyDesign::new(&[0.0, 1.0, 2.0, 3.0], &[1.0, 1.0, 1.0, 0.0], 2, 0.0).unwrap();
+        let fit = design.fit(&[1.0, 3.0, 7.0, f64::NAN]);
+        assert!(fit.is_finite());
+        assert_eq!(fit.degree(), 2);
+        // y = 1 + x + x² through the three kept points.
+        assert!((fit.eval(3.0) - 13.0).abs() < 1e-12, "{}", fit.eval(3.0));
+        assert!(!design.fit(&[1.0, f64::NAN, 7.0, 0.0]).is_finite());
+        assert_eq!(
+            PolyDesign::new(&[0.0, 1.0], &[1.0; 2], 2, 0.0)
+                .unwrap()
+                .fit(&[0.0, 1.0])
+                .degree(),
+            1
+        );
+    }
+
     #[test]
     fn degenerate_window_falls_back_to_the_mean() {
         // The robot did not move: every abscissa equal.

@@ -1,5 +1,5 @@
 use super::*;
-use crate::estimator::EstimatorSpec;
+use crate::estimator::{EstimatorSpec, UpdateOutcome};
 use nalgebra::{Matrix2, Vector2};
 
 fn config(method: Method) -> CompensatorConfig<2, 2> {
@@ -411,4 +411,326 @@ fn the_fit_extrapolates_a_jacobian_linear_in_p_and_holds_beyond_its_limit() {
     let far = fit.eval(&Vector2::new(100.0, 50.0)).unwrap();
     let held = linear_jacobian(&Vector2::new(45.0, 77.5));
     assert!((far - held).norm() < 1e-12, "{far} vs {held}");
+}
+
+/// Runs an exploration on the linear camera of [`run_linear`] with h = 2, the robot executing
+/// each commanded move through `execute(k, dp)`; returns every tick's phase.
+fn explore_with(
+    ticks: u64,
+    frames_arrive: bool,
+    mut execute: impl FnMut(u64, Vector2<f64>) -> Vector2<f64>,
+) -> Vec<Phase<2>> {
+    let j = Matrix2::new(0.5, 0.1, -0.05, -0.4);
+    let mut comp = DelayCompensator::new(config(Method::Paper)).unwrap();
+    let mut p = Vector2::zeros();
+    let mut frames = Vec::new();
+    let mut phases = Vec::new();
+    for k in 0..ticks {
+        frames.push(FrameFeatures {
+            seq: k,
+            robot: Some(j * p),
+            target: None,
+        });
+        let frame = k
+            .checked_sub(2)
+            .filter(|_| frames_arrive)
+            .map(|s| frames[s as usize]);
+        let e = comp.step(
+            frame.as_ref(),
+            &OdometryReading {
+                seq: k,
+                position: p,
+            },
+            None,
+        );
+        if let Phase::Explore(dp) = e.phase {
+            p += execute(k, dp);
+        }
+        phases.push(e.phase);
+    }
+    phases
+}
+
+/// The moves actually made must span the plane with σ_min/σ_max of ΔP at least 1/10: moves of
+/// (20, 0) and (0, 1.9) (ratio 0.095) are refused and explored again with the plan turned by
+/// 45°, i.e. (20, 0)·R = (14.14, 14.14) and (0, 20)·R = (−14.14, 14.14); (0, 2.1) (0.105) is
+/// taken and the robot servos once the second move's frame is in (tick 2 + h = 4).
+#[test]
+fn exploratory_moves_must_span_a_tenth_and_a_refused_plan_turns_by_45_degrees() {
+    let short_y =
+        |y: f64| move |k: u64, dp: Vector2<f64>| if k == 1 { Vector2::new(0.0, y) } else { dp };
+    let refused = explore_with(12, true, short_y(1.9));
+    assert_eq!(refused[0], Phase::Explore(Vector2::new(20.0, 0.0)));
+    assert_eq!(refused[1], Phase::Explore(Vector2::new(0.0, 20.0)));
+    assert_eq!(
+        &refused[2..4],
+        &[Phase::Hold, Phase::Hold],
+        "waiting for the frames"
+    );
+    let r = 20.0 * std::f64::consts::FRAC_1_SQRT_2;
+    let turned = |phase: &Phase<2>, want: Vector2<f64>| match phase {
+        Phase::Explore(dp) => (dp - want).norm() < 1e-12,
+        _ => false,
+    };
+    assert!(turned(&refused[4], Vector2::new(r, r)), "{:?}", refused[4]);
+    assert!(turned(&refused[5], Vector2::new(-r, r)), "{:?}", refused[5]);
+    let taken = explore_with(12, true, short_y(2.1));
+    assert_eq!(&taken[2..4], &[Phase::Hold, Phase::Hold]);
+    assert_eq!(taken[4], Phase::Servo, "{taken:?}");
+}
+
+/// Frames of the exploratory moves that never come: the compensator holds for
+/// N + max_delay_ticks + 1 = 11 ticks after starting (ticks 2 … 11) and explores again at 12.
+#[test]
+fn exploration_restarts_when_its_frames_never_come() {
+    let phases = explore_with(14, false, |_, dp| dp);
+    assert!(matches!(phases[0], Phase::Explore(_)));
+    assert!(matches!(phases[1], Phase::Explore(_)));
+    for (k, phase) in phases.iter().enumerate().take(12).skip(2) {
+        assert_eq!(*phase, Phase::Hold, "tick {k}");
+    }
+    assert!(matches!(phases[12], Phase::Explore(_)), "{:?}", phases[12]);
+}
+
+/// The traditional method pairs Δf_s (the frame's change) with the newest motion over as many
+/// ticks, p_k − p_{k−(s−s')}. In one dimension with Broyden's α = 1 and growing steps
+/// Δ_i = 10 + i, its estimate at tick k is (f(p_s) − f(p_{s−1})) / Δ_{k−1}, by hand, while the
+/// aligned one is the secant of the frame's own step.
+#[test]
+fn traditional_pairs_the_frames_change_with_the_newest_motion() {
+    use nalgebra::{Matrix1, Vector1};
+    let h = 3u64;
+    let run = |method: Method| {
+        let config = CompensatorConfig::<1, 1> {
+            method,
+            compensation: method.compensation(),
+            estimator: EstimatorSpec::Broyden { alpha: 1.0 },
+            fit: FitConfig::default(),
+            target: TargetConfig::default(),
+            init: InitialJacobian::Guess(Matrix1::new(0.5)),
+            min_step_mm: 0.5,
+            max_delay_ticks: 8,
+        };
+        let mut comp = DelayCompensator::new(config).unwrap();
+        let mut ps = vec![0.0];
+        let mut last = None;
+        for k in 0..20u64 {
+            let frame = k.checked_sub(h).map(|s| FrameFeatures {
+                seq: s,
+                robot: Some(Vector1::new(f1(ps[s as usize]))),
+                target: None,
+            });
+            last = Some(comp.step(
+                frame.as_ref(),
+                &OdometryReading {
+                    seq: k,
+                    position: Vector1::new(ps[k as usize]),
+                },
+                None,
+            ));
+            ps.push(ps[k as usize] + 10.0 + k as f64);
+        }
+        (last.unwrap(), ps)
+    };
+    let (trad, ps) = run(Method::Traditional);
+    let k = 19usize;
+    let s = k - h as usize;
+    let want = (f1(ps[s]) - f1(ps[s - 1])) / (ps[k] - ps[k - 1]);
+    assert!(
+        (trad.base_jacobian.x - want).abs() < 1e-12,
+        "{} vs {want}",
+        trad.base_jacobian.x
+    );
+    let (aligned, _) = run(Method::Aligned);
+    let secant = (f1(ps[s]) - f1(ps[s - 1])) / (ps[s] - ps[s - 1]);
+    assert!((aligned.base_jacobian.x - secant).abs() < 1e-12);
+}
+
+/// The oracle takes the true Jacobian and leaves what it sees where it saw it (it is given
+/// undelayed frames; handed a delayed one it neither pre-compensates the robot nor predicts
+/// the target). Methods without pre-compensation keep both in their frame too.
+#[test]
+fn the_oracle_and_the_unpredicted_methods_keep_what_they_see_where_they_saw_it() {
+    let j = Matrix2::new(0.5, 0.1, -0.05, -0.4);
+    for method in [Method::Oracle, Method::Traditional, Method::Aligned] {
+        let mut cfg = config(method);
+        cfg.init = InitialJacobian::Guess(j);
+        let mut comp = DelayCompensator::new(cfg).unwrap();
+        let mut last = None;
+        for k in 0..12u64 {
+            let p = Vector2::new(10.0 * k as f64, 5.0 * k as f64);
+            // The frame of tick k − 2: robot and target both moving.
+            let frame = k.checked_sub(2).map(|s| FrameFeatures {
+                seq: s,
+                robot: Some(j * Vector2::new(10.0 * s as f64, 5.0 * s as f64)),
+                target: Some(Vector2::new(3.0 * s as f64, 100.0 - 2.0 * s as f64)),
+            });
+            let truth = Matrix2::new(0.6, 0.0, 0.0, -0.6);
+            last = Some(comp.step(
+                frame.as_ref(),
+                &OdometryReading {
+                    seq: k,
+                    position: p,
+                },
+                Some(&truth),
+            ));
+        }
+        let e = last.unwrap();
+        let s = 9.0;
+        assert_eq!(e.frame_seq, Some(9));
+        assert!(
+            (e.robot - j * Vector2::new(10.0 * s, 5.0 * s)).norm() < 1e-9,
+            "{method}: {}",
+            e.robot
+        );
+        assert!(
+            (e.target - Vector2::new(3.0 * s, 100.0 - 2.0 * s)).norm() < 1e-9,
+            "{method}: {}",
+            e.target
+        );
+        if method == Method::Oracle {
+            assert_eq!(e.jacobian, Matrix2::new(0.6, 0.0, 0.0, -0.6));
+        } else {
+            assert_ne!(
+                e.jacobian,
+                Matrix2::new(0.6, 0.0, 0.0, -0.6),
+                "{method} reads no truth"
+            );
+        }
+    }
+    assert!(Method::Oracle.is_oracle());
+    assert!(Method::ALL.iter().filter(|m| m.is_oracle()).count() == 1);
+}
+
+/// A frame handed over twice (or an older one after a newer) is taken once: the estimate is
+/// the one of taking it once, and the report of the last update says what happened to it.
+#[test]
+fn a_frame_is_taken_once_and_the_last_outcome_is_reported() {
+    let j = Matrix2::new(0.5, 0.1, -0.05, -0.4);
+    let run = |twice: bool| {
+        let mut cfg = config(Method::Paper);
+        cfg.init = InitialJacobian::Guess(Matrix2::identity());
+        let mut comp = DelayCompensator::new(cfg).unwrap();
+        let mut e = None;
+        for k in 0..15u64 {
+            let p = Vector2::new(8.0 * k as f64, 3.0 * (k as f64).sin() * 10.0);
+            let f = FrameFeatures {
+                seq: k,
+                robot: Some(j * p),
+                target: Some(Vector2::new(k as f64, 2.0 * k as f64)),
+            };
+            let frames = if twice { vec![f, f] } else { vec![f] };
+            e = Some(comp.step_frames(
+                &frames,
+                &OdometryReading {
+                    seq: k,
+                    position: p,
+                },
+                None,
+            ));
+        }
+        (e.unwrap(), comp.last_outcome())
+    };
+    let (once, outcome) = run(false);
+    let (twice, outcome_twice) = run(true);
+    assert_eq!(once, twice);
+    assert_eq!(outcome, Some(UpdateOutcome::Applied));
+    assert_eq!(outcome_twice, Some(UpdateOutcome::Applied));
+}
+
+/// Methods without the fit keep the fit's window empty; a method with it fills it with one
+/// estimate per applied update (r at most), and a skipped update adds none.
+#[test]
+fn only_fitting_methods_fill_the_window_and_only_with_applied_updates() {
+    let (smith, _, _) = run_1d(Method::Smith, 3);
+    assert!(smith.fit().is_empty());
+    assert_eq!(smith.fit().len(), 0);
+    let (paper, _, _) = run_1d(Method::Paper, 3);
+    assert_eq!(paper.fit().len(), 6);
+    assert!(!paper.fit().is_empty());
+    let mut fit = JacobianFit::<2, 2>::new(FitConfig::default());
+    fit.push(Vector2::new(1.0, 2.0), Matrix2::identity());
+    assert_eq!(fit.len(), 1);
+    fit.clear();
+    assert!(fit.is_empty() && fit.eval(&Vector2::zeros()).is_none());
+}
+
+/// Anchored at the newest estimate, the fit supplies only the change of J since it:
+/// Ĵ(p) = Ĵ_newest + ĵ(p) − ĵ(p_newest). On exact linear data that is J(p) again, and at
+/// p_newest it is Ĵ_newest exactly even when the window's estimates disagree with a line.
+#[test]
+fn an_anchored_fit_adds_the_fitted_change_to_the_newest_estimate() {
+    let cfg = FitConfig {
+        degree: 1,
+        window: 4,
+        weight_decay: 1.0,
+        min_spread_mm: 1.0,
+        max_extrapolation: 2.5,
+        anchored: true,
+    };
+    let mut fit = JacobianFit::<2, 2>::new(cfg);
+    let ps: Vec<Vector2<f64>> = (0..4)
+        .map(|i| Vector2::new(10.0 * i as f64, 5.0 * i as f64))
+        .collect();
+    for p in &ps {
+        fit.push(*p, linear_jacobian(p));
+    }
+    let at = Vector2::new(45.0, 25.0);
+    assert!((fit.eval(&at).unwrap() - linear_jacobian(&at)).norm() < 1e-12);
+    // Off the line: the newest estimate is off by 0.1 in every element.
+    let mut off = JacobianFit::<2, 2>::new(cfg);
+    for (i, p) in ps.iter().enumerate() {
+        let bump = if i == 3 { 0.1 } else { 0.0 };
+        off.push(*p, linear_jacobian(p) + Matrix2::repeat(bump));
+    }
+    let newest = linear_jacobian(&ps[3]) + Matrix2::repeat(0.1);
+    assert!((off.eval(&ps[3]).unwrap() - newest).norm() < 1e-12);
+    // Elsewhere: the newest plus the fitted line's change from p_newest to p.
+    let plain = {
+        let mut f = JacobianFit::<2, 2>::new(FitConfig {
+            anchored: false,
+            ..cfg
+        });
+        for (i, p) in ps.iter().enumerate() {
+            let bump = if i == 3 { 0.1 } else { 0.0 };
+            f.push(*p, linear_jacobian(p) + Matrix2::repeat(bump));
+        }
+        f
+    };
+    let change = plain.eval(&at).unwrap() - plain.eval(&ps[3]).unwrap();
+    assert!((off.eval(&at).unwrap() - (newest + change)).norm() < 1e-12);
+}
+
+/// With `model = "none"` the target stays where it was last seen, with no motion, however many
+/// frames there are; the constant-acceleration model predicts a quadratic track exactly.
+#[test]
+fn the_target_models_none_and_constant_acceleration() {
+    let track = |s: u64| {
+        let t = s as f64;
+        Vector2::new(5.0 + 2.0 * t + 0.25 * t * t, 40.0 - 0.5 * t * t)
+    };
+    let mut none = TargetPredictor::<2>::new(TargetConfig {
+        model: TargetModel::None,
+        window: 6,
+    });
+    let mut ca = TargetPredictor::<2>::new(TargetConfig {
+        model: TargetModel::ConstantAcceleration,
+        window: 6,
+    });
+    for s in 0..8 {
+        none.observe(s, track(s));
+        ca.observe(s, track(s));
+    }
+    assert_eq!(none.predict(11), Some((track(7), Vector2::zeros())));
+    let (pos, motion) = ca.predict(11).unwrap();
+    assert!((pos - track(11)).norm() < 1e-9, "{pos}");
+    assert!((motion - (track(12) - track(11))).norm() < 1e-9, "{motion}");
+}
+
+#[test]
+fn methods_display_their_names() {
+    for m in Method::ALL {
+        assert_eq!(m.to_string(), m.name());
+    }
+    assert_eq!(format!("{}", Method::Paper), "paper");
 }
