@@ -734,3 +734,36 @@ fn methods_display_their_names() {
     }
     assert_eq!(format!("{}", Method::Paper), "paper");
 }
+
+/// A target prediction whose position is finite but whose next step overflows (a target seen
+/// at 1.5·10³⁰⁸ px after 0: the next step would be 3·10³⁰⁸) is not used: the estimate keeps
+/// the target where it was seen, with no motion, and carries nothing non-finite.
+#[test]
+fn an_overflowing_target_prediction_is_not_used() {
+    let mut cfg = config(Method::Smith);
+    cfg.init = InitialJacobian::Guess(Matrix2::identity());
+    cfg.target = TargetConfig {
+        model: TargetModel::ConstantVelocity,
+        window: 4,
+    };
+    let mut comp = DelayCompensator::new(cfg).unwrap();
+    let mut e = None;
+    for (k, x) in [0.0, 1.5e308].into_iter().enumerate() {
+        let frame = FrameFeatures {
+            seq: k as u64,
+            robot: Some(Vector2::new(k as f64, 0.0)),
+            target: Some(Vector2::new(x, 0.0)),
+        };
+        e = Some(comp.step(
+            Some(&frame),
+            &OdometryReading {
+                seq: k as u64,
+                position: Vector2::new(k as f64, 0.0),
+            },
+            None,
+        ));
+    }
+    let e = e.unwrap();
+    assert_eq!(e.target, Vector2::new(1.5e308, 0.0));
+    assert_eq!(e.target_motion, Vector2::zeros());
+}
