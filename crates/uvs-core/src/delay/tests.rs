@@ -600,6 +600,34 @@ fn the_oracle_and_the_unpredicted_methods_keep_what_they_see_where_they_saw_it()
     }
     assert!(Method::Oracle.is_oracle());
     assert!(Method::ALL.iter().filter(|m| m.is_oracle()).count() == 1);
+    // A pre-compensating method predicts the target to now: on this straight track, exactly.
+    let mut cfg = config(Method::Smith);
+    cfg.init = InitialJacobian::Guess(j);
+    let mut comp = DelayCompensator::new(cfg).unwrap();
+    let mut last = None;
+    for k in 0..12u64 {
+        let frame = k.checked_sub(2).map(|s| FrameFeatures {
+            seq: s,
+            robot: Some(j * Vector2::new(10.0 * s as f64, 5.0 * s as f64)),
+            target: Some(Vector2::new(3.0 * s as f64, 100.0 - 2.0 * s as f64)),
+        });
+        let p = Vector2::new(10.0 * k as f64, 5.0 * k as f64);
+        last = Some(comp.step(
+            frame.as_ref(),
+            &OdometryReading {
+                seq: k,
+                position: p,
+            },
+            None,
+        ));
+    }
+    let e = last.unwrap();
+    assert!(
+        (e.target - Vector2::new(33.0, 78.0)).norm() < 1e-9,
+        "smith: {}",
+        e.target
+    );
+    assert!((e.target_motion - Vector2::new(3.0, -2.0)).norm() < 1e-9);
 }
 
 /// A frame handed over twice (or an older one after a newer) is taken once: the estimate is
