@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::{get, jerr, steady, summaries};
+use common::{get, jerr, steady, summaries, summaries_of};
 use uvs_core::delay::Method;
 
 /// "paper … 6.75 mm against traditional's 1364 mm (12 of 20 traditional runs diverge) … the
@@ -141,5 +141,35 @@ fn the_delay_sweep_keeps_readmes_orderings() {
             above <= 1.2 * readme,
             "h = {h}: paper / oracle {above}, README {readme}"
         );
+    }
+}
+
+/// The ablation on rendered frames (centroid noise ≈ 0.03 px): "the fit … lowers the error a
+/// further 8–11 % and halves the overshoot after reaching (peak 12.1 → 5.7 mm at h = 2)":
+/// paper / smith in [0.80, 0.97] at h = 2 and 4, and paper's peak at most 0.6 × smith's at h = 2.
+#[test]
+fn on_rendered_frames_the_fit_pays() {
+    for h in [2, 4] {
+        let s = summaries_of(
+            &[Method::Smith, Method::Paper],
+            &["run.features=\"image\"", &format!("run.delay_ticks={h}")],
+        );
+        let (smith, paper) = (get(&s, Method::Smith), get(&s, Method::Paper));
+        assert_eq!(paper.diverged_runs, 0, "h = {h}");
+        let r = steady(paper) / steady(smith);
+        assert!(
+            (0.80..=0.97).contains(&r),
+            "h = {h}: paper / smith {r}: README 0.89–0.92"
+        );
+        if h == 2 {
+            let (pp, ps) = (
+                paper.peak_after_reach_mm.expect("paper reaches"),
+                smith.peak_after_reach_mm.expect("smith reaches"),
+            );
+            assert!(
+                pp <= 0.6 * ps,
+                "peak after reach: paper {pp} mm, smith {ps} mm"
+            );
+        }
     }
 }

@@ -12,12 +12,17 @@ pub const PAPER: &str = include_str!("../../../../configs/paper-ring.toml");
 
 /// Every method's figures on the paper's config with `overrides`, over its 20 seeds.
 pub fn summaries(overrides: &[&str]) -> Vec<(String, MethodSummary)> {
+    summaries_of(&Method::ALL, overrides)
+}
+
+/// The figures of `methods` on the paper's config with `overrides`, over its 20 seeds.
+pub fn summaries_of(methods: &[Method], overrides: &[&str]) -> Vec<(String, MethodSummary)> {
     let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
     let scenario = Scenario::from_toml(PAPER, &o).expect("valid scenario");
     assert_eq!(scenario.run.seeds, 20);
     assert_eq!(scenario.noise.pixel_sigma_px, 0.5);
-    let records = run_batch(&scenario, &Method::ALL, false, 2, &|| {}).expect("runs");
-    method_summaries(&Method::ALL, &records)
+    let records = run_batch(&scenario, methods, false, 2, &|| {}).expect("runs");
+    method_summaries(methods, &records)
 }
 
 /// The figures of method `m`.
