@@ -130,7 +130,7 @@ impl RawPorts {
         use iceoryx2::prelude::*;
         let mut config = iceoryx2::config::Config::default();
         config.global.prefix =
-            FileName::new(format!("uvs_{name}_").as_bytes()).map_err(err("prefix"))?;
+            FileName::new(uvs_bus::run_file_prefix(name).as_bytes()).map_err(err("prefix"))?;
         let node = NodeBuilder::new()
             .config(&config)
             .create::<ipc::Service>()

@@ -60,6 +60,17 @@ pub(crate) fn threads(common: &Common) -> usize {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
+/// Creates the output folder and checks that a file can be written in it, before any work
+/// starts: a bad `--out` is one line and status 2, never a finished run that cannot be saved.
+pub(crate) fn prepare_out(out: &Path) -> Result<()> {
+    let bad = |e: std::io::Error| UsageError(format!("--out {}: {e}", out.display()));
+    std::fs::create_dir_all(out).map_err(bad)?;
+    let check = out.join(".uvs-write-check");
+    std::fs::write(&check, b"").map_err(bad)?;
+    std::fs::remove_file(&check).map_err(bad)?;
+    Ok(())
+}
+
 pub(crate) fn default_out(config: &Path, suffix: &str) -> PathBuf {
     let stem = config
         .file_stem()

@@ -1,6 +1,6 @@
 //! `uvs run`: a scenario as a multi-process pipeline, through the supervisor.
 
-use crate::args::{Common, UsageError, default_out, load, overrides};
+use crate::args::{Common, UsageError, default_out, load, overrides, prepare_out};
 use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;
@@ -59,10 +59,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| default_out(&args.common.config, "-run"));
-    if args.probe {
-        std::fs::create_dir_all(&out)
-            .map_err(|e| UsageError(format!("cannot create {}: {e}", out.display())))?;
-    }
+    prepare_out(&out)?;
     let launch = Launch {
         config: args.common.config.clone(),
         overrides,

@@ -1,6 +1,6 @@
 //! `uvs sim` and `uvs sweep`: a scenario in one process, through the in-process runner.
 
-use crate::args::{Common, UsageError, default_out, load, threads};
+use crate::args::{Common, UsageError, default_out, load, prepare_out, threads};
 use anyhow::Result;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -50,11 +50,12 @@ pub fn sim_error(e: SimError) -> anyhow::Error {
 pub fn sim(args: SimArgs) -> Result<()> {
     let scenario = load(&args.common, &args.methods, args.delay)?;
     let methods = scenario.run.methods.clone();
-    let records =
-        run_batch(&scenario, &methods, true, threads(&args.common), &|| {}).map_err(sim_error)?;
     let out = args
         .out
         .unwrap_or_else(|| default_out(&args.common.config, ""));
+    prepare_out(&out)?;
+    let records =
+        run_batch(&scenario, &methods, true, threads(&args.common), &|| {}).map_err(sim_error)?;
     let table = write_sim(&out, &scenario, &methods, &records)?;
     print!("{table}");
     println!(
@@ -103,6 +104,10 @@ pub fn sweep(args: SweepArgs) -> Result<()> {
         .iter()
         .map(|&h| load(&args.common, &args.methods, Some(h)))
         .collect::<Result<_>>()?;
+    let out = args
+        .out
+        .unwrap_or_else(|| default_out(&args.common.config, "-sweep"));
+    prepare_out(&out)?;
     let total = (scenarios.len() * methods.len()) as u64 * base.run.seeds;
     let bar = ProgressBar::new(total).with_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {elapsed} elapsed, eta {eta}")
@@ -124,9 +129,6 @@ pub fn sweep(args: SweepArgs) -> Result<()> {
         }
     }
     bar.finish_and_clear();
-    let out = args
-        .out
-        .unwrap_or_else(|| default_out(&args.common.config, "-sweep"));
     write_sweep(&out, &base, &rows)?;
     println!(
         "{:>5} {:<12} {:>10} {:>10} {:>9}",

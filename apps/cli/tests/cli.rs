@@ -214,3 +214,38 @@ fn a_broken_extends_chain_gives_one_line_and_status_2() {
     assert!(!out.exists(), "nothing written on a broken chain");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A bad `--out` (a folder that cannot be made, an existing file, a path under a file) is one
+/// line and status 2 before any work: no run is computed, no service started.
+#[test]
+fn a_bad_out_is_refused_before_any_work() {
+    let dir = tmp("bad-out");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let file = dir.join("a-file");
+    std::fs::write(&file, "x").expect("write");
+    let under = file.join("out");
+    for out in [
+        "/proc/forbidden",
+        file.to_str().expect("utf-8"),
+        under.to_str().expect("utf-8"),
+    ] {
+        for args in [
+            vec!["sim", CONFIG, "--out", out],
+            vec!["sweep", CONFIG, "--delays", "0..2", "--out", out],
+            vec!["run", CONFIG, "--out", out, "--prefix", "badout"],
+        ] {
+            let r = uvs(&args);
+            let stderr = String::from_utf8_lossy(&r.stderr);
+            assert_eq!(r.status.code(), Some(2), "{args:?}: {stderr}");
+            assert_eq!(stderr.trim_end().lines().count(), 1, "{args:?}: {stderr}");
+            assert!(stderr.contains("--out"), "{args:?}: {stderr}");
+            assert!(r.stdout.is_empty(), "{args:?}: nothing ran");
+        }
+    }
+    assert_eq!(
+        std::fs::read_to_string(&file).expect("file"),
+        "x",
+        "the file is untouched"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

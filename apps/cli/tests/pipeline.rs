@@ -192,3 +192,72 @@ fn ctrl_c_stops_everything_and_leaves_nothing() {
     assert!(stderr.contains("interrupted"), "{stderr}");
     assert_all_gone(&pids, &prefix);
 }
+
+/// Two runs at once whose prefixes are `a` and `a_b`: each run's files are matched exactly, so
+/// neither touches the other's; both finish with the results `uvs sim` gives, neither prints an
+/// iceoryx2 line, and neither leaves a file.
+#[test]
+fn runs_whose_prefixes_extend_each_other_do_not_collide() {
+    let a = format!("col{}", std::process::id());
+    let a_b = format!("{a}_b");
+    let sim = tmp("collide-sim");
+    let o = uvs(&[
+        "sim",
+        CONFIG,
+        "--seeds",
+        "20",
+        "--method",
+        "paper",
+        "--out",
+        sim.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let start = |prefix: &str| {
+        let out = tmp(&format!("collide-{prefix}"));
+        let child = Command::new(env!("CARGO_BIN_EXE_uvs"))
+            .args([
+                "run", CONFIG, "--seeds", "20", "--method", "paper", "--prefix", prefix,
+            ])
+            .arg("--out")
+            .arg(&out)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("uvs run");
+        (child, out)
+    };
+    // The longer prefix first, so the shorter one's start-up cleanup runs while it is live.
+    let (long, long_out) = start(&a_b);
+    let started = std::time::Instant::now();
+    while uvs_bus::live_nodes(&a_b).expect("nodes").len() < 7 {
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(30),
+            "a_b never came up"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    let (short, short_out) = start(&a);
+    let want = std::fs::read(sim.join("steps.csv")).expect("sim steps.csv");
+    let mut done = Vec::new();
+    for (child, out, prefix) in [(long, &long_out, &a_b), (short, &short_out, &a)] {
+        done.push((child.wait_with_output().expect("uvs run ends"), out, prefix));
+    }
+    for (o, out, prefix) in done {
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{prefix}: {stderr}");
+        let noise: Vec<&str> = stderr
+            .lines()
+            .filter(|l| l.contains("WARN") || l.contains("iceoryx2"))
+            .collect();
+        assert!(noise.is_empty(), "{prefix}: {noise:?}");
+        let got = std::fs::read(out.join("steps.csv")).expect("steps.csv");
+        assert!(got == want, "{prefix}: steps.csv differs from uvs sim's");
+        assert!(
+            uvs_bus::run_files(prefix).is_empty(),
+            "{prefix}: {:?}",
+            uvs_bus::run_files(prefix)
+        );
+        let _ = std::fs::remove_dir_all(out);
+    }
+    let _ = std::fs::remove_dir_all(&sim);
+}

@@ -233,7 +233,7 @@ fn iceoryx2_prints_nothing_with_the_probe_nor_when_it_cleans_up_a_dead_node() {
     let _ = service.wait();
     let details: Vec<_> = uvs_bus::run_files(&dead)
         .into_iter()
-        .filter(|p| p.to_string_lossy().ends_with("_node.details"))
+        .filter(|p| p.to_string_lossy().ends_with("node.details"))
         .collect();
     assert!(!details.is_empty(), "the dead node's details");
     for d in &details {

@@ -140,8 +140,10 @@ pub fn check_prefix(prefix: &str) -> Result<(), BusError> {
     }
 }
 
-fn file_prefix(prefix: &str) -> String {
-    format!("uvs_{prefix}_")
+/// The start of every file name of run `prefix`: `uvs_`, the prefix, and a `.`, which no
+/// prefix may contain, so no run's files begin with another's (`a` and `a_b` stay apart).
+pub fn run_file_prefix(prefix: &str) -> String {
+    format!("uvs_{prefix}.")
 }
 
 /// Lets iceoryx2 log errors only (its warnings are about its own state, which uvs reports in
@@ -188,7 +190,7 @@ impl Bus {
         // The built-in defaults (no config file is looked for), with the run's prefix.
         let mut config = Config::default();
         config.global.prefix = try_ipc!(
-            FileName::new(file_prefix(prefix).as_bytes()),
+            FileName::new(run_file_prefix(prefix).as_bytes()),
             "prefix {prefix}"
         )?;
         set_global_config(&config);
@@ -786,7 +788,7 @@ pub fn live_nodes(prefix: &str) -> Result<Vec<(String, u32)>, BusError> {
     check_prefix(prefix)?;
     let mut config = Config::default();
     config.global.prefix = try_ipc!(
-        FileName::new(file_prefix(prefix).as_bytes()),
+        FileName::new(run_file_prefix(prefix).as_bytes()),
         "prefix {prefix}"
     )?;
     let mut live = Vec::new();
@@ -807,7 +809,7 @@ pub fn live_nodes(prefix: &str) -> Result<Vec<(String, u32)>, BusError> {
 pub fn remove_run_files(prefix: &str) -> std::io::Result<usize> {
     check_prefix(prefix)
         .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e.to_string()))?;
-    let needle = file_prefix(prefix);
+    let needle = run_file_prefix(prefix);
     let mut removed = 0;
     let mut stack = vec![
         std::path::PathBuf::from("/dev/shm"),
@@ -841,7 +843,7 @@ pub fn remove_run_files(prefix: &str) -> std::io::Result<usize> {
 
 /// Lists the files the run prefix `prefix` has in /dev/shm and below /tmp/iceoryx2.
 pub fn run_files(prefix: &str) -> Vec<std::path::PathBuf> {
-    let needle = file_prefix(prefix);
+    let needle = run_file_prefix(prefix);
     let mut found = Vec::new();
     let mut stack = vec![
         std::path::PathBuf::from("/dev/shm"),
@@ -853,7 +855,7 @@ pub fn run_files(prefix: &str) -> Vec<std::path::PathBuf> {
         };
         for entry in entries.flatten() {
             let path = entry.path();
-            if entry.file_name().to_string_lossy().contains(&needle) {
+            if entry.file_name().to_string_lossy().starts_with(&needle) {
                 found.push(path.clone());
             }
             if entry.file_type().map(|t| t.is_dir()).unwrap_or(false) {
