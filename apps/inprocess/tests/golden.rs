@@ -73,7 +73,8 @@ fn every_shipped_config_gives_its_golden_results() {
     let mut failures = Vec::new();
     for config in &configs {
         let name = config.file_stem().expect("name").to_string_lossy();
-        let golden = repo().join(format!("apps/inprocess/tests/golden/{name}.json"));
+        let golden =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("tests/golden/{name}.json"));
         let got = results(config);
         if bless {
             std::fs::write(

@@ -146,6 +146,17 @@ pub fn run_file_prefix(prefix: &str) -> String {
     format!("uvs_{prefix}.")
 }
 
+/// iceoryx2's built-in defaults (no config file is looked for) with the run's file prefix.
+fn run_config(prefix: &str) -> Result<Config, BusError> {
+    check_prefix(prefix)?;
+    let mut config = Config::default();
+    config.global.prefix = try_ipc!(
+        FileName::new(run_file_prefix(prefix).as_bytes()),
+        "prefix {prefix}"
+    )?;
+    Ok(config)
+}
+
 /// Lets iceoryx2 log errors only (its warnings are about its own state, which uvs reports in
 /// its own words), unless the environment variable `IOX2_LOG_LEVEL` sets another level. Every
 /// process of uvs calls this when it sets up its logging.
@@ -186,13 +197,7 @@ fn set_global_config(config: &Config) {
 impl Bus {
     /// Opens a node named `name` under the run prefix `prefix`.
     pub fn open(prefix: &str, name: &str) -> Result<Self, BusError> {
-        check_prefix(prefix)?;
-        // The built-in defaults (no config file is looked for), with the run's prefix.
-        let mut config = Config::default();
-        config.global.prefix = try_ipc!(
-            FileName::new(run_file_prefix(prefix).as_bytes()),
-            "prefix {prefix}"
-        )?;
+        let config = run_config(prefix)?;
         set_global_config(&config);
         let node_name = try_ipc!(NodeName::new(name), "node name {name}")?;
         let mut live = None;
@@ -785,12 +790,7 @@ pub fn serve<E: From<BusError>>(
 
 /// The live nodes (name, pid) under a run prefix: another run that is still going.
 pub fn live_nodes(prefix: &str) -> Result<Vec<(String, u32)>, BusError> {
-    check_prefix(prefix)?;
-    let mut config = Config::default();
-    config.global.prefix = try_ipc!(
-        FileName::new(run_file_prefix(prefix).as_bytes()),
-        "prefix {prefix}"
-    )?;
+    let config = run_config(prefix)?;
     let mut live = Vec::new();
     let _ = Node::<Ipc>::list(&config, |state| {
         if let NodeState::Alive(view) = &state {

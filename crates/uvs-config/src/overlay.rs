@@ -48,7 +48,7 @@ pub(crate) fn take_extends(table: &mut toml::Table) -> Result<Option<String>, Co
 /// Reads `path` and every config it extends, and lays each over its base (see the module's
 /// documentation): the table the config stands for, without `extends`.
 pub fn read_layered(path: &Path) -> Result<toml::Table, ConfigError> {
-    let mut chain: Vec<(PathBuf, toml::Table)> = Vec::new();
+    let mut chain: Vec<toml::Table> = Vec::new();
     let mut seen: Vec<PathBuf> = Vec::new();
     let mut next = Some(path.to_path_buf());
     while let Some(file) = next.take() {
@@ -78,10 +78,10 @@ pub fn read_layered(path: &Path) -> Result<toml::Table, ConfigError> {
             }
             next = Some(base_path);
         }
-        chain.push((file, table));
+        chain.push(table);
     }
     let mut layered = toml::Table::new();
-    for (_, table) in chain.into_iter().rev() {
+    for table in chain.into_iter().rev() {
         lay_over(&mut layered, table);
     }
     Ok(layered)

@@ -259,21 +259,29 @@ fn j1(p: f64) -> f64 {
     0.5 + 0.004 * p
 }
 
-/// Runs `method` on [`f1`] with delay h: one exploratory move of 20 mm, then steps of Δ = 10 mm
-/// every tick; returns the last estimate and p_k.
-fn run_1d(method: Method, h: u64) -> (DelayCompensator<1, 1>, Estimate<1, 1>, f64) {
-    use nalgebra::{Matrix1, Vector1};
-    let config = CompensatorConfig::<1, 1> {
+/// A one-dimensional compensator with Broyden's α = 1 (each update is the secant of its step).
+fn config_1d(method: Method, init: InitialJacobian<1, 1>) -> CompensatorConfig<1, 1> {
+    CompensatorConfig {
         method,
         compensation: method.compensation(),
         estimator: EstimatorSpec::Broyden { alpha: 1.0 },
         fit: FitConfig::default(),
         target: TargetConfig::default(),
-        init: InitialJacobian::Explore(Matrix1::new(20.0)),
+        init,
         min_step_mm: 0.5,
         max_delay_ticks: 8,
-    };
-    let mut comp = DelayCompensator::new(config).unwrap();
+    }
+}
+
+/// Runs `method` on [`f1`] with delay h: one exploratory move of 20 mm, then steps of Δ = 10 mm
+/// every tick; returns the last estimate and p_k.
+fn run_1d(method: Method, h: u64) -> (DelayCompensator<1, 1>, Estimate<1, 1>, f64) {
+    use nalgebra::{Matrix1, Vector1};
+    let mut comp = DelayCompensator::new(config_1d(
+        method,
+        InitialJacobian::Explore(Matrix1::new(20.0)),
+    ))
+    .unwrap();
     let mut frames = Vec::new();
     let mut p = 0.0;
     let mut last = None;
@@ -501,17 +509,9 @@ fn traditional_pairs_the_frames_change_with_the_newest_motion() {
     use nalgebra::{Matrix1, Vector1};
     let h = 3u64;
     let run = |method: Method| {
-        let config = CompensatorConfig::<1, 1> {
-            method,
-            compensation: method.compensation(),
-            estimator: EstimatorSpec::Broyden { alpha: 1.0 },
-            fit: FitConfig::default(),
-            target: TargetConfig::default(),
-            init: InitialJacobian::Guess(Matrix1::new(0.5)),
-            min_step_mm: 0.5,
-            max_delay_ticks: 8,
-        };
-        let mut comp = DelayCompensator::new(config).unwrap();
+        let mut comp =
+            DelayCompensator::new(config_1d(method, InitialJacobian::Guess(Matrix1::new(0.5))))
+                .unwrap();
         let mut ps = vec![0.0];
         let mut last = None;
         for k in 0..20u64 {
@@ -552,30 +552,33 @@ fn traditional_pairs_the_frames_change_with_the_newest_motion() {
 #[test]
 fn the_oracle_and_the_unpredicted_methods_keep_what_they_see_where_they_saw_it() {
     let j = Matrix2::new(0.5, 0.1, -0.05, -0.4);
-    for method in [Method::Oracle, Method::Traditional, Method::Aligned] {
+    let truth = Matrix2::new(0.6, 0.0, 0.0, -0.6);
+    // 12 ticks along a straight line, each given the frame of tick k − 2 (robot and target
+    // both moving) and the true Jacobian (which only the oracle may read).
+    let straight = |method: Method| {
         let mut cfg = config(method);
         cfg.init = InitialJacobian::Guess(j);
         let mut comp = DelayCompensator::new(cfg).unwrap();
         let mut last = None;
         for k in 0..12u64 {
-            let p = Vector2::new(10.0 * k as f64, 5.0 * k as f64);
-            // The frame of tick k − 2: robot and target both moving.
             let frame = k.checked_sub(2).map(|s| FrameFeatures {
                 seq: s,
                 robot: Some(j * Vector2::new(10.0 * s as f64, 5.0 * s as f64)),
                 target: Some(Vector2::new(3.0 * s as f64, 100.0 - 2.0 * s as f64)),
             });
-            let truth = Matrix2::new(0.6, 0.0, 0.0, -0.6);
             last = Some(comp.step(
                 frame.as_ref(),
                 &OdometryReading {
                     seq: k,
-                    position: p,
+                    position: Vector2::new(10.0 * k as f64, 5.0 * k as f64),
                 },
                 Some(&truth),
             ));
         }
-        let e = last.unwrap();
+        last.unwrap()
+    };
+    for method in [Method::Oracle, Method::Traditional, Method::Aligned] {
+        let e = straight(method);
         let s = 9.0;
         assert_eq!(e.frame_seq, Some(9));
         assert!(
@@ -589,39 +592,15 @@ fn the_oracle_and_the_unpredicted_methods_keep_what_they_see_where_they_saw_it()
             e.target
         );
         if method == Method::Oracle {
-            assert_eq!(e.jacobian, Matrix2::new(0.6, 0.0, 0.0, -0.6));
+            assert_eq!(e.jacobian, truth);
         } else {
-            assert_ne!(
-                e.jacobian,
-                Matrix2::new(0.6, 0.0, 0.0, -0.6),
-                "{method} reads no truth"
-            );
+            assert_ne!(e.jacobian, truth, "{method} reads no truth");
         }
     }
     assert!(Method::Oracle.is_oracle());
     assert!(Method::ALL.iter().filter(|m| m.is_oracle()).count() == 1);
     // A pre-compensating method predicts the target to now: on this straight track, exactly.
-    let mut cfg = config(Method::Smith);
-    cfg.init = InitialJacobian::Guess(j);
-    let mut comp = DelayCompensator::new(cfg).unwrap();
-    let mut last = None;
-    for k in 0..12u64 {
-        let frame = k.checked_sub(2).map(|s| FrameFeatures {
-            seq: s,
-            robot: Some(j * Vector2::new(10.0 * s as f64, 5.0 * s as f64)),
-            target: Some(Vector2::new(3.0 * s as f64, 100.0 - 2.0 * s as f64)),
-        });
-        let p = Vector2::new(10.0 * k as f64, 5.0 * k as f64);
-        last = Some(comp.step(
-            frame.as_ref(),
-            &OdometryReading {
-                seq: k,
-                position: p,
-            },
-            None,
-        ));
-    }
-    let e = last.unwrap();
+    let e = straight(Method::Smith);
     assert!(
         (e.target - Vector2::new(33.0, 78.0)).norm() < 1e-9,
         "smith: {}",
