@@ -179,8 +179,9 @@ pub fn run(b: &PipelineBench) -> Result<PipelineReport> {
                 services: ServiceExe::SelfExe(b.exe.clone()),
                 ready_timeout: Duration::from_secs(10),
                 probe: probed.then(|| json.clone()),
+                faults: Vec::new(),
             };
-            let records = run_pipeline(&scenario, &methods, &launch)?;
+            let records = run_pipeline(&scenario, &methods, &launch)?.into_complete()?;
             let hist = if probed { &mut with } else { &mut without };
             for ns in records.iter().flat_map(|r| &r.end_to_end_ns) {
                 hist.record(*ns);

@@ -150,13 +150,13 @@ impl Recording {
                 h
             };
             ticks.push(Tick {
-                truth: Truth {
-                    header: h,
-                    run: 0,
-                    robot: [t.robot.position.x, t.robot.position.y],
-                    heading: t.robot.heading,
-                    target: [t.target.x, t.target.y],
-                },
+                truth: Truth::new(
+                    h,
+                    0,
+                    [t.robot.position.x, t.robot.position.y],
+                    t.robot.heading,
+                    [t.target.x, t.target.y],
+                ),
                 observed: Features::from_frame(lineage(Some(t.seen.seq)), 0, Some(t.seen)),
                 delivered: Features::from_frame(
                     lineage(t.delivered.map(|d| d.seq)),
@@ -305,6 +305,7 @@ pub fn run(b: &StageBench) -> Result<StageReport> {
         services: uvs_supervisor::ServiceExe::SelfExe(b.exe.clone()),
         ready_timeout: Duration::from_secs(10),
         probe: None,
+        faults: Vec::new(),
     };
     uvs_bus::check_prefix(&launch.prefix)?;
     let _ = uvs_bus::remove_run_files(&launch.prefix);
@@ -394,7 +395,7 @@ fn drive(
         &specs,
         u64::MAX,
         launch.ready_timeout,
-    )?;
+    )??;
     let steps = rec.ticks.len() as u64;
     let geometry = s.frame_geometry();
     // Sends tick k's inputs; returns their publish stamp (after a frame is copied in).
@@ -487,7 +488,7 @@ fn drive(
             seed: s.run.seed,
         };
         control.send(c(CONTROL_START))?;
-        wait_ready(&ready, &mut children, &specs, run, launch.ready_timeout)?;
+        wait_ready(&ready, &mut children, &specs, run, launch.ready_timeout)??;
         if let Feed::Command { recorded, .. } = &feed {
             recorded.send(Recorded {
                 run,

@@ -96,7 +96,13 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            if let Some(u) = e.downcast_ref::<UsageError>() {
+            if let Some(early) = e.downcast_ref::<run::EndedEarly>() {
+                eprintln!("error: {early}");
+                ExitCode::from(match early.status {
+                    uvs_report::BatchStatus::Interrupted => 130,
+                    _ => 1,
+                })
+            } else if let Some(u) = e.downcast_ref::<UsageError>() {
                 eprintln!("error: {u}");
                 ExitCode::from(2)
             } else if let Some(c) = e.downcast_ref::<ConfigError>() {

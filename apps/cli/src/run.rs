@@ -5,8 +5,8 @@ use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;
 use uvs_core::delay::Method;
-use uvs_report::{delay_table, measured_delays, write_sim};
-use uvs_supervisor::{Launch, ServiceExe, current_exe, run_pipeline};
+use uvs_report::{BatchStatus, delay_table, measured_delays, write_sim};
+use uvs_supervisor::{FaultSpec, Launch, PipelineOutcome, ServiceExe, current_exe, run_pipeline};
 
 #[derive(Args)]
 pub struct RunArgs {
@@ -31,6 +31,11 @@ pub struct RunArgs {
     /// Attach the latency probe for the whole run; it writes DIR/probe.json.
     #[arg(long)]
     probe: bool,
+    /// Inject a fault in the first run: SERVICE@TICK[:kill|:stop=MS|:term] sends SIGKILL (the
+    /// default), SIGSTOP then SIGCONT after MS, or SIGTERM to the service when the robot's
+    /// clock reaches TICK (repeatable). summary.json lists every fault and restart.
+    #[arg(long = "fault", value_name = "SERVICE@TICK[:KIND]")]
+    faults: Vec<FaultSpec>,
 }
 
 /// The probe's end-to-end row in one line.
@@ -74,16 +79,32 @@ pub fn run(args: RunArgs) -> Result<()> {
         },
         ready_timeout: std::time::Duration::from_secs(10),
         probe: args.probe.then(|| out.join("probe.json")),
+        faults: args.faults.clone(),
     };
     let started = std::time::Instant::now();
-    let records =
+    let PipelineOutcome { records, outcome } =
         run_pipeline(&scenario, &methods, &launch).map_err(|e| match e
             .downcast_ref::<uvs_supervisor::PipelineError>()
         {
             Some(p) => UsageError(p.to_string()).into(),
             None => e,
         })?;
-    let table = write_sim(&out, &scenario, &methods, &records)?;
+    // Whatever ended the batch, what was recorded is written.
+    let table = write_sim(&out, &scenario, &methods, &records, &outcome)?;
+    for w in &outcome.warnings {
+        eprintln!("warning: {w}");
+    }
+    for f in &outcome.faults {
+        println!(
+            "fault: {} {} at tick {} ({}): restarted at tick {}, recovered at tick {}",
+            f.kind,
+            f.service,
+            f.tick,
+            f.exit.as_deref().unwrap_or("no exit"),
+            f.restarted_at_tick.map_or("-".into(), |t| t.to_string()),
+            f.recovered_tick.map_or("-".into(), |t| t.to_string()),
+        );
+    }
     if scenario.realtime() {
         let p = &scenario.pipeline;
         println!(
@@ -109,5 +130,31 @@ pub fn run(args: RunArgs) -> Result<()> {
         started.elapsed().as_secs_f64(),
         out.display()
     );
-    Ok(())
+    match outcome.status {
+        BatchStatus::Complete => Ok(()),
+        status => Err(EndedEarly {
+            status,
+            reason: outcome.reason.unwrap_or_default(),
+            finished: records.iter().filter(|r| r.complete).count(),
+            out,
+        }
+        .into()),
+    }
+}
+
+/// A batch that ended early; its outputs are written all the same.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "the run ended early ({status:?}): {reason}; {finished} runs finished, all recorded are in {}",
+    out.display()
+)]
+pub struct EndedEarly {
+    /// How it ended.
+    pub status: BatchStatus,
+    /// Why.
+    pub reason: String,
+    /// Runs that finished.
+    pub finished: usize,
+    /// Where the outputs are.
+    pub out: PathBuf,
 }

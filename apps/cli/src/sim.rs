@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use uvs_config::Scenario;
 use uvs_core::delay::Method;
 use uvs_inprocess::{SimError, run_batch};
-use uvs_report::{SweepRow, method_summaries, write_sim, write_sweep};
+use uvs_report::{BatchOutcome, SweepRow, method_summaries, write_sim, write_sweep};
 
 #[derive(Args)]
 pub struct SimArgs {
@@ -56,7 +56,13 @@ pub fn sim(args: SimArgs) -> Result<()> {
     prepare_out(&out)?;
     let records =
         run_batch(&scenario, &methods, true, threads(&args.common), &|| {}).map_err(sim_error)?;
-    let table = write_sim(&out, &scenario, &methods, &records)?;
+    let table = write_sim(
+        &out,
+        &scenario,
+        &methods,
+        &records,
+        &BatchOutcome::complete(),
+    )?;
     print!("{table}");
     println!(
         "wrote {}/{{steps.csv,summary.json,trajectory.svg,error.svg}}",

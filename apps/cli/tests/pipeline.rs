@@ -106,7 +106,8 @@ fn a_bad_config_stops_the_run_before_any_process_starts() {
     assert!(uvs_bus::run_files(&prefix).is_empty());
 }
 
-/// Starts a long run and returns the supervisor and the services' (name, pid).
+/// Starts a long run and returns the supervisor and the services' (name, pid); the rest of its
+/// stdout is drained (and dropped) by a thread.
 fn long_run(prefix: &str, out: &Path) -> (std::process::Child, Vec<(String, i32)>) {
     use std::io::{BufRead, BufReader};
     let mut child = Command::new(env!("CARGO_BIN_EXE_uvs"))
@@ -129,8 +130,9 @@ fn long_run(prefix: &str, out: &Path) -> (std::process::Child, Vec<(String, i32)
         .spawn()
         .expect("uvs runs");
     let stdout = child.stdout.take().expect("stdout");
+    let mut lines = BufReader::new(stdout).lines();
     let mut pids = Vec::new();
-    for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+    for line in lines.by_ref().map_while(Result::ok) {
         let words: Vec<&str> = line.split_whitespace().collect();
         if let ["started", name, "pid", pid] = words[..] {
             pids.push((name.to_owned(), pid.parse::<i32>().expect("pid")));
@@ -139,6 +141,7 @@ fn long_run(prefix: &str, out: &Path) -> (std::process::Child, Vec<(String, i32)
             break;
         }
     }
+    std::thread::spawn(move || lines.for_each(drop));
     assert_eq!(pids.len(), 6);
     std::thread::sleep(std::time::Duration::from_millis(500));
     (child, pids)
@@ -156,10 +159,31 @@ fn assert_all_gone(pids: &[(String, i32)], prefix: &str) {
     );
 }
 
+/// The outputs of a run that ended early: summary.json's status and reason, and steps.csv's
+/// rows (each with every field of the header).
+fn early_outputs(out: &Path) -> (serde_json::Value, usize) {
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("summary.json")).expect("summary.json written"),
+    )
+    .expect("summary.json is JSON");
+    let csv = std::fs::read_to_string(out.join("steps.csv")).expect("steps.csv written");
+    let mut lines = csv.lines();
+    let fields = lines.next().expect("header").split(',').count();
+    let rows: Vec<&str> = lines.collect();
+    for (i, r) in rows.iter().enumerate() {
+        assert_eq!(r.split(',').count(), fields, "row {i}: {r}");
+        assert!(r.starts_with(&format!("1,paper,{i},")), "row {i}: {r}");
+    }
+    (summary, rows.len())
+}
+
+/// A killed service that may not restart (the default policy) ends the run `failed`, naming
+/// the service and how it died, with every tick complete before the kill written.
 #[test]
-fn a_service_that_dies_stops_the_run_with_its_name_and_leaves_nothing() {
+fn a_service_that_dies_ends_a_lockstep_run_failed_with_what_it_recorded() {
     let prefix = format!("e2ek{}", std::process::id());
-    let (child, pids) = long_run(&prefix, &tmp("kill"));
+    let out = tmp("kill");
+    let (child, pids) = long_run(&prefix, &out);
     let (name, pid) = &pids[4];
     assert_eq!(name, "estimator");
     nix::sys::signal::kill(
@@ -175,22 +199,56 @@ fn a_service_that_dies_stops_the_run_with_its_name_and_leaves_nothing() {
         "{stderr}"
     );
     assert_all_gone(&pids, &prefix);
+    let (summary, rows) = early_outputs(&out);
+    assert_eq!(summary["status"], "failed", "{summary}");
+    let reason = summary["reason"].as_str().expect("a reason");
+    assert!(
+        reason.contains("estimator") && reason.contains("pipeline.restart = \"never\""),
+        "{reason}"
+    );
+    assert!(rows > 0, "the ticks before the kill are written");
+    assert_eq!(summary["runs"][0]["complete"], false);
+    assert_eq!(summary["runs"][0]["ticks"], rows);
+    assert_eq!(summary["faults"][0]["service"], "estimator");
+    assert_eq!(summary["faults"][0]["kind"], "exit");
 }
 
+/// SIGINT: every process is gone within 2 s, the status is 130 and `interrupted`, and what
+/// was recorded is written.
 #[test]
-fn ctrl_c_stops_everything_and_leaves_nothing() {
+fn ctrl_c_stops_everything_writes_what_it_recorded_and_leaves_nothing() {
     let prefix = format!("e2ec{}", std::process::id());
-    let (child, pids) = long_run(&prefix, &tmp("ctrlc"));
+    let out = tmp("ctrlc");
+    let (mut child, pids) = long_run(&prefix, &out);
     nix::sys::signal::kill(
         nix::unistd::Pid::from_raw(child.id() as i32),
         nix::sys::signal::Signal::SIGINT,
     )
     .expect("SIGINT");
-    let o = child.wait_with_output().expect("supervisor exits");
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success(), "{stderr}");
-    assert!(stderr.contains("interrupted"), "{stderr}");
+    let sent = std::time::Instant::now();
+    // Every service gone within 2 s of the signal: the supervisor stops them (SIGTERM, SIGKILL
+    // after 1 s) before it writes anything.
+    let alive = |pid: i32| nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), None).is_ok();
+    while pids.iter().any(|&(_, pid)| alive(pid))
+        && sent.elapsed() < std::time::Duration::from_secs(5)
+    {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let gone = sent.elapsed();
+    let mut stderr = child.stderr.take().expect("stderr");
+    let status = child.wait().expect("supervisor exits");
+    let mut text = String::new();
+    std::io::Read::read_to_string(&mut stderr, &mut text).expect("stderr");
+    assert_eq!(status.code(), Some(130), "{text}");
+    assert!(text.contains("interrupted"), "{text}");
     assert_all_gone(&pids, &prefix);
+    assert!(
+        gone < std::time::Duration::from_secs(2),
+        "services gone after {gone:?}"
+    );
+    let (summary, rows) = early_outputs(&out);
+    assert_eq!(summary["status"], "interrupted", "{summary}");
+    assert!(rows > 0);
 }
 
 /// Two runs at once whose prefixes are `a` and `a_b`: each run's files are matched exactly, so

@@ -198,8 +198,9 @@ pub fn run_lockstep_traced(
                 robot,
                 target,
                 delivered: delivered.as_ref(),
-                estimate: &est,
-                command: command.dp,
+                estimate: Some(&est),
+                command: Some(command.dp),
+                executed: StepInputs::fresh(command.dp),
             },
         );
         errors.push(e);
@@ -217,6 +218,8 @@ pub fn run_lockstep_traced(
         rows,
         errors,
         summary,
+        complete: true,
+        gaps: Default::default(),
     })
 }
 

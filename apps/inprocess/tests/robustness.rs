@@ -17,9 +17,18 @@ fn rows(overrides: &[&str], method: Method) -> Vec<StepRow> {
 fn assert_finite(rows: &[StepRow], what: &str) {
     for r in rows {
         let mut values = vec![r.image_err_px, r.workspace_err_mm, r.jacobian_rel_err];
-        values.extend(r.robot.iter().chain(&r.target).chain(&r.command));
-        values.extend(r.predicted_robot_px.iter().chain(&r.predicted_target_px));
-        values.extend(r.jacobian);
+        values.extend(r.robot.iter().chain(&r.target));
+        // In-process, every tick has its estimate and command, and executes the command.
+        let (Some(cmd), Some(robot), Some(target), Some(j)) = (
+            r.command,
+            r.predicted_robot_px,
+            r.predicted_target_px,
+            r.jacobian,
+        ) else {
+            panic!("{what}: step {} lacks its estimate or command", r.step);
+        };
+        assert_eq!((r.executed, r.execution), (Some(cmd), "fresh"));
+        values.extend(cmd.iter().chain(&robot).chain(&target).chain(&j));
         values.extend(r.observed_robot_px.into_iter().flatten());
         values.extend(r.true_jacobian.into_iter().flatten());
         assert!(
@@ -58,8 +67,11 @@ fn losing_the_robot_from_view_yields_no_nan() {
         let r = rows(&["robot.start=[5000.0,0.0]"], m);
         assert!(r.iter().all(|row| row.observed_robot_px.is_none()));
         for row in &r {
-            assert!(row.command.iter().all(|v| v.is_finite()));
-            assert!(row.jacobian.iter().all(|v| v.is_finite()));
+            assert!(row.command.is_some_and(|c| c.iter().all(|v| v.is_finite())));
+            assert!(
+                row.jacobian
+                    .is_some_and(|j| j.iter().all(|v| v.is_finite()))
+            );
         }
     }
 }

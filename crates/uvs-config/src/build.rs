@@ -13,6 +13,16 @@ use uvs_core::image::FrameGeometry;
 use uvs_core::nalgebra::Matrix2;
 use uvs_sim::path::TargetPath;
 
+/// The stage services of every pipeline, in start order.
+pub const STAGE_SERVICES: [&str; 6] = [
+    "odometry",
+    "camera",
+    "latency",
+    "features",
+    "estimator",
+    "controller",
+];
+
 impl Scenario {
     /// Real time: the most ticks a frame can be behind the robot when it is used (delay and
     /// jitter, one camera period of exposure phase, one tick of waiting for the next estimate).
@@ -49,6 +59,22 @@ impl Scenario {
                     + 1
             }
         }
+    }
+
+    /// The names of the pipeline's service processes, in start order: the six stages, then a
+    /// `latency-LINK` for each of `pipeline.links` (what `pipeline.service_restart` and
+    /// `uvs run --fault` name).
+    pub fn service_names(&self) -> Vec<String> {
+        STAGE_SERVICES
+            .iter()
+            .map(|s| (*s).to_owned())
+            .chain(
+                self.pipeline
+                    .links
+                    .keys()
+                    .map(|l| format!("latency-{}", l.name())),
+            )
+            .collect()
     }
 
     /// True in real-time mode.

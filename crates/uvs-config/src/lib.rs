@@ -20,6 +20,7 @@ pub mod overlay;
 mod sections;
 mod validate;
 
+pub use build::STAGE_SERVICES;
 pub use error::ConfigError;
 pub use overlay::{EXTENDS, apply_override};
 pub use sections::*;

@@ -91,6 +91,50 @@ pub struct RobotConfig {
     /// Odometry noise σ per mm moved.
     #[serde(default)]
     pub odometry_noise_frac: f64,
+    /// Real time: a command computed for a tick that began longer ago than this is never
+    /// executed (the robot stands still instead), ms; the robot also stands still through any
+    /// period in which no command arrived. Default 100.
+    #[serde(default = "default_command_timeout_ms")]
+    pub command_timeout_ms: f64,
+}
+
+fn default_command_timeout_ms() -> f64 {
+    100.0
+}
+
+/// What the supervisor does when a service exits before the batch is over
+/// (`pipeline.restart`, `pipeline.service_restart`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// Never: the run ends with status `failed` (what it recorded is written).
+    #[default]
+    Never,
+    /// When it exits with an error or is killed by a signal.
+    OnFailure,
+    /// Whenever it exits before the batch is over.
+    Always,
+}
+
+impl std::fmt::Display for RestartPolicy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            RestartPolicy::Never => "never",
+            RestartPolicy::OnFailure => "on-failure",
+            RestartPolicy::Always => "always",
+        })
+    }
+}
+
+impl RestartPolicy {
+    /// Does this policy restart a service that exited this way (`success`: status 0)?
+    pub fn restarts(self, success: bool) -> bool {
+        match self {
+            RestartPolicy::Never => false,
+            RestartPolicy::OnFailure => !success,
+            RestartPolicy::Always => true,
+        }
+    }
 }
 
 /// `[target]`: the target's path.
@@ -325,11 +369,44 @@ pub struct PipelineSection {
     /// tens of µs, one core for a whole moderate-rate pipeline keeps every hop's wake-up local.
     pub cpus: Vec<usize>,
     /// Real time: how long each subscriber's frame queue holds frames, ms (default 250; at
-    /// least 4 frames): how long a stall (of the machine, of a stage) the pipeline rides out
-    /// without losing a frame. A camera further behind its clock than this skips the older
-    /// exposures. Each frame topic reserves shared memory for about
-    /// 2 × `frame_queue_ms` / `camera_period_ms` frames; only what a stall fills is touched.
+    /// least 4 frames): how long a stall of a consumer (a stage, the probe) the pipeline rides
+    /// out without losing a frame. The camera itself never works off a backlog: behind its
+    /// clock, it skips to the present exposure (the skipped ones are gaps). Each frame topic
+    /// reserves shared memory for about 2 × `frame_queue_ms` / `camera_period_ms` frames; only
+    /// what a stall fills is touched.
     pub frame_queue_ms: f64,
+    /// What to do when a service exits before the batch is over: `never` (default: the run
+    /// ends, `failed`), `on-failure` or `always`. A restarted service rejoins the running run
+    /// at its current tick (real time; a lock-step run cannot rejoin: it ends).
+    pub restart: RestartPolicy,
+    /// Per-service overrides of `restart`, by service name, e.g.
+    /// `service_restart = { camera = "always", controller = "never" }`.
+    pub service_restart: std::collections::BTreeMap<String, RestartPolicy>,
+    /// The most restarts of one service over a whole `uvs run` (default 3).
+    pub max_restarts: u32,
+    /// The wait before a service's first restart, ms; it doubles with each further restart of
+    /// the same service, up to 2 s (default 20).
+    pub restart_backoff_ms: f64,
+    /// A run in which no tick completes for this long ends with status `failed` and the reason
+    /// (what it recorded is written), ms (default 10000).
+    pub stall_ms: f64,
+    /// Real time: the controller never turns an estimate for a tick that began longer ago than
+    /// this into a command, ms (default 100).
+    pub estimate_max_age_ms: f64,
+    /// After a restart or a gap in the estimates, the controller's first commands are scaled
+    /// by 1/n, 2/n, …, 1 over this many ticks, so that the robot does not jump at an error that
+    /// grew while the loop was open (default 3; 0: off).
+    pub restart_ramp_ticks: u32,
+}
+
+impl PipelineSection {
+    /// The restart policy of the service named `name` (its override, or `restart`).
+    pub fn restart_policy(&self, name: &str) -> RestartPolicy {
+        self.service_restart
+            .get(name)
+            .copied()
+            .unwrap_or(self.restart)
+    }
 }
 
 /// The most CPUs `pipeline.cpus` may name (Linux's `cpu_set_t`).
@@ -348,6 +425,13 @@ impl Default for PipelineSection {
             links: Default::default(),
             cpus: Vec::new(),
             frame_queue_ms: 250.0,
+            restart: RestartPolicy::Never,
+            service_restart: Default::default(),
+            max_restarts: 3,
+            restart_backoff_ms: 20.0,
+            stall_ms: 10_000.0,
+            estimate_max_age_ms: 100.0,
+            restart_ramp_ticks: 3,
         }
     }
 }

@@ -58,6 +58,22 @@ impl Scenario {
         finite_pos("robot.odometry_noise_frac", self.robot.odometry_noise_frac)?;
         finite_pos("noise.pixel_sigma_px", self.noise.pixel_sigma_px)?;
         finite_pos("render.noise_sigma", self.render.noise_sigma)?;
+        // Noise wider than the image leaves nothing to servo on.
+        let side = c.width.min(c.height) as f64;
+        if self.noise.pixel_sigma_px > side {
+            return Err(range(
+                "noise.pixel_sigma_px",
+                self.noise.pixel_sigma_px,
+                &format!("≤ the image's smaller side, {side} px"),
+            ));
+        }
+        if self.render.noise_sigma > 255.0 {
+            return Err(range(
+                "render.noise_sigma",
+                self.render.noise_sigma,
+                "≤ 255 grey levels",
+            ));
+        }
         if !self.robot.start.iter().all(|v| v.is_finite()) {
             return Err(range(
                 "robot.start",
@@ -174,6 +190,53 @@ impl Scenario {
                 "pipeline.cpus",
                 cpu,
                 &format!("CPU numbers < {MAX_CPUS}"),
+            ));
+        }
+        for (key, v, lo, hi) in [
+            (
+                "pipeline.restart_backoff_ms",
+                p.restart_backoff_ms,
+                0.0,
+                60_000.0,
+            ),
+            ("pipeline.stall_ms", p.stall_ms, 100.0, 3_600_000.0),
+            (
+                "pipeline.estimate_max_age_ms",
+                p.estimate_max_age_ms,
+                0.1,
+                60_000.0,
+            ),
+            (
+                "robot.command_timeout_ms",
+                self.robot.command_timeout_ms,
+                0.1,
+                60_000.0,
+            ),
+        ] {
+            if !(lo..=hi).contains(&v) {
+                return Err(range(key, v, &format!("{lo} ≤ ms ≤ {hi}")));
+            }
+        }
+        if p.max_restarts > 1000 {
+            return Err(range(
+                "pipeline.max_restarts",
+                p.max_restarts,
+                "0 ≤ max_restarts ≤ 1000",
+            ));
+        }
+        if p.restart_ramp_ticks > 1000 {
+            return Err(range(
+                "pipeline.restart_ramp_ticks",
+                p.restart_ramp_ticks,
+                "0 ≤ restart_ramp_ticks ≤ 1000",
+            ));
+        }
+        let names = self.service_names();
+        if let Some(name) = p.service_restart.keys().find(|n| !names.contains(n)) {
+            return Err(range(
+                &format!("pipeline.service_restart.{name}"),
+                name,
+                &format!("a service of this pipeline: {}", names.join(", ")),
             ));
         }
         validate_latency("pipeline.latency", &p.latency)?;

@@ -47,6 +47,9 @@ pub mod topic {
     pub const ESTIMATE_DELAYED: &str = "uvs/estimate_delayed";
     /// [`COMMAND`] after a latency stage on that link (real time).
     pub const COMMAND_DELAYED: &str = "uvs/command_delayed";
+    /// Estimator → supervisor (real time): what the estimator took at each tick, the journal
+    /// a restarted estimator replays to get its state back.
+    pub const ESTIMATOR_INPUT: &str = "uvs/estimator_input";
 }
 
 /// A sample with a [`Header`] and a run index: what a latency stage can hold back.
@@ -75,7 +78,14 @@ macro_rules! stamped {
     )*};
 }
 
-stamped!(Features, Odometry, EstimateMsg, CommandMsg, Truth);
+stamped!(
+    Features,
+    Odometry,
+    EstimateMsg,
+    CommandMsg,
+    Truth,
+    EstimatorInput
+);
 
 /// A sample the bus numbers as it publishes it ([`Header::seq`]); control samples, which carry
 /// no header, take the number and ignore it.
@@ -186,6 +196,10 @@ pub struct Header {
     pub frame_seq: u64,
     /// Capture time of that frame (CLOCK_MONOTONIC ns), propagated unchanged; 0 if none.
     pub capture_ns: u64,
+    /// When tick k began on the robot's clock (CLOCK_MONOTONIC ns): stamped by the odometry,
+    /// carried on by the estimate and the command of the tick, so any stage can tell how old
+    /// the tick a sample was computed for is; 0 if unknown.
+    pub tick_ns: u64,
     /// The publisher's number for this sample: 0, 1, 2, … for every sample one publisher sends
     /// on its topic, stamped by the bus as it sends (see [`Sequenced`]). A jump is a sample lost
     /// between that publisher and the reader, whatever the tick or frame.
@@ -211,6 +225,7 @@ impl Header {
             tick,
             frame_seq: NO_FRAME,
             capture_ns: 0,
+            tick_ns: 0,
             seq: 0,
             hop_count: 0,
             reserved: 0,
@@ -351,6 +366,89 @@ pub struct Truth {
     pub heading: f64,
     /// True target position, mm.
     pub target: [f64; 2],
+    /// The displacement the robot executed over the period that ended at this tick, mm.
+    pub executed: [f64; 2],
+    /// The tick of the command it executed ([`NO_TICK`]: none).
+    pub executed_tick: u64,
+    /// Why: an [`Execution`] code.
+    pub execution: u32,
+    /// Padding.
+    pub reserved: u32,
+}
+
+impl Truth {
+    /// The truth of a tick with nothing executed before it (as at tick 0); the odometry sets
+    /// what was executed with [`Truth::executed`].
+    pub fn new(header: Header, run: u64, robot: [f64; 2], heading: f64, target: [f64; 2]) -> Self {
+        Self {
+            header,
+            run,
+            robot,
+            heading,
+            target,
+            executed: [0.0; 2],
+            executed_tick: NO_TICK,
+            execution: Execution::Start as u32,
+            reserved: 0,
+        }
+    }
+
+    /// What the robot executed over the period that ended at this tick.
+    pub fn executed(&self) -> (Execution, [f64; 2], Option<u64>) {
+        (
+            Execution::from_code(self.execution).unwrap_or(Execution::None),
+            self.executed,
+            (self.executed_tick != NO_TICK).then_some(self.executed_tick),
+        )
+    }
+}
+
+/// What the robot did over one period, and why ([`Truth::execution`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Execution {
+    /// Tick 0: no period before it.
+    Start = 0,
+    /// The command computed for the tick the period began at.
+    Fresh = 1,
+    /// The command of an earlier tick (a slow link), younger than `robot.command_timeout_ms`.
+    Late = 2,
+    /// No command arrived during the period: the robot stood still.
+    None = 3,
+    /// Only commands older than `robot.command_timeout_ms` arrived: the robot stood still.
+    Stale = 4,
+    /// The ticks before this one were never taken (the odometry was stalled, or restarted):
+    /// the robot stood still.
+    Down = 5,
+}
+
+impl Execution {
+    /// Every code.
+    pub const ALL: [Execution; 6] = [
+        Execution::Start,
+        Execution::Fresh,
+        Execution::Late,
+        Execution::None,
+        Execution::Stale,
+        Execution::Down,
+    ];
+
+    /// The execution of a [`Truth::execution`] code.
+    pub fn from_code(code: u32) -> Option<Execution> {
+        Self::ALL.into_iter().find(|e| *e as u32 == code)
+    }
+
+    /// Its name in steps.csv.
+    pub fn name(self) -> &'static str {
+        match self {
+            Execution::Start => "start",
+            Execution::Fresh => "fresh",
+            Execution::Late => "late",
+            Execution::None => "none",
+            Execution::Stale => "stale",
+            Execution::Down => "down",
+        }
+    }
 }
 
 /// Pixel formats of [`FrameHeader::format`].
@@ -580,6 +678,119 @@ pub struct CommandMsg {
     pub run: u64,
     /// Desired displacement, mm.
     pub dp: [f64; 2],
+}
+
+/// The most frames one [`EstimatorInput`] holds (the estimator takes no more in one tick).
+pub const MAX_TICK_FRAMES: usize = 16;
+
+/// One frame's features as the estimator took them, inside an [`EstimatorInput`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uvs::FrameRecord")]
+pub struct FrameRecord {
+    /// The frame's sequence number.
+    pub seq: u64,
+    /// Robot marker, px.
+    pub robot: [f64; 2],
+    /// Target marker, px.
+    pub target: [f64; 2],
+    /// 1 if the robot marker was found.
+    pub robot_found: u8,
+    /// 1 if the target marker was found.
+    pub target_found: u8,
+    /// Padding.
+    pub reserved: [u8; 6],
+}
+
+impl FrameRecord {
+    /// The record of a frame.
+    pub fn of(f: &FrameFeatures<2>) -> Self {
+        Self {
+            seq: f.seq,
+            robot: f.robot.map_or([0.0; 2], |v| [v.x, v.y]),
+            target: f.target.map_or([0.0; 2], |v| [v.x, v.y]),
+            robot_found: f.robot.is_some() as u8,
+            target_found: f.target.is_some() as u8,
+            reserved: [0; 6],
+        }
+    }
+
+    /// The frame, bit for bit.
+    pub fn frame(&self) -> FrameFeatures<2> {
+        FrameFeatures {
+            seq: self.seq,
+            robot: (self.robot_found != 0).then(|| Vec2::from(self.robot)),
+            target: (self.target_found != 0).then(|| Vec2::from(self.target)),
+        }
+    }
+}
+
+/// Everything the estimator's stage took at one tick (real time): the tick's odometry, the
+/// frames, and the true Jacobian for the oracle. The stage is deterministic, so replaying these
+/// in order rebuilds its whole state bit for bit: the journal of a warm restart.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("uvs::EstimatorInput")]
+pub struct EstimatorInput {
+    /// The header (the tick).
+    pub header: Header,
+    /// The run.
+    pub run: u64,
+    /// The odometry reading of the tick, mm.
+    pub position: [f64; 2],
+    /// Valid entries of `frames`.
+    pub frame_count: u32,
+    /// 1 if `true_j` was given (the oracle).
+    pub has_true_j: u32,
+    /// The true Jacobian given, row-major.
+    pub true_j: [f64; 4],
+    /// The frames taken, oldest first.
+    pub frames: [FrameRecord; MAX_TICK_FRAMES],
+}
+
+impl EstimatorInput {
+    /// The record of one step: `frames` beyond [`MAX_TICK_FRAMES`] are not kept.
+    pub fn of(
+        header: Header,
+        run: u64,
+        reading: &OdometryReading<2>,
+        frames: &[FrameFeatures<2>],
+        true_j: Option<&Mat2>,
+    ) -> Self {
+        let mut records = [FrameRecord::default(); MAX_TICK_FRAMES];
+        for (r, f) in records.iter_mut().zip(frames) {
+            *r = FrameRecord::of(f);
+        }
+        Self {
+            header,
+            run,
+            position: [reading.position.x, reading.position.y],
+            frame_count: frames.len().min(MAX_TICK_FRAMES) as u32,
+            has_true_j: true_j.is_some() as u32,
+            true_j: true_j.map_or([0.0; 4], mat),
+            frames: records,
+        }
+    }
+
+    /// The odometry reading.
+    pub fn reading(&self) -> OdometryReading<2> {
+        OdometryReading {
+            seq: self.header.tick,
+            position: Vec2::from(self.position),
+        }
+    }
+
+    /// The frames taken.
+    pub fn frames(&self) -> impl Iterator<Item = FrameFeatures<2>> + '_ {
+        self.frames[..(self.frame_count as usize).min(MAX_TICK_FRAMES)]
+            .iter()
+            .map(FrameRecord::frame)
+    }
+
+    /// The true Jacobian given, if any.
+    pub fn true_jacobian(&self) -> Option<Mat2> {
+        (self.has_true_j != 0).then(|| unmat(&self.true_j))
+    }
 }
 
 #[cfg(test)]

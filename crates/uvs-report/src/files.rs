@@ -56,7 +56,7 @@ pub fn method_summaries(methods: &[Method], records: &[RunRecord]) -> Vec<(Strin
         .map(|&m| {
             let runs: Vec<_> = records
                 .iter()
-                .filter(|r| r.method == m)
+                .filter(|r| r.method == m && r.complete)
                 .map(|r| r.summary)
                 .collect();
             (m.name().to_owned(), summarize_runs(&runs))
@@ -64,8 +64,25 @@ pub fn method_summaries(methods: &[Method], records: &[RunRecord]) -> Vec<(Strin
         .collect()
 }
 
+/// One run of a batch in `summary.json`'s `runs`.
+#[derive(Serialize)]
+struct RunEntry {
+    method: &'static str,
+    seed: u64,
+    /// False: the run ended early (its figures are left out of the method's medians).
+    complete: bool,
+    /// Ticks recorded.
+    ticks: usize,
+    gaps: crate::outcome::Gaps,
+}
+
 #[derive(Serialize)]
 struct SummaryFile<'a> {
+    /// `complete`, `interrupted` or `failed`.
+    status: crate::outcome::BatchStatus,
+    /// Why the batch ended early.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    reason: Option<&'a str>,
     config: &'a Scenario,
     mode: uvs_config::PipelineMode,
     delay_ticks: usize,
@@ -75,6 +92,13 @@ struct SummaryFile<'a> {
     /// capture times (`uvs run` only).
     #[serde(skip_serializing_if = "serde_json::Map::is_empty")]
     measured_delay: serde_json::Map<String, serde_json::Value>,
+    /// Every run that started, in order (the finished ones are `complete`).
+    runs: Vec<RunEntry>,
+    /// Every fault and restart.
+    faults: &'a [crate::outcome::FaultRecord],
+    /// What went wrong without ending the batch.
+    #[serde(skip_serializing_if = "<[String]>::is_empty")]
+    warnings: &'a [String],
 }
 
 /// Per method, the measured delay of the frames the estimator took (`uvs run` only).
@@ -119,12 +143,14 @@ pub fn delay_table(delays: &[(String, FrameDelaySummary)]) -> String {
 }
 
 /// Writes `steps.csv`, `summary.json`, `trajectory.svg` and `error.svg` into `dir` and returns
-/// the summary table.
+/// the summary table. `records` may end with a run that ended early (`outcome` says how the
+/// batch ended); the method medians take the complete runs only.
 pub fn write_sim(
     dir: &Path,
     scenario: &Scenario,
     methods: &[Method],
     records: &[RunRecord],
+    outcome: &crate::outcome::BatchOutcome,
 ) -> Result<String> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let csv = dir.join("steps.csv");
@@ -135,6 +161,20 @@ pub fn write_sim(
     let summaries = method_summaries(methods, records);
     let delays = measured_delays(methods, records);
     let file = SummaryFile {
+        status: outcome.status,
+        reason: outcome.reason.as_deref(),
+        runs: records
+            .iter()
+            .map(|r| RunEntry {
+                method: r.method.name(),
+                seed: r.seed,
+                complete: r.complete,
+                ticks: r.rows.len().max(r.errors.len()),
+                gaps: r.gaps,
+            })
+            .collect(),
+        faults: &outcome.faults,
+        warnings: &outcome.warnings,
         config: scenario,
         mode: scenario.pipeline.mode,
         measured_delay: delays

@@ -7,9 +7,11 @@
 //! * [`plot`]: the trajectory and error figures (SVG, plotters);
 //! * [`record`]: a finished run ([`RunRecord`]) and [`record_step`], which turns a step's
 //!   samples into its `steps.csv` row for `uvs sim` and the pipeline's recorder alike;
-//! * [`files`]: the files a run or a sweep writes ([`write_sim`], [`write_sweep`]).
+//! * [`files`]: the files a run or a sweep writes ([`write_sim`], [`write_sweep`]);
+//! * [`outcome`]: how a batch ended (status, reason, gaps, faults and recovery).
 
 pub mod files;
+pub mod outcome;
 pub mod plot;
 pub mod record;
 pub mod steps;
@@ -18,6 +20,7 @@ pub mod summary;
 pub use files::{
     ReportError, SweepRow, delay_table, measured_delays, method_summaries, write_sim, write_sweep,
 };
+pub use outcome::{BatchOutcome, BatchStatus, FaultRecord, Gaps, recovered_tick};
 pub use record::{FrameDelay, RunRecord, StepInputs, record_step};
 pub use steps::{STEPS_HEADER, StepRow, write_steps_csv};
 pub use summary::{
@@ -35,7 +38,7 @@ mod tests {
         assert_eq!(summarize_frame_delays([]), None);
         // 100 frames: lag 2 except one of 3; ages 1..=100 ms.
         let d =
-            summarize_frame_delays((1..=100u64).map(|i| (2 + u64::from(i == 50), i * 1_000_000)))
+            summarize_frame_delays((1..=100u64).map(|i| (2 + i64::from(i == 50), i * 1_000_000)))
                 .expect("frames");
         assert_eq!(d.frames, 100);
         assert!((d.lag_ticks_mean - 2.01).abs() < 1e-12);
@@ -86,11 +89,13 @@ mod tests {
             target_px: None,
             observed_robot_px: None,
             observed_target_px: None,
-            predicted_robot_px: [0.0, 0.0],
-            predicted_target_px: [1.0, 1.0],
-            jacobian: [0.5, 0.0, 0.0, -0.5],
+            predicted_robot_px: Some([0.0, 0.0]),
+            predicted_target_px: Some([1.0, 1.0]),
+            jacobian: Some([0.5, 0.0, 0.0, -0.5]),
             true_jacobian: None,
-            command: [1.0, f64::NAN],
+            command: Some([1.0, f64::NAN]),
+            executed: None,
+            execution: "down",
             image_err_px: 1.0,
             workspace_err_mm: 2.0,
             jacobian_rel_err: 0.25,
@@ -102,6 +107,31 @@ mod tests {
         let header_fields = lines[0].split(',').count();
         assert_eq!(lines[1].split(',').count(), header_fields);
         assert!(lines[1].starts_with("1,paper,3,1,0.1,2,3,4,1.5,2.5,,,"));
-        assert!(lines[1].ends_with(",1,,1,2,0.25"));
+        assert!(lines[1].ends_with(",1,,,,down,1,2,0.25"));
+        // A gap: no estimate, no command.
+        let gap = StepRow {
+            frame_seq: None,
+            predicted_robot_px: None,
+            predicted_target_px: None,
+            jacobian: None,
+            command: None,
+            ..row
+        };
+        let mut out = Vec::new();
+        write_steps_csv(&mut out, [&gap]).unwrap();
+        let text = String::from_utf8(out).unwrap();
+        let line = text.lines().nth(1).unwrap();
+        assert_eq!(line.split(',').count(), header_fields);
+        assert!(
+            line.starts_with("1,paper,3,,0.1,2,3,4,1.5,2.5,,,,,,,,,,,,,,,,,,,,,,,down,1,2,0.25"),
+            "{line}"
+        );
+    }
+
+    #[test]
+    fn a_negative_frame_lag_is_reported_as_measured() {
+        let d = summarize_frame_delays([(-1, 1_000_000), (2, 2_000_000)]).expect("frames");
+        assert_eq!((d.lag_ticks_min, d.lag_ticks_max), (-1, 2));
+        assert_eq!(d.lag_ticks_mean, 0.5);
     }
 }

@@ -2,6 +2,7 @@
 //! into its errors and its `steps.csv` row: `uvs sim` and the pipeline's recorder both use it,
 //! so their files agree bit for bit.
 
+use crate::outcome::Gaps;
 use crate::steps::StepRow;
 use uvs_core::camera::Camera;
 use uvs_core::delay::{Estimate, FrameFeatures, Method};
@@ -21,6 +22,10 @@ pub struct RunRecord {
     pub errors: Vec<StepErrors>,
     /// The run's figures.
     pub summary: RunSummary,
+    /// False when the run ended early: `rows` and `errors` hold the ticks up to its end.
+    pub complete: bool,
+    /// Ticks that lacked a sample, and periods the robot stood still.
+    pub gaps: Gaps,
     /// Each frame the estimator took, as measured on the bus (empty for `uvs sim`).
     pub frames: Vec<FrameDelay>,
     /// Capture → command, ns, of every command that derives from a frame, from the recorder's
@@ -33,7 +38,7 @@ pub struct RunRecord {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameDelay {
     /// The tick that took it minus the frame's own tick.
-    pub lag_ticks: u64,
+    pub lag_ticks: i64,
     /// From its capture to the estimator's receipt of the tick that took it, ns.
     pub age_ns: u64,
 }
@@ -61,10 +66,20 @@ pub struct StepInputs<'a> {
     pub target: Vec2,
     /// The features delivered to the estimator this tick (`None`: no frame yet).
     pub delivered: Option<&'a FrameFeatures<2>>,
-    /// The estimate.
-    pub estimate: &'a Estimate<2, 2>,
-    /// The command.
-    pub command: Vec2,
+    /// The estimate (`None`: none was recorded for this tick).
+    pub estimate: Option<&'a Estimate<2, 2>>,
+    /// The command (`None`: none was recorded for this tick).
+    pub command: Option<Vec2>,
+    /// What the robot executed over the period after this tick, and its name (see
+    /// [`StepRow::execution`]).
+    pub executed: (Option<Vec2>, &'static str),
+}
+
+impl StepInputs<'_> {
+    /// Lock-step: every command is executed, over the period after its tick.
+    pub fn fresh(command: Vec2) -> (Option<Vec2>, &'static str) {
+        (Some(command), "fresh")
+    }
 }
 
 /// Turns one step into its errors and its `steps.csv` row, measuring with the true camera.
@@ -78,9 +93,10 @@ pub fn record_step(camera: &Camera, s: StepInputs<'_>) -> (StepErrors, StepRow) 
         _ => f64::NAN,
     };
     let est = s.estimate;
-    let jacobian_rel = true_j
-        .map(|j| (est.jacobian - j).norm() / j.norm())
-        .unwrap_or(f64::NAN);
+    let jacobian_rel = match (true_j, est) {
+        (Some(j), Some(e)) => (e.jacobian - j).norm() / j.norm(),
+        _ => f64::NAN,
+    };
     let e = StepErrors {
         image_px,
         workspace_mm: (s.robot - s.target).norm(),
@@ -90,18 +106,20 @@ pub fn record_step(camera: &Camera, s: StepInputs<'_>) -> (StepErrors, StepRow) 
         seed: s.seed,
         method: s.method.name(),
         step: s.tick,
-        frame_seq: est.frame_seq,
+        frame_seq: est.and_then(|e| e.frame_seq),
         robot: arr(s.robot),
         target: arr(s.target),
         robot_px: robot_px.map(arr),
         target_px: target_px.map(arr),
         observed_robot_px: s.delivered.and_then(|f| f.robot).map(arr),
         observed_target_px: s.delivered.and_then(|f| f.target).map(arr),
-        predicted_robot_px: arr(est.robot),
-        predicted_target_px: arr(est.target),
-        jacobian: row_major(&est.jacobian),
+        predicted_robot_px: est.map(|e| arr(e.robot)),
+        predicted_target_px: est.map(|e| arr(e.target)),
+        jacobian: est.map(|e| row_major(&e.jacobian)),
         true_jacobian: true_j.as_ref().map(row_major),
-        command: arr(s.command),
+        command: s.command.map(arr),
+        executed: s.executed.0.map(arr),
+        execution: s.executed.1,
         image_err_px: e.image_px,
         workspace_err_mm: e.workspace_mm,
         jacobian_rel_err: e.jacobian_rel,

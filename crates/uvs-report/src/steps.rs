@@ -27,16 +27,23 @@ pub struct StepRow {
     pub observed_robot_px: Option<[f64; 2]>,
     /// Target as observed in the frame delivered this tick, px.
     pub observed_target_px: Option<[f64; 2]>,
-    /// Robot image position the controller used (f̂_k or stale f), px.
-    pub predicted_robot_px: [f64; 2],
+    /// Robot image position the controller used (f̂_k or stale f), px (none: no estimate).
+    pub predicted_robot_px: Option<[f64; 2]>,
     /// Target image position the controller used, px.
-    pub predicted_target_px: [f64; 2],
+    pub predicted_target_px: Option<[f64; 2]>,
     /// Ĵ the controller used, row-major, px/mm.
-    pub jacobian: [f64; 4],
+    pub jacobian: Option<[f64; 4]>,
     /// True J at the robot, row-major, px/mm.
     pub true_jacobian: Option<[f64; 4]>,
-    /// Commanded displacement, mm.
-    pub command: [f64; 2],
+    /// Commanded displacement, mm (none: no command for this tick).
+    pub command: Option<[f64; 2]>,
+    /// The displacement the robot executed over the period after this tick, mm (none: not
+    /// known, the run ended or the robot's odometry was down).
+    pub executed: Option<[f64; 2]>,
+    /// What it executed: `fresh` (this tick's command), `late` (an earlier tick's), `none` (no
+    /// command came), `stale` (only commands older than `robot.command_timeout_ms` came),
+    /// `down` (its odometry was stalled or restarting) or `end` (the run's last tick).
+    pub execution: &'static str,
     /// Image error through the true camera, px.
     pub image_err_px: f64,
     /// Workspace error, mm.
@@ -49,7 +56,7 @@ pub struct StepRow {
 pub const STEPS_HEADER: &str = "seed,method,step,frame_seq,robot_x,robot_y,target_x,target_y,\
 robot_u,robot_v,target_u,target_v,obs_robot_u,obs_robot_v,obs_target_u,obs_target_v,\
 pred_robot_u,pred_robot_v,pred_target_u,pred_target_v,j11,j12,j21,j22,tj11,tj12,tj21,tj22,\
-cmd_x,cmd_y,image_err_px,workspace_err_mm,jacobian_rel_err";
+cmd_x,cmd_y,exec_x,exec_y,exec,image_err_px,workspace_err_mm,jacobian_rel_err";
 
 fn num(out: &mut impl Write, v: f64) -> io::Result<()> {
     if v.is_finite() {
@@ -83,11 +90,13 @@ pub fn write_steps_csv<'a>(
         nums(out, r.target_px)?;
         nums(out, r.observed_robot_px)?;
         nums(out, r.observed_target_px)?;
-        nums(out, Some(r.predicted_robot_px))?;
-        nums(out, Some(r.predicted_target_px))?;
-        nums(out, Some(r.jacobian))?;
+        nums(out, r.predicted_robot_px)?;
+        nums(out, r.predicted_target_px)?;
+        nums(out, r.jacobian)?;
         nums(out, r.true_jacobian)?;
-        nums(out, Some(r.command))?;
+        nums(out, r.command)?;
+        nums(out, r.executed)?;
+        write!(out, ",{}", r.execution)?;
         num(out, r.image_err_px)?;
         num(out, r.workspace_err_mm)?;
         num(out, r.jacobian_rel_err)?;

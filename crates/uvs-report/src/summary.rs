@@ -103,10 +103,11 @@ pub struct FrameDelaySummary {
     pub frames: usize,
     /// Ticks between a frame's own tick and the tick that took it: mean, min, max.
     pub lag_ticks_mean: f64,
-    /// Smallest lag, ticks.
-    pub lag_ticks_min: u64,
+    /// Smallest lag, ticks (negative: a frame newer than the tick that took it, which a
+    /// correct pipeline never shows; reported as measured, never clamped).
+    pub lag_ticks_min: i64,
     /// Largest lag, ticks.
-    pub lag_ticks_max: u64,
+    pub lag_ticks_max: i64,
     /// From capture to the estimator, ms: smallest.
     pub age_ms_min: f64,
     /// Median, ms.
@@ -121,9 +122,9 @@ pub struct FrameDelaySummary {
 
 /// Summarises (lag in ticks, age in ns) pairs; `None` when there are none.
 pub fn summarize_frame_delays(
-    delays: impl IntoIterator<Item = (u64, u64)>,
+    delays: impl IntoIterator<Item = (i64, u64)>,
 ) -> Option<FrameDelaySummary> {
-    let (lags, mut ages): (Vec<u64>, Vec<f64>) = delays
+    let (lags, mut ages): (Vec<i64>, Vec<f64>) = delays
         .into_iter()
         .map(|(lag, age)| (lag, age as f64 / 1e6))
         .unzip();
@@ -135,7 +136,7 @@ pub fn summarize_frame_delays(
     let rank = |q: f64| ages[((q * n as f64).ceil() as usize).clamp(1, n) - 1];
     Some(FrameDelaySummary {
         frames: n,
-        lag_ticks_mean: lags.iter().sum::<u64>() as f64 / n as f64,
+        lag_ticks_mean: lags.iter().sum::<i64>() as f64 / n as f64,
         lag_ticks_min: lags.iter().copied().min().unwrap_or(0),
         lag_ticks_max: lags.iter().copied().max().unwrap_or(0),
         age_ms_min: ages[0],

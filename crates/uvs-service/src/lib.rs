@@ -7,6 +7,10 @@
 //!   ports are up, and again for each run after a `START` (when it has rebuilt its stage for the
 //!   run's method and seed); the supervisor sends `GO` when all are ready and `EXIT` at the end.
 
+pub mod resume;
+
+pub use resume::{Resume, RobotState};
+
 use anyhow::{Context, Result};
 use clap::Args;
 use std::path::PathBuf;
@@ -37,6 +41,10 @@ pub struct ServiceArgs {
     /// the camera edge).
     #[arg(long)]
     pub link: Option<String>,
+    /// Rejoin a running run from this resume file (written by the supervisor when it restarts
+    /// the service).
+    #[arg(long, value_name = "FILE")]
+    pub resume: Option<PathBuf>,
 }
 
 /// A user error: printed as one line, exit status 2.
@@ -51,6 +59,16 @@ impl std::fmt::Display for UsageError {
 
 impl std::error::Error for UsageError {}
 
+/// A service's wait loop was ended by SIGINT or SIGTERM rather than by the supervisor's `EXIT`:
+/// the service exits with status 143 (128 + SIGTERM), so that the supervisor can tell it from a
+/// clean end.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("stopped by a signal")]
+pub struct Interrupted;
+
+/// The exit status of a service stopped by a signal.
+pub const INTERRUPTED_STATUS: u8 = 143;
+
 /// A started service: its config, bus node and protocol ports.
 pub struct Service {
     /// The scenario.
@@ -61,6 +79,8 @@ pub struct Service {
     pub protocol: Protocol,
     /// How to wait.
     pub wait: WaitMode,
+    /// The run this (restarted) service rejoins, and its state.
+    pub resume: Option<Resume>,
 }
 
 /// Why a service's callback is called.
@@ -80,14 +100,28 @@ impl Service {
     /// wake-ups both go to `on`, which returns [`Flow::Continue`], or [`Flow::WakeIn`] to be
     /// called again after that long at the latest (a clocked stage's next tick); returns on
     /// `EXIT`, SIGINT/SIGTERM or an error.
+    ///
+    /// A restarted service ([`Service::resume`]) first sees the `Start` and `Go` of the run it
+    /// rejoins, as if it had been there (its stage reads its state from the resume file on
+    /// that `Start`), and then reports ready for the run.
     pub fn serve(
         &self,
         inputs: &[&uvs_bus::Wakeup],
         mut on: impl FnMut(Wake<'_>) -> Result<Flow>,
     ) -> Result<()> {
+        if let Some(r) = &self.resume {
+            let start = RunEvent::Start {
+                run: r.run,
+                method: r.method().context("resume: unknown method index")?,
+                seed: r.seed,
+            };
+            on(Wake::Control(&start))?;
+            self.protocol.ready(r.run)?;
+            on(Wake::Control(&RunEvent::Go { run: r.run }))?;
+        }
         let mut listeners = vec![self.protocol.control().listener()];
         listeners.extend_from_slice(inputs);
-        uvs_bus::serve::<anyhow::Error>(&listeners, self.wait, IDLE_WAKE, || {
+        let stopped = uvs_bus::serve::<anyhow::Error>(&listeners, self.wait, IDLE_WAKE, || {
             let mut stop = false;
             if self.protocol.poll(|event| {
                 stop |= on(Wake::Control(event))? == Flow::Stop;
@@ -99,7 +133,10 @@ impl Service {
             }
             on(Wake::Inputs)
         })?;
-        Ok(())
+        match stopped {
+            uvs_bus::Stopped::Done => Ok(()),
+            uvs_bus::Stopped::Signal => Err(Interrupted.into()),
+        }
     }
 }
 
@@ -120,6 +157,20 @@ impl Ticker {
             period_ns: (period.as_nanos() as u64).max(1),
             next: 0,
         }
+    }
+
+    /// A clock whose tick 0 was due at `start_ns` and whose next tick is `next`: a restarted
+    /// stage keeps its run's schedule.
+    pub fn resume(start_ns: u64, period: std::time::Duration, next: u64) -> Self {
+        Self {
+            next,
+            ..Self::new(start_ns, period)
+        }
+    }
+
+    /// The index of the next tick.
+    pub fn next(&self) -> u64 {
+        self.next
     }
 
     /// When the next tick is due.
@@ -254,12 +305,17 @@ pub fn start_instance(
         }
         Err(e) => return Err(anyhow::Error::new(e).context(format!("{name}: cannot open the bus"))),
     };
+    let resume = match &args.resume {
+        Some(path) => Some(Resume::read(path).map_err(|e| UsageError(format!("{name}: {e}")))?),
+        None => None,
+    };
     let protocol = Protocol::open(&bus, stage, instance)?;
     Ok(Service {
         scenario,
         bus,
         protocol,
         wait,
+        resume,
     })
 }
 
@@ -269,7 +325,10 @@ pub fn exit(name: &str, result: Result<()>) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            if let Some(u) = e.downcast_ref::<UsageError>() {
+            if e.downcast_ref::<Interrupted>().is_some() {
+                tracing::info!("{name}: stopped by a signal");
+                ExitCode::from(INTERRUPTED_STATUS)
+            } else if let Some(u) = e.downcast_ref::<UsageError>() {
                 eprintln!("{name}: error: {u}");
                 ExitCode::from(2)
             } else {

@@ -43,6 +43,22 @@ pub enum PlantSpec {
 }
 
 impl PlantSpec {
+    /// Builds the plant at `pose` (a holonomic plant has no heading).
+    pub fn build_at(&self, pose: Pose2) -> AnyPlant {
+        match *self {
+            PlantSpec::Holonomic => AnyPlant::Holonomic(HolonomicPlant::new(pose.position)),
+            PlantSpec::Unicycle {
+                max_speed_mm,
+                max_turn_deg,
+                ..
+            } => AnyPlant::Unicycle(UnicyclePlant::new(
+                pose,
+                max_speed_mm,
+                max_turn_deg.to_radians(),
+            )),
+        }
+    }
+
     /// Builds the plant at `start`.
     pub fn build(&self, start: Vec2) -> AnyPlant {
         match *self {

@@ -53,6 +53,11 @@ struct Run {
 /// after it, so that a camera far behind its clock still answers its control port between.
 const EXPOSURES_PER_PASS: usize = 4;
 
+/// Real time: the most exposures a camera behind its clock still takes (the newest ones);
+/// older ones are skipped, counted as gaps. Two: the one due now and the one a wake-up a little
+/// late finds due just before it.
+pub const MAX_BEHIND: u64 = 2;
+
 /// Real time: the fewest poses kept to pick each exposure's from (more when a burst of late
 /// exposures spans more robot ticks).
 const MIN_POSES: usize = 16;
@@ -96,9 +101,10 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let period = millis(s.pipeline.camera_period_ms);
     let phase = millis(s.pipeline.camera_phase_ms);
     let robot_period = millis(s.pipeline.period_ms);
-    // Real time: the most exposures one wake-up catches up on: a frame queue's worth (older
-    // ones would be dropped from the queues anyway).
-    let burst = uvs_service::frame_qos(s).buffer as u64;
+    // Real time: a camera behind its clock by more than this many exposures skips to the
+    // present: a real camera exposes now, and a queue of old exposures would turn one stall
+    // into latency for the rest of the run.
+    let burst = MAX_BEHIND;
     // Poses enough for the oldest exposure of such a burst to find its own.
     let poses_kept = MIN_POSES.max(
         (burst as f64 * s.pipeline.camera_period_ms / s.pipeline.period_ms).ceil() as usize + 2,
@@ -236,9 +242,9 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         }
         // Every exposure that is due, each with the pose of its own time (a camera exposes on
         // its clock however late this process runs; it then delivers late), a few per pass.
-        // Only those due now, and no more than a frame queue holds: a camera slower than its
-        // clock skips exposures, as a sensor drops frames, and still gets back to its control
-        // port. A skipped exposure is a number its publisher never sends: a gap to every
+        // Only those due now, and no more than MAX_BEHIND: a camera slower than its clock
+        // skips to the present exposure, as a sensor drops frames, and still gets back to its
+        // control port. A skipped exposure is a number its publisher never sends: a gap to every
         // subscriber (and the probe).
         let skip = |n: u64| {
             if let Some(p) = &frames {

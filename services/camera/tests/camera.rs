@@ -10,13 +10,13 @@ use uvs_msg::{Features, Header, Truth, topic};
 use uvs_testkit::{Harness, finish};
 
 fn truth(k: u64) -> Truth {
-    Truth {
-        header: Header::new(k),
-        run: 0,
-        robot: [10.0 * k as f64, 300.0 + 3.0 * k as f64],
-        heading: 0.0,
-        target: [-50.0, 600.0 - k as f64],
-    }
+    Truth::new(
+        Header::new(k),
+        0,
+        [10.0 * k as f64, 300.0 + 3.0 * k as f64],
+        0.0,
+        [-50.0, 600.0 - k as f64],
+    )
 }
 
 /// The camera binary rendering frames (with the paper config plus `overrides`), a subscriber
@@ -188,13 +188,14 @@ fn a_camera_slower_than_its_clock_still_obeys_exit() {
     finish(h);
 }
 
-/// One frame as a subscriber sees it: (publisher number, capture time, the tick it shows).
-type Seen = (u64, u64, u64);
+/// One frame as a subscriber sees it: (publisher number, capture time, the tick it shows, the
+/// camera's publish time).
+type Seen = (u64, u64, u64, u64);
 
 /// Frames of a real-time camera (20 ms clock, a robot ticking every 5 ms) that is stopped
-/// (SIGSTOP) for `stop_ms` after its first few exposures, with `overrides`, until five periods'
-/// frames more than the stall's have come since it was resumed.
-fn frames_around_a_stall(tag: &str, overrides: &[&str], stop_ms: u64) -> Vec<Seen> {
+/// (SIGSTOP) for `stop_ms` after its first few exposures, with `overrides`, until ten frames
+/// have come since it was resumed; and when it was resumed (SIGCONT).
+fn frames_around_a_stall(tag: &str, overrides: &[&str], stop_ms: u64) -> (Vec<Seen>, u64) {
     use nix::sys::signal::{Signal, kill};
     use std::time::{Duration, Instant};
     let mut all = vec![
@@ -229,6 +230,7 @@ fn frames_around_a_stall(tag: &str, overrides: &[&str], stop_ms: u64) -> Vec<See
                 fh.header.seq,
                 fh.header.capture_ns,
                 fh.header.frame().expect("a frame"),
+                fh.header.hops().last().map_or(0, |h| h.publish_ns),
             ));
         }
         std::thread::sleep(Duration::from_micros(500));
@@ -248,9 +250,9 @@ fn frames_around_a_stall(tag: &str, overrides: &[&str], stop_ms: u64) -> Vec<See
         step(&mut got);
     }
     let before = got.len();
+    let resumed = uvs_msg::monotonic_ns();
     kill(pid, Signal::SIGCONT).expect("SIGCONT");
-    // stop_ms / 20 exposures fell due during the stop.
-    while got.len() < before + (stop_ms / 20 + 5) as usize {
+    while got.len() < before + 10 {
         assert!(
             Instant::now() < deadline,
             "{} frames after the stop",
@@ -261,41 +263,50 @@ fn frames_around_a_stall(tag: &str, overrides: &[&str], stop_ms: u64) -> Vec<See
     drop((frames, truths));
     finish(h);
     // Every frame shows the newest tick at or before its exposure, as this test sent them.
-    for &(_, capture, tick) in &got {
+    for &(_, capture, tick, _) in &got {
         let newest = (capture - t0) / (5 * ms);
         assert!(
             tick <= newest,
             "tick {tick} after an exposure at tick {newest}'s time"
         );
     }
-    got
+    (got, resumed)
 }
 
 #[test]
-fn a_stalled_camera_catches_up_on_every_exposure_its_frame_queue_holds() {
-    // A 300 ms stall: 15 exposures (60 robot ticks) fall due while the camera cannot run.
-    // Queues of 1 s of frames hold them: it renders each one late, with its own exposure time
-    // and its own pose, and skips none.
+fn a_stalled_camera_skips_to_the_present_exposure() {
+    // A 300 ms stall: at least 15 exposures fall due while the camera cannot run (more if
+    // this machine is busy). However long its frame queues (1 s here), it takes only the
+    // newest MAX_BEHIND of them and skips the older, each a publisher number never sent (a gap
+    // in its place, and a period of its clock), so the frames after the stall are fresh.
+    // These hold however late any process runs: they are about the camera's own stamps.
     let period = 20_000_000u64;
-    let got = frames_around_a_stall("camstall", &["pipeline.frame_queue_ms=1000"], 300);
+    let (got, resumed) = frames_around_a_stall("camstall", &["pipeline.frame_queue_ms=1000"], 300);
     for w in got.windows(2) {
-        assert_eq!(w[1].0, w[0].0 + 1, "publisher numbers {got:?}");
-        assert_eq!(w[1].1 - w[0].1, period, "capture times {got:?}");
-        assert!(w[1].2 > w[0].2, "each exposure a newer pose: {got:?}");
-    }
-    // 20 ms queues (4 frames at 20 ms): the camera takes only the newest 4 due exposures and
-    // skips the older, each a publisher number never sent, so a subscriber sees the gap in its
-    // place; the clock is kept.
-    let got = frames_around_a_stall("camskip", &["pipeline.frame_queue_ms=20"], 300);
-    let skipped: u64 = got.windows(2).map(|w| w[1].0 - w[0].0 - 1).sum();
-    assert!((8..=13).contains(&skipped), "skipped {skipped}: {got:?}");
-    for w in got.windows(2) {
+        assert!(w[1].0 > w[0].0, "publisher numbers {got:?}");
         assert_eq!(
             w[1].1 - w[0].1,
             (w[1].0 - w[0].0) * period,
             "a skipped exposure is a number and a period: {got:?}"
         );
+        assert!(w[1].2 >= w[0].2, "never an older pose: {got:?}");
     }
+    let skipped: u64 = got.windows(2).map(|w| w[1].0 - w[0].0 - 1).sum();
+    let due = 300_000_000 / period - 1;
+    assert!(
+        skipped >= due - uvs_camera::host::MAX_BEHIND,
+        "skipped {skipped} of ≥ {due} exposures due in the stall: {got:?}"
+    );
+    // Published after the stall but exposed more than a period before its end: at most
+    // MAX_BEHIND frames (the camera never works off a backlog of old exposures).
+    let stale = got
+        .iter()
+        .filter(|f| f.3 >= resumed && f.1 + period < resumed)
+        .count();
+    assert!(
+        stale as u64 <= uvs_camera::host::MAX_BEHIND,
+        "{stale} old exposures sent after the stall: {got:?}"
+    );
 }
 
 #[test]

@@ -42,6 +42,7 @@ fn a_hosted_stage_allocates_only_inside_iceoryx2() {
         wait: None,
         set: Vec::new(),
         link: None,
+        resume: None,
     };
     let host =
         std::thread::spawn(move || uvs_controller::host::run(&args).map_err(|e| e.to_string()));

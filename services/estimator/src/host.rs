@@ -18,8 +18,10 @@ use std::time::Duration;
 use uvs_config::{EstimateOn, Link};
 use uvs_core::Vec2;
 use uvs_core::delay::{FrameFeatures, Method};
-use uvs_msg::{EstimateMsg, Features, NO_FRAME, Odometry, StageId, Truth, monotonic_ns, topic};
-use uvs_service::{Flow, RunEvent, ServiceArgs, Wake, start};
+use uvs_msg::{
+    EstimateMsg, EstimatorInput, Features, NO_FRAME, Odometry, StageId, Truth, monotonic_ns, topic,
+};
+use uvs_service::{Flow, Resume, RunEvent, ServiceArgs, Wake, start};
 
 struct Run {
     run: u64,
@@ -42,8 +44,9 @@ struct Run {
 /// Real time: truths kept for the oracle, by tick.
 const TRUTHS: usize = 64;
 
-/// Real time: most frames taken in one tick (older ones beyond are skipped).
-const MAX_PENDING: usize = 16;
+/// Real time: most frames taken in one tick (older ones beyond are skipped): what one journal
+/// sample holds.
+const MAX_PENDING: usize = uvs_msg::MAX_TICK_FRAMES;
 
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
 pub fn run(args: &ServiceArgs) -> Result<()> {
@@ -60,6 +63,15 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let truth = svc.bus.subscriber::<Truth>(topic::TRUTH, &qos)?;
     let estimates = svc.bus.publisher::<EstimateMsg>(topic::ESTIMATE, &qos)?;
     let realtime = s.realtime();
+    // Real time: the journal a restart replays (lock-step cannot rejoin a run).
+    let journal = if realtime {
+        Some(
+            svc.bus
+                .publisher::<EstimatorInput>(topic::ESTIMATOR_INPUT, &qos)?,
+        )
+    } else {
+        None
+    };
     let mut current: Option<Run> = None;
     // Real time: each odometry tick is what triggers an estimate; features and truth that came
     // before it are drained then.
@@ -77,11 +89,22 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     svc.serve(&inputs, |wake| {
         if let Wake::Control(event) = wake {
             if let RunEvent::Start { run, method, .. } = *event {
+                let mut stage = EstimatorStage::new(s.compensator(method)?)?;
+                let mut next_tick = 0;
+                // A restarted estimator replays its journal: the very state it had.
+                if let Some(resume) = svc.resume.as_ref().filter(|r| r.run == run) {
+                    next_tick = replay(&mut stage, resume);
+                    tracing::info!(
+                        run,
+                        next_tick,
+                        "estimator: rejoined with its state replayed"
+                    );
+                }
                 current = Some(Run {
                     run,
                     method,
-                    stage: EstimatorStage::new(s.compensator(method)?)?,
-                    next_tick: 0,
+                    stage,
+                    next_tick,
                     features: None,
                     odometry: None,
                     truth: None,
@@ -168,9 +191,19 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 let est = r
                     .stage
                     .step_frames(&r.pending[..taken], &o.reading(), true_j.as_ref());
+                if let Some(j) = &journal {
+                    j.send(EstimatorInput::of(
+                        o.header,
+                        r.run,
+                        &o.reading(),
+                        &r.pending[..taken],
+                        true_j.as_ref(),
+                    ))?;
+                }
                 r.pending.drain(..taken);
                 let mut header = r.features.map(|f| f.header).unwrap_or_default();
                 header.tick = tick;
+                header.tick_ns = o.header.tick_ns;
                 header.frame_seq = est.frame_seq.unwrap_or(NO_FRAME);
                 header.push_hop(StageId::Estimator, recv_ns, monotonic_ns());
                 estimates.send(EstimateMsg::pack(header, r.run, &est))?;
@@ -253,10 +286,39 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             .step(f.to_frame().as_ref(), &o.reading(), true_j.as_ref());
         let mut header = f.header;
         header.tick = k;
+        header.tick_ns = o.header.tick_ns;
         header.frame_seq = est.frame_seq.unwrap_or(NO_FRAME);
         header.push_hop(StageId::Estimator, recv_ns, monotonic_ns());
         estimates.send(EstimateMsg::pack(header, r.run, &est))?;
         r.next_tick += 1;
         Ok(Flow::Continue)
     })
+}
+
+/// Replays a resume file's journal through a fresh `stage`, then the odometry of the ticks the
+/// estimator missed (with no frames: those were lost with it), and returns the next tick to
+/// estimate. The stage is deterministic, so it ends in the state the lost process had (and
+/// then as if no frame had come while it was down).
+pub fn replay(stage: &mut EstimatorStage, resume: &Resume) -> u64 {
+    let mut next = 0;
+    for step in &resume.journal {
+        stage.step_frames(
+            &step.frames(),
+            &step.reading(),
+            step.true_jacobian().as_ref(),
+        );
+        next = step.tick + 1;
+    }
+    for &(tick, position) in &resume.missed {
+        if tick < next {
+            continue;
+        }
+        let reading = uvs_core::delay::OdometryReading {
+            seq: tick,
+            position: Vec2::from(position),
+        };
+        stage.step_frames(&[], &reading, None);
+        next = tick + 1;
+    }
+    next
 }

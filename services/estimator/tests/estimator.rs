@@ -69,13 +69,13 @@ fn estimates_equal_the_in_process_stage() {
                 })
                 .expect("send");
             truths
-                .send(Truth {
-                    header: Header::new(k),
+                .send(Truth::new(
+                    Header::new(k),
                     run,
-                    robot: [robot.x, robot.y],
-                    heading: 0.0,
-                    target: [target.x, target.y],
-                })
+                    [robot.x, robot.y],
+                    0.0,
+                    [target.x, target.y],
+                ))
                 .expect("send");
             let got = h.recv(&estimates).unpack();
             let true_j = method

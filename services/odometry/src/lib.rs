@@ -35,6 +35,25 @@ impl<P: Plant> OdometryStage<P> {
         }
     }
 
+    /// Takes `plant` up again at tick `tick` with the odometry reading `measured`: a restarted
+    /// odometry service continues from its last published sample. Its noise stream is a new
+    /// one, drawn from (`seed`, `tick`).
+    pub fn resume(plant: P, noise: OdometryNoise, seed: u64, tick: u64, measured: Vec2) -> Self {
+        Self {
+            plant,
+            measured,
+            noise,
+            rng: SimRng::new(seed ^ tick.rotate_left(32), Stream::Odometry),
+            tick,
+        }
+    }
+
+    /// Advances to tick `tick` (if later) without moving: the robot stood still over ticks that
+    /// were never taken (a stalled or restarted clock).
+    pub fn idle_until(&mut self, tick: u64) {
+        self.tick = self.tick.max(tick);
+    }
+
     /// The current tick.
     pub fn tick(&self) -> u64 {
         self.tick
@@ -82,6 +101,22 @@ mod tests {
         assert_eq!(s.reading().seq, 2);
         assert_eq!(s.reading().position, Vec2::new(11.0, 6.0));
         assert_eq!(s.truth().position, Vec2::new(11.0, 6.0));
+    }
+
+    #[test]
+    fn a_resumed_stage_continues_from_its_pose_and_idles_over_lost_ticks() {
+        let plant = HolonomicPlant::new(Vec2::new(5.0, 6.0));
+        let mut s =
+            OdometryStage::resume(plant, OdometryNoise::default(), 0, 150, Vec2::new(5.5, 6.5));
+        assert_eq!(s.tick(), 150);
+        assert_eq!(s.reading().position, Vec2::new(5.5, 6.5));
+        s.idle_until(160);
+        s.idle_until(155);
+        assert_eq!(s.tick(), 160);
+        assert_eq!(s.truth().position, Vec2::new(5.0, 6.0));
+        s.apply(&Vec2::new(1.0, 0.0));
+        assert_eq!(s.reading().seq, 161);
+        assert_eq!(s.reading().position, Vec2::new(6.5, 6.5));
     }
 
     #[test]

@@ -1,48 +1,161 @@
 //! The service processes of a run: starting them (each in its own process group, each with
 //! the run's config, prefix and overrides), waiting until they are ready, noticing one that
-//! exited, and stopping them (SIGTERM, then SIGKILL after a grace period). Also the probe a run
-//! may start beside them, which is no part of the pipeline.
+//! exited, starting it again (with a resume file, to rejoin a running run), signalling one (a
+//! fault injection), and stopping them (SIGTERM, then SIGKILL after a grace period). Also the
+//! probe a run may start beside them, which is no part of the pipeline.
 
 use crate::launch::{Launch, PipelineError, ServiceExe, ServiceSpec};
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
 use std::collections::BTreeMap;
-use std::os::unix::process::CommandExt;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
-use uvs_bus::{Flow, Subscriber, WaitMode, serve};
+use uvs_bus::{Flow, Stopped, Subscriber, WaitMode, serve};
 use uvs_msg::{Ready, StageId};
+
+/// One service process and how often it was started again.
+struct Slot {
+    spec: ServiceSpec,
+    child: Option<Child>,
+    pid: u32,
+    restarts: u32,
+}
 
 /// The service processes of a run (stopped when dropped).
 pub struct Children {
-    procs: Vec<(String, Child)>,
+    slots: Vec<Slot>,
+}
+
+/// A service that exited.
+#[derive(Debug, Clone)]
+pub struct Exit {
+    /// Its index among the run's services.
+    pub index: usize,
+    /// Its name.
+    pub name: String,
+    /// Its pid.
+    pub pid: u32,
+    /// How it exited.
+    pub status: ExitStatus,
+}
+
+impl Exit {
+    /// One line: which service, which pid, how.
+    pub fn describe(&self) -> String {
+        format!(
+            "service {} (pid {}) exited: {}",
+            self.name,
+            self.pid,
+            describe_status(&self.status)
+        )
+    }
+}
+
+/// An exit status in words (`status 1`, `signal: 9 (SIGKILL)`).
+pub fn describe_status(status: &ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("status {c}"),
+        (None, Some(s)) => {
+            let name = Signal::try_from(s).map(|s| s.as_str()).unwrap_or("?");
+            format!("signal: {s} ({name})")
+        }
+        _ => status.to_string(),
+    }
 }
 
 impl Children {
-    /// The first child that has exited, with its status.
-    pub fn exited(&mut self) -> Option<String> {
-        for (name, child) in &mut self.procs {
-            if let Ok(Some(status)) = child.try_wait() {
-                return Some(format!(
-                    "service {name} (pid {}) exited: {status}",
-                    child.id()
-                ));
+    /// Every child that has exited since the last call, with its status (each is reported
+    /// once; it stays down until [`Children::restart`]).
+    pub fn exits(&mut self) -> Vec<Exit> {
+        let mut out = Vec::new();
+        for (index, slot) in self.slots.iter_mut().enumerate() {
+            if let Some(child) = slot.child.as_mut()
+                && let Ok(Some(status)) = child.try_wait()
+            {
+                out.push(Exit {
+                    index,
+                    name: slot.spec.name.clone(),
+                    pid: slot.pid,
+                    status,
+                });
+                slot.child = None;
             }
         }
-        None
+        out
     }
 
-    /// SIGTERM to every child, then SIGKILL to those still alive after `grace`.
+    /// The first child that has exited, in one line (it is then down).
+    pub fn exited(&mut self) -> Option<String> {
+        self.exits().first().map(Exit::describe)
+    }
+
+    /// How often the service at `index` was started again.
+    pub fn restarts(&self, index: usize) -> u32 {
+        self.slots.get(index).map_or(0, |s| s.restarts)
+    }
+
+    /// The service at `index`.
+    pub fn spec(&self, index: usize) -> Option<&ServiceSpec> {
+        self.slots.get(index).map(|s| &s.spec)
+    }
+
+    /// The index of the service named `name`.
+    pub fn index_of(&self, name: &str) -> Option<usize> {
+        self.slots.iter().position(|s| s.spec.name == name)
+    }
+
+    /// Starts the (exited) service at `index` again, rejoining a run from `resume` if given.
+    pub fn restart(&mut self, launch: &Launch, index: usize, resume: Option<&Path>) -> Result<()> {
+        let slot = &mut self.slots[index];
+        let mut cmd = command(launch, &slot.spec)?;
+        if let Some(path) = resume {
+            cmd.arg("--resume").arg(path);
+        }
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("cannot restart service {}", slot.spec.name))?;
+        slot.restarts += 1;
+        slot.pid = child.id();
+        println!(
+            "restarted {:<8} pid {} (restart {})",
+            slot.spec.name, slot.pid, slot.restarts
+        );
+        slot.child = Some(child);
+        Ok(())
+    }
+
+    /// Sends `signal` to the running service at `index` (false: it is not running).
+    pub fn signal(&self, index: usize, signal: Signal) -> bool {
+        match self.slots.get(index) {
+            Some(Slot {
+                child: Some(_),
+                pid,
+                ..
+            }) => kill(Pid::from_raw(*pid as i32), signal).is_ok(),
+            _ => false,
+        }
+    }
+
+    /// SIGTERM to every child, then SIGKILL to those still alive after `grace`. A stopped
+    /// child (SIGSTOP) is continued first, so that it can exit.
     fn stop(&mut self, grace: Duration) {
-        use nix::sys::signal::{Signal, kill};
-        use nix::unistd::Pid;
-        for (_, child) in &mut self.procs {
-            if let Ok(None) = child.try_wait() {
-                let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGTERM);
+        for slot in &mut self.slots {
+            if let Some(child) = slot.child.as_mut()
+                && let Ok(None) = child.try_wait()
+            {
+                let pid = Pid::from_raw(child.id() as i32);
+                let _ = kill(pid, Signal::SIGTERM);
+                let _ = kill(pid, Signal::SIGCONT);
             }
         }
         let deadline = Instant::now() + grace;
-        for (name, child) in &mut self.procs {
+        for slot in &mut self.slots {
+            let Some(child) = slot.child.as_mut() else {
+                continue;
+            };
             loop {
                 match child.try_wait() {
                     Ok(Some(_)) => break,
@@ -50,13 +163,14 @@ impl Children {
                         std::thread::sleep(Duration::from_millis(10))
                     }
                     _ => {
-                        tracing::warn!(service = %name, "did not stop on SIGTERM; killing");
+                        tracing::warn!(service = %slot.spec.name, "did not stop on SIGTERM; killing");
                         let _ = child.kill();
                         let _ = child.wait();
                         break;
                     }
                 }
             }
+            slot.child = None;
         }
     }
 
@@ -65,9 +179,10 @@ impl Children {
         let deadline = Instant::now() + grace;
         while Instant::now() < deadline {
             if self
-                .procs
+                .slots
                 .iter_mut()
-                .all(|(_, c)| matches!(c.try_wait(), Ok(Some(_))))
+                .filter_map(|s| s.child.as_mut())
+                .all(|c| matches!(c.try_wait(), Ok(Some(_))))
             {
                 return;
             }
@@ -79,76 +194,109 @@ impl Children {
 
 impl Drop for Children {
     fn drop(&mut self) {
-        self.stop(Duration::from_secs(2));
+        self.stop(Duration::from_secs(1));
     }
+}
+
+/// The command that starts the service `spec` under the launch's prefix.
+fn command(launch: &Launch, spec: &ServiceSpec) -> Result<Command> {
+    // A latency stage on a link is the latency binary with --link.
+    let name = if spec.link.is_some() {
+        "latency"
+    } else {
+        spec.name.as_str()
+    };
+    let mut cmd = match &launch.services {
+        ServiceExe::SelfExe(exe) => {
+            let mut c = Command::new(exe);
+            c.args(["service", name]);
+            c
+        }
+        ServiceExe::Binaries(dir) => {
+            let exe = dir.join(format!("uvs-{name}"));
+            if !exe.exists() {
+                return Err(PipelineError::Usage(format!(
+                    "service binary {} not found: build the workspace first (cargo build --release --workspace)",
+                    exe.display()
+                ))
+                .into());
+            }
+            Command::new(exe)
+        }
+    };
+    cmd.arg("--config")
+        .arg(&launch.config)
+        .arg("--prefix")
+        .arg(&launch.prefix)
+        .stdin(Stdio::null())
+        .process_group(0);
+    for o in &launch.overrides {
+        cmd.arg("--set").arg(o);
+    }
+    if let Some(link) = spec.link {
+        cmd.args(["--link", link.name()]);
+    }
+    Ok(cmd)
 }
 
 /// Starts the services of `specs` under the launch's prefix.
 pub fn spawn(launch: &Launch, specs: &[ServiceSpec]) -> Result<Children> {
-    let mut children = Children { procs: Vec::new() };
+    let mut children = Children { slots: Vec::new() };
     for spec in specs {
-        // A latency stage on a link is the latency binary with --link.
-        let name = if spec.link.is_some() {
-            "latency"
-        } else {
-            spec.name.as_str()
-        };
-        let mut cmd = match &launch.services {
-            ServiceExe::SelfExe(exe) => {
-                let mut c = Command::new(exe);
-                c.args(["service", name]);
-                c
-            }
-            ServiceExe::Binaries(dir) => {
-                let exe = dir.join(format!("uvs-{name}"));
-                if !exe.exists() {
-                    return Err(PipelineError::Usage(format!(
-                        "service binary {} not found: build the workspace first (cargo build --release --workspace)",
-                        exe.display()
-                    ))
-                    .into());
-                }
-                Command::new(exe)
-            }
-        };
-        cmd.arg("--config")
-            .arg(&launch.config)
-            .arg("--prefix")
-            .arg(&launch.prefix)
-            .stdin(Stdio::null())
-            .process_group(0);
-        for o in &launch.overrides {
-            cmd.arg("--set").arg(o);
-        }
-        if let Some(link) = spec.link {
-            cmd.args(["--link", link.name()]);
-        }
         let name = &spec.name;
-        let child = cmd
+        let child = command(launch, spec)?
             .spawn()
             .with_context(|| format!("cannot start service {name}"))?;
         println!("started {name:<10} pid {}", child.id());
-        children.procs.push((name.to_owned(), child));
+        children.slots.push(Slot {
+            spec: spec.clone(),
+            pid: child.id(),
+            child: Some(child),
+            restarts: 0,
+        });
     }
     Ok(children)
 }
 
-/// Waits until every service of `specs` says it is ready for `run` (fails if one exits or
-/// `timeout` passes).
+/// Why [`wait_ready`] returned before every service was ready.
+#[derive(Debug)]
+pub enum NotReady {
+    /// A service exited (it is down now).
+    Exited(Exit),
+    /// `timeout` passed; the services not ready, by name.
+    Timeout(String),
+    /// SIGINT or SIGTERM.
+    Interrupted,
+}
+
+impl std::fmt::Display for NotReady {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            NotReady::Exited(e) => f.write_str(&e.describe()),
+            NotReady::Timeout(why) => f.write_str(why),
+            NotReady::Interrupted => f.write_str("interrupted"),
+        }
+    }
+}
+
+impl std::error::Error for NotReady {}
+
+/// Waits until every service of `specs` says it is ready for `run` (`timeout`: the longest
+/// wait).
 pub fn wait_ready(
     ready_port: &Subscriber<Ready>,
     children: &mut Children,
     specs: &[ServiceSpec],
     run: u64,
     timeout: Duration,
-) -> Result<()> {
+) -> Result<Result<(), NotReady>> {
     let deadline = Instant::now() + timeout;
     let mut ready: BTreeMap<(u32, u32), bool> = specs
         .iter()
         .map(|s| ((s.stage as u32, s.instance), false))
         .collect();
     let mut failure = None;
-    serve::<anyhow::Error>(
+    let stopped = serve::<anyhow::Error>(
         &[ready_port.listener()],
         WaitMode::Block,
         Duration::from_millis(20),
@@ -161,8 +309,8 @@ pub fn wait_ready(
             if ready.values().all(|&v| v) {
                 return Ok(Flow::Stop);
             }
-            if let Some(e) = children.exited() {
-                failure = Some(e);
+            if let Some(e) = children.exits().into_iter().next() {
+                failure = Some(NotReady::Exited(e));
                 return Ok(Flow::Stop);
             }
             if Instant::now() > deadline {
@@ -171,19 +319,22 @@ pub fn wait_ready(
                     .filter(|s| !ready[&(s.stage as u32, s.instance)])
                     .map(|s| s.name.as_str())
                     .collect();
-                failure = Some(format!(
+                failure = Some(NotReady::Timeout(format!(
                     "services not ready after {timeout:?}: {}",
                     missing.join(", ")
-                ));
+                )));
                 return Ok(Flow::Stop);
             }
             Ok(Flow::Continue)
         },
     )?;
-    match failure {
-        Some(f) => bail!(f),
-        None => Ok(()),
+    if stopped == Stopped::Signal {
+        return Ok(Err(NotReady::Interrupted));
     }
+    Ok(match failure {
+        Some(f) => Err(f),
+        None => Ok(()),
+    })
 }
 
 /// Waits until the probe says it has tapped the topics (or `timeout`: the run goes on without).
@@ -241,11 +392,7 @@ fn spawn_probe(launch: &Launch, json: &Path) -> Result<Child> {
 
 /// SIGINT to the probe (it then writes its JSON), SIGKILL if it has not exited after 2 s.
 fn stop_probe(probe: &mut Child) {
-    use nix::sys::signal::{Signal, kill};
-    let _ = kill(
-        nix::unistd::Pid::from_raw(probe.id() as i32),
-        Signal::SIGINT,
-    );
+    let _ = kill(Pid::from_raw(probe.id() as i32), Signal::SIGINT);
     let deadline = Instant::now() + Duration::from_secs(2);
     while Instant::now() < deadline {
         if let Ok(Some(_)) = probe.try_wait() {

@@ -5,38 +5,78 @@
 //! each service as a child in its own process group (each dies with the supervisor through
 //! `PR_SET_PDEATHSIG`), waits until every service is ready, and then, for each (method, seed),
 //! starts a run, waits for every service to be ready for it, says `GO`, and records every tick
-//! from the samples that actually crossed the bus. A child that exits stops everything with a
-//! message naming it and its status. At the end it sends `EXIT`, waits for the children
-//! (SIGTERM, then SIGKILL after a timeout) and removes the prefix's files.
+//! from the samples that actually crossed the bus.
+//!
+//! A service that exits is restarted by its `pipeline.restart` policy after a back-off; in a
+//! real-time run it rejoins the run at its current tick with its state from a resume file
+//! ([`uvs_service::resume`]). A service that may not restart, a stall longer than
+//! `pipeline.stall_ms`, or SIGINT/SIGTERM ends the batch early: whatever ends it, the runs
+//! recorded so far (the last one up to its end) come back with a [`BatchOutcome`] that says how
+//! it ended. At the end it sends `EXIT`, waits for the children (SIGTERM, then SIGKILL after a
+//! timeout) and removes the prefix's files.
 
 pub mod children;
+mod faults;
 pub mod launch;
 pub mod recorder;
 
-pub use children::{Children, spawn, wait_ready};
-pub use launch::{Launch, PipelineError, SERVICES, ServiceExe, ServiceSpec, current_exe, services};
+pub use children::{Children, Exit, NotReady, spawn, wait_ready};
+pub use launch::{
+    FaultKind, FaultSpec, Launch, PipelineError, SERVICES, ServiceExe, ServiceSpec, current_exe,
+    services,
+};
 pub use recorder::RECORDER_WINDOW;
 
 use crate::children::{ProbeChild, wait_probe};
-use crate::recorder::{Ports, record_run, to_record};
+use crate::faults::{Faults, Verdict};
+use crate::recorder::{Ports, RunState};
 use anyhow::Result;
+use std::path::PathBuf;
 use std::time::Duration;
-use uvs_bus::Bus;
+use uvs_bus::{Bus, Flow, WaitMode, serve};
 use uvs_config::Scenario;
 use uvs_core::delay::Method;
 use uvs_msg::{
-    CONTROL_GO, CONTROL_START, CommandMsg, Control, EstimateMsg, Features, NO_TICK, Ready,
-    Recorded, Truth, topic,
+    CONTROL_GO, CONTROL_START, CommandMsg, Control, EstimateMsg, EstimatorInput, Features, NO_TICK,
+    Odometry, Ready, Recorded, StageId, Truth, topic,
 };
-use uvs_report::RunRecord;
+use uvs_report::{BatchOutcome, BatchStatus, RunRecord, recovered_tick};
+
+/// What a batch through the pipeline gave: every run recorded (the last one possibly cut
+/// short) and how the batch ended.
+#[derive(Debug)]
+pub struct PipelineOutcome {
+    /// The runs, in (method, seed) order.
+    pub records: Vec<RunRecord>,
+    /// How it ended, with its faults and warnings.
+    pub outcome: BatchOutcome,
+}
+
+impl PipelineOutcome {
+    /// The records, if every run completed (else the reason, as an error).
+    pub fn into_complete(self) -> Result<Vec<RunRecord>> {
+        match self.outcome.status {
+            BatchStatus::Complete => Ok(self.records),
+            status => anyhow::bail!(
+                "the batch ended {status:?}: {}",
+                self.outcome.reason.unwrap_or_default()
+            ),
+        }
+    }
+}
 
 /// Runs every (method, seed) of `scenario` through the pipeline; prints the processes it starts.
+/// Fails only before the first run starts (bad input, a prefix in use, a service that never
+/// became ready); after that, every end comes back as a [`PipelineOutcome`].
 pub fn run_pipeline(
     scenario: &Scenario,
     methods: &[Method],
     launch: &Launch,
-) -> Result<Vec<RunRecord>> {
+) -> Result<PipelineOutcome> {
     uvs_bus::check_prefix(&launch.prefix).map_err(|e| PipelineError::Usage(e.to_string()))?;
+    for f in &launch.faults {
+        f.check(scenario)?;
+    }
     let live = uvs_bus::live_nodes(&launch.prefix)?;
     if let Some((name, pid)) = live.first() {
         return Err(PipelineError::Usage(format!(
@@ -49,83 +89,315 @@ pub fn run_pipeline(
     if removed > 0 {
         tracing::info!(removed, prefix = %launch.prefix, "removed files an earlier run left");
     }
-    let result = supervise(scenario, methods, launch);
+    let mut sup = Supervisor::new(scenario, launch);
+    let result = sup.supervise(methods);
     // Whatever happened, nothing of this run stays behind.
+    for path in &sup.resume_files {
+        let _ = std::fs::remove_file(path);
+    }
     let _ = uvs_bus::remove_run_files(&launch.prefix);
     result
 }
 
-fn supervise(scenario: &Scenario, methods: &[Method], launch: &Launch) -> Result<Vec<RunRecord>> {
-    let bus = Bus::open(&launch.prefix, "supervisor")?;
-    bus.cleanup_dead_nodes();
-    let qos = uvs_service::control_qos();
-    let data = uvs_service::data_qos(scenario);
-    let ports = Ports {
-        control: bus.publisher::<Control>(topic::CONTROL, &qos)?,
-        recorded: bus.publisher::<Recorded>(topic::RECORDED, &qos)?,
-        ready: bus.subscriber::<Ready>(topic::READY, &qos)?,
-        truth: bus.subscriber::<Truth>(topic::TRUTH, &data)?,
-        features: bus.subscriber::<Features>(topic::FEATURES, &data)?,
-        estimate: bus.subscriber::<EstimateMsg>(topic::ESTIMATE, &data)?,
-        command: bus.subscriber::<CommandMsg>(topic::COMMAND, &data)?,
-    };
-    let specs = services(scenario);
-    let mut children = spawn(launch, &specs)?;
-    wait_ready(
-        &ports.ready,
-        &mut children,
-        &specs,
-        u64::MAX,
-        launch.ready_timeout,
-    )?;
-    // Stopped (SIGINT: it writes its JSON) when this returns, however it returns.
-    let _probe = match &launch.probe {
-        Some(json) => {
-            let probe = ProbeChild::spawn(launch, json)?;
-            wait_probe(&ports.ready, launch.ready_timeout);
-            Some(probe)
+/// How one run ended.
+enum RunEnd {
+    Complete,
+    Interrupted,
+    Failed(String),
+}
+
+struct Supervisor<'a> {
+    scenario: &'a Scenario,
+    launch: &'a Launch,
+    faults: Faults,
+    resume_files: Vec<PathBuf>,
+}
+
+impl<'a> Supervisor<'a> {
+    fn new(scenario: &'a Scenario, launch: &'a Launch) -> Self {
+        Self {
+            scenario,
+            launch,
+            faults: Faults::new(launch.faults.clone()),
+            resume_files: Vec::new(),
         }
-        None => None,
-    };
-    let camera = scenario.camera_model()?;
-    let mut records = Vec::new();
-    let mut run = 0u64;
-    for &method in methods {
-        for i in 0..scenario.run.seeds {
-            let seed = scenario.run.seed + i;
-            let method_index = Method::ALL.iter().position(|&m| m == method).unwrap_or(0) as u32;
-            ports.control.send(Control {
-                command: CONTROL_START,
-                method: method_index,
-                run,
-                seed,
-            })?;
-            wait_ready(
-                &ports.ready,
-                &mut children,
-                &specs,
-                run,
-                launch.ready_timeout,
-            )?;
-            if !scenario.realtime() {
-                ports.recorded.send(Recorded {
+    }
+
+    fn supervise(&mut self, methods: &[Method]) -> Result<PipelineOutcome> {
+        let scenario = self.scenario;
+        let launch = self.launch;
+        let realtime = scenario.realtime();
+        let bus = Bus::open(&launch.prefix, "supervisor")?;
+        bus.cleanup_dead_nodes();
+        let qos = uvs_service::control_qos();
+        let data = uvs_service::data_qos(scenario);
+        let ports = Ports {
+            control: bus.publisher::<Control>(topic::CONTROL, &qos)?,
+            recorded: bus.publisher::<Recorded>(topic::RECORDED, &qos)?,
+            ready: bus.subscriber::<Ready>(topic::READY, &qos)?,
+            truth: bus.subscriber::<Truth>(topic::TRUTH, &data)?,
+            features: bus.subscriber::<Features>(topic::FEATURES, &data)?,
+            estimate: bus.subscriber::<EstimateMsg>(topic::ESTIMATE, &data)?,
+            command: bus.subscriber::<CommandMsg>(topic::COMMAND, &data)?,
+            odometry: if realtime {
+                Some(bus.subscriber::<Odometry>(topic::ODOMETRY, &data)?)
+            } else {
+                None
+            },
+            journal: if realtime {
+                Some(bus.subscriber::<EstimatorInput>(topic::ESTIMATOR_INPUT, &data)?)
+            } else {
+                None
+            },
+        };
+        let specs = services(scenario);
+        let mut children = spawn(launch, &specs)?;
+        wait_ready(
+            &ports.ready,
+            &mut children,
+            &specs,
+            u64::MAX,
+            launch.ready_timeout,
+        )??;
+        // Stopped (SIGINT: it writes its JSON) when this returns, however it returns.
+        let _probe = match &launch.probe {
+            Some(json) => {
+                let probe = ProbeChild::spawn(launch, json)?;
+                wait_probe(&ports.ready, launch.ready_timeout);
+                Some(probe)
+            }
+            None => None,
+        };
+        let camera = scenario.camera_model()?;
+        let mut records = Vec::new();
+        let mut outcome = BatchOutcome::complete();
+        let mut cut_short = None;
+        let mut run = 0u64;
+        'batch: for &method in methods {
+            for i in 0..scenario.run.seeds {
+                let seed = scenario.run.seed + i;
+                let method_index =
+                    Method::ALL.iter().position(|&m| m == method).unwrap_or(0) as u32;
+                let control = |command| Control {
+                    command,
+                    method: method_index,
                     run,
-                    upto: NO_TICK,
+                    seed,
+                };
+                // Every service ready for the run (one that exits meanwhile is started again
+                // by its policy, and everyone is asked again).
+                loop {
+                    ports.control.send(control(CONTROL_START))?;
+                    match wait_ready(
+                        &ports.ready,
+                        &mut children,
+                        &specs,
+                        run,
+                        launch.ready_timeout,
+                    )? {
+                        Ok(()) => break,
+                        Err(NotReady::Exited(exit)) => {
+                            match self
+                                .faults
+                                .on_exit(&exit, scenario, &children, run, None, true)
+                            {
+                                Verdict::Restart => {
+                                    while self.faults.restarts_waiting() {
+                                        std::thread::sleep(Duration::from_millis(5));
+                                        for (index, _) in self.faults.restarts_due() {
+                                            children.restart(launch, index, None)?;
+                                        }
+                                    }
+                                }
+                                Verdict::Fatal(why) => {
+                                    outcome.status = BatchStatus::Failed;
+                                    outcome.reason = Some(why);
+                                    break 'batch;
+                                }
+                            }
+                        }
+                        Err(NotReady::Timeout(why)) => {
+                            outcome.status = BatchStatus::Failed;
+                            outcome.reason = Some(why);
+                            break 'batch;
+                        }
+                        Err(NotReady::Interrupted) => {
+                            outcome.status = BatchStatus::Interrupted;
+                            outcome.reason = Some("interrupted (SIGINT or SIGTERM)".into());
+                            break 'batch;
+                        }
+                    }
+                }
+                if !realtime {
+                    ports.recorded.send(Recorded {
+                        run,
+                        upto: NO_TICK,
+                        window: RECORDER_WINDOW,
+                    })?;
+                }
+                ports.control.send(control(CONTROL_GO))?;
+                let mut state = RunState::new(scenario, run, method, seed);
+                let end = self.record_run(&ports, &mut children, &mut state)?;
+                run += 1;
+                match end {
+                    RunEnd::Complete => records.push(self.record(&state, &camera, true)?),
+                    RunEnd::Interrupted => {
+                        outcome.status = BatchStatus::Interrupted;
+                        outcome.reason = Some("interrupted (SIGINT or SIGTERM)".into());
+                        cut_short = Some(state);
+                        break 'batch;
+                    }
+                    RunEnd::Failed(why) => {
+                        outcome.status = BatchStatus::Failed;
+                        outcome.reason = Some(why);
+                        cut_short = Some(state);
+                        break 'batch;
+                    }
+                }
+            }
+        }
+        // The services go first; then what the last run recorded is made into its record.
+        let _ = ports.control.send(Control::exit(run));
+        children.join(Duration::from_secs(3));
+        if let Some(state) = cut_short {
+            records.push(self.record(&state, &camera, false)?);
+        }
+        outcome.faults = std::mem::take(&mut self.faults.records);
+        outcome.warnings = uvs_report::outcome::warnings(&records);
+        Ok(PipelineOutcome { records, outcome })
+    }
+
+    /// Records one run until it is over, restarting the services that exit by their policy and
+    /// injecting the faults that are due.
+    fn record_run(
+        &mut self,
+        ports: &Ports,
+        children: &mut Children,
+        state: &mut RunState,
+    ) -> Result<RunEnd> {
+        let scenario = self.scenario;
+        let realtime = scenario.realtime();
+        let stall = uvs_service::millis(scenario.pipeline.stall_ms);
+        let period = uvs_service::millis(scenario.pipeline.period_ms);
+        // Real time: how long after the last tick its estimate and command may still come.
+        let linger = (period * 20).clamp(Duration::from_millis(200), Duration::from_secs(2));
+        // Lock-step: woken by every sample. Real time: nothing waits for the recorder, so it
+        // wakes on a timer, every two periods (at least 2 ms, at most 50 ms: an exited service
+        // is noticed, and restarted, within a few ticks), and drains its queues (which hold
+        // ≥ 500 ms); each period while a fault or a restart is due.
+        let (listeners, interval) = if realtime {
+            (
+                vec![],
+                (period * 2).clamp(Duration::from_millis(2), Duration::from_millis(50)),
+            )
+        } else {
+            (
+                vec![
+                    ports.truth.listener(),
+                    ports.features.listener(),
+                    ports.estimate.listener(),
+                    ports.command.listener(),
+                ],
+                Duration::from_millis(100),
+            )
+        };
+        let busy_wake = period.clamp(Duration::from_millis(1), Duration::from_millis(20));
+        let mut end = None;
+        let stopped = serve::<anyhow::Error>(&listeners, WaitMode::Block, interval, || {
+            if state.drain(ports, realtime)? && !realtime {
+                // Lock-step flow control: the odometry may run RECORDER_WINDOW ticks ahead.
+                ports.recorded.send(Recorded {
+                    run: state.run,
+                    upto: state.complete as u64 - 1,
                     window: RECORDER_WINDOW,
                 })?;
             }
-            ports.control.send(Control {
-                command: CONTROL_GO,
-                method: method_index,
-                run,
-                seed,
-            })?;
-            let ticks = record_run(&ports, &mut children, scenario, run)?;
-            records.push(to_record(&ticks, scenario, &camera, run, method, seed)?);
-            run += 1;
+            let newest = state.newest_tick();
+            self.faults.inject(children, state.run, newest);
+            self.faults.continue_due(children);
+            for exit in children.exits() {
+                // What it sent before it went is still in the queues.
+                state.drain(ports, realtime)?;
+                match self
+                    .faults
+                    .on_exit(&exit, scenario, children, state.run, newest, realtime)
+                {
+                    Verdict::Restart => {}
+                    Verdict::Fatal(why) => {
+                        end = Some(RunEnd::Failed(why));
+                        return Ok(Flow::Stop);
+                    }
+                }
+            }
+            for (index, record) in self.faults.restarts_due() {
+                let path = self.resume_file(children, index);
+                let with_journal = children
+                    .spec(index)
+                    .is_some_and(|s| s.stage == StageId::Estimator);
+                state.resume(scenario, with_journal).write(&path)?;
+                children.restart(self.launch, index, Some(&path))?;
+                self.faults.records[record].restarted_at_tick = state.newest_tick();
+            }
+            if state.finished(realtime, linger) {
+                end = Some(RunEnd::Complete);
+                return Ok(Flow::Stop);
+            }
+            if state.last_progress.elapsed() > stall {
+                // Lock-step: the first tick not complete; real time: the newest.
+                let at = if realtime {
+                    state.newest_tick().unwrap_or(0) as usize
+                } else {
+                    state.complete
+                };
+                end = Some(RunEnd::Failed(format!(
+                    "run {} stalled at tick {at} for {stall:?} (pipeline.stall_ms): {}",
+                    state.run,
+                    state
+                        .ticks
+                        .get(at)
+                        .map(|p| p.describe())
+                        .unwrap_or_default()
+                )));
+                return Ok(Flow::Stop);
+            }
+            Ok(if self.faults.busy() {
+                Flow::WakeIn(busy_wake)
+            } else {
+                Flow::Continue
+            })
+        })?;
+        if stopped == uvs_bus::Stopped::Signal {
+            return Ok(RunEnd::Interrupted);
         }
+        Ok(end.unwrap_or(RunEnd::Complete))
     }
-    ports.control.send(Control::exit(run))?;
-    children.join(Duration::from_secs(3));
-    Ok(records)
+
+    /// The record of a run, and the recovery of each of its faults.
+    fn record(
+        &mut self,
+        state: &RunState,
+        camera: &uvs_core::camera::Camera,
+        complete: bool,
+    ) -> Result<RunRecord> {
+        let record = state.record(self.scenario, camera, complete)?;
+        for f in self
+            .faults
+            .records
+            .iter_mut()
+            .filter(|f| f.run == state.run)
+        {
+            f.recovered_tick = recovered_tick(&record.errors, f.tick, &self.scenario.metrics);
+        }
+        Ok(record)
+    }
+
+    /// Where the resume file of the service at `index` goes.
+    fn resume_file(&mut self, children: &Children, index: usize) -> PathBuf {
+        let name = children.spec(index).map_or("service", |s| s.name.as_str());
+        let path = std::env::temp_dir().join(format!("uvs_{}.resume-{name}", self.launch.prefix));
+        if !self.resume_files.contains(&path) {
+            self.resume_files.push(path.clone());
+        }
+        path
+    }
 }

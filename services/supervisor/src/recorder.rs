@@ -1,19 +1,29 @@
 //! The recorder of a run: it reads every tick's truth, features, estimate and command off the
-//! bus as the pipeline publishes them, paces a lock-step pipeline (the odometry may run
-//! [`RECORDER_WINDOW`] ticks ahead of it), notices a stalled run or an exited service, and
-//! turns the ticks into the run's [`RunRecord`] with the very [`record_step`] `uvs sim` uses.
+//! bus as the pipeline publishes them (and, in real time, the odometry and the estimator's
+//! journal, which a restarted service's resume file is made from), paces a lock-step pipeline
+//! (the odometry may run [`RECORDER_WINDOW`] ticks ahead of it), and turns the ticks into the
+//! run's [`RunRecord`] with the very [`record_step`] `uvs sim` uses.
+//!
+//! Lock-step, every tick must be complete, in order (a missing sample can never come: the run
+//! then ends, `failed`, with the ticks complete so far). Real time, a tick that lacks a sample
+//! is a gap: it is counted and recorded as it is (a tick without truth holds the robot where it
+//! last was: its plant was down with its odometry, so it stood still).
 
-use crate::children::Children;
-use anyhow::{Result, bail};
-use std::time::{Duration, Instant};
-use uvs_bus::{Flow, Publisher, Subscriber, WaitMode, serve};
+use anyhow::Result;
+use std::time::Instant;
+use uvs_bus::{Publisher, Subscriber};
 use uvs_config::Scenario;
 use uvs_core::Vec2;
 use uvs_core::camera::Camera;
 use uvs_core::delay::Method;
 use uvs_core::metrics::summarize;
-use uvs_msg::{CommandMsg, Control, EstimateMsg, Features, Ready, Recorded, StageId, Truth};
-use uvs_report::{FrameDelay, RunRecord, StepInputs, record_step};
+use uvs_msg::{
+    CommandMsg, Control, EstimateMsg, EstimatorInput, Execution, Features, Odometry, Ready,
+    Recorded, StageId, Truth,
+};
+use uvs_report::{FrameDelay, Gaps, RunRecord, StepInputs, record_step};
+use uvs_service::resume::JournalStep;
+use uvs_service::{Resume, RobotState};
 
 /// Lock-step: ticks the pipeline may run ahead of the recorder (its queues hold 64).
 pub const RECORDER_WINDOW: u64 = 4;
@@ -28,6 +38,9 @@ pub(crate) struct Ports {
     pub(crate) features: Subscriber<Features>,
     pub(crate) estimate: Subscriber<EstimateMsg>,
     pub(crate) command: Subscriber<CommandMsg>,
+    /// Real time: the odometry (the direct topic) and the estimator's journal.
+    pub(crate) odometry: Option<Subscriber<Odometry>>,
+    pub(crate) journal: Option<Subscriber<EstimatorInput>>,
 }
 
 /// The supervisor's view of one tick.
@@ -39,176 +52,335 @@ pub(crate) struct Partial {
     command: Option<CommandMsg>,
 }
 
-/// Records run `run` until every tick of it is complete (fails if the run stalls for 10 s, a
-/// service exits, or a signal interrupts it).
-pub(crate) fn record_run(
-    ports: &Ports,
-    children: &mut Children,
-    scenario: &Scenario,
-    run: u64,
-) -> Result<Vec<Partial>> {
-    let steps = scenario.run.steps as usize;
-    let realtime = scenario.realtime();
-    let mut ticks = vec![Partial::default(); steps];
-    let mut complete = 0usize;
-    let mut failure = None;
-    let stall = Duration::from_secs(10);
-    let mut last_progress = Instant::now();
-    // Lock-step: woken by every sample. Real time: nothing waits for the recorder, so it wakes
-    // on a timer and drains its queues (64 samples deep) a few times a second.
-    let (listeners, interval) = if realtime {
-        let period = uvs_service::millis(scenario.pipeline.period_ms);
-        (
-            vec![],
-            (period * 16).clamp(Duration::from_millis(1), Duration::from_millis(200)),
+impl Partial {
+    fn complete(&self, realtime: bool) -> bool {
+        self.truth.is_some()
+            && (realtime || self.features.is_some())
+            && self.estimate.is_some()
+            && self.command.is_some()
+    }
+
+    /// Which samples the tick has, for a message.
+    pub(crate) fn describe(&self) -> String {
+        format!(
+            "truth {}, features {}, estimate {}, command {}",
+            self.truth.is_some(),
+            self.features.is_some(),
+            self.estimate.is_some(),
+            self.command.is_some()
         )
-    } else {
-        (
-            vec![
-                ports.truth.listener(),
-                ports.features.listener(),
-                ports.estimate.listener(),
-                ports.command.listener(),
-            ],
-            Duration::from_millis(100),
-        )
-    };
-    let stopped = serve::<anyhow::Error>(&listeners, WaitMode::Block, interval, || {
+    }
+}
+
+/// Everything recorded of one run so far.
+pub(crate) struct RunState {
+    pub(crate) run: u64,
+    pub(crate) method: Method,
+    pub(crate) seed: u64,
+    pub(crate) ticks: Vec<Partial>,
+    /// Real time: each tick's odometry reading.
+    odometry: Vec<Option<[f64; 2]>>,
+    /// Real time: the estimator's journal, in the order it came.
+    journal: Vec<EstimatorInput>,
+    /// The newest truth.
+    last_truth: Option<Truth>,
+    /// When tick 0 began (from the first truth).
+    origin_ns: Option<u64>,
+    /// Lock-step: ticks complete, in order. Real time: ticks complete, in any order.
+    pub(crate) complete: usize,
+    /// When a tick last became complete (or the run began).
+    pub(crate) last_progress: Instant,
+}
+
+impl RunState {
+    /// An empty record of run `run` (its buffers sized for the whole run: nothing is
+    /// allocated per sample).
+    pub(crate) fn new(scenario: &Scenario, run: u64, method: Method, seed: u64) -> Self {
+        let steps = scenario.run.steps as usize;
+        let realtime = scenario.realtime();
+        Self {
+            run,
+            method,
+            seed,
+            ticks: vec![Partial::default(); steps],
+            odometry: if realtime {
+                vec![None; steps]
+            } else {
+                Vec::new()
+            },
+            journal: Vec::with_capacity(if realtime { steps } else { 0 }),
+            last_truth: None,
+            origin_ns: None,
+            complete: 0,
+            last_progress: Instant::now(),
+        }
+    }
+
+    /// The newest tick the robot's clock has reached.
+    pub(crate) fn newest_tick(&self) -> Option<u64> {
+        self.last_truth.map(|t| t.header.tick)
+    }
+
+    /// Drains every recorded topic; returns true if a tick became complete.
+    pub(crate) fn drain(&mut self, ports: &Ports, realtime: bool) -> Result<bool> {
+        let steps = self.ticks.len();
+        let run = self.run;
+        let mut newly = Vec::new();
         macro_rules! drain {
             ($sub:expr, $field:ident) => {
                 while let Some(s) = $sub.receive()? {
                     let k = s.header.tick as usize;
                     if s.run == run && k < steps {
-                        ticks[k].$field = Some(s);
+                        let was = self.ticks[k].complete(realtime);
+                        self.ticks[k].$field = Some(s);
+                        if !was && self.ticks[k].complete(realtime) {
+                            newly.push(k);
+                        }
                     }
                 }
             };
         }
-        drain!(ports.truth, truth);
+        while let Some(t) = ports.truth.receive()? {
+            let k = t.header.tick as usize;
+            if t.run != run || k >= steps {
+                continue;
+            }
+            if self.origin_ns.is_none() && t.header.tick_ns != 0 {
+                self.origin_ns = Some(t.header.tick_ns);
+            }
+            if self
+                .last_truth
+                .is_none_or(|l| t.header.tick >= l.header.tick)
+            {
+                self.last_truth = Some(t);
+            }
+            let was = self.ticks[k].complete(realtime);
+            self.ticks[k].truth = Some(t);
+            if !was && self.ticks[k].complete(realtime) {
+                newly.push(k);
+            }
+        }
         drain!(ports.features, features);
         drain!(ports.estimate, estimate);
         drain!(ports.command, command);
-        let before = complete;
-        while complete < steps && {
-            let p = &ticks[complete];
-            p.truth.is_some()
-                && (realtime || p.features.is_some())
-                && p.estimate.is_some()
-                && p.command.is_some()
-        } {
-            complete += 1;
-            last_progress = Instant::now();
-        }
-        if complete > before && !realtime {
-            // Lock-step flow control: the odometry may run RECORDER_WINDOW ticks ahead.
-            ports.recorded.send(Recorded {
-                run,
-                upto: complete as u64 - 1,
-                window: RECORDER_WINDOW,
-            })?;
-        }
-        if complete < steps && last_progress.elapsed() > stall {
-            let p = &ticks[complete];
-            failure = Some(format!(
-                "run {run} stalled at tick {complete} for {stall:?}: truth {}, features {}, estimate {}, command {}",
-                p.truth.is_some(),
-                p.features.is_some(),
-                p.estimate.is_some(),
-                p.command.is_some()
-            ));
-            return Ok(Flow::Stop);
-        }
-        if complete == steps {
-            return Ok(Flow::Stop);
-        }
-        if let Some(e) = children.exited() {
-            failure = Some(e);
-            return Ok(Flow::Stop);
-        }
-        Ok(Flow::Continue)
-    })?;
-    if stopped == uvs_bus::Stopped::Signal {
-        bail!("interrupted");
-    }
-    if let Some(f) = failure {
-        bail!(f);
-    }
-    Ok(ticks)
-}
-
-/// Turns the recorded ticks of run `run` into its record, each step through [`record_step`].
-pub(crate) fn to_record(
-    ticks: &[Partial],
-    scenario: &Scenario,
-    camera: &Camera,
-    run: u64,
-    method: Method,
-    seed: u64,
-) -> Result<RunRecord> {
-    let mut rows = Vec::with_capacity(ticks.len());
-    let mut errors = Vec::with_capacity(ticks.len());
-    let mut frames = Vec::new();
-    let mut last_seq = None;
-    for (k, p) in ticks.iter().enumerate() {
-        let (Some(t), Some(e), Some(c)) = (p.truth, p.estimate, p.command) else {
-            bail!("run {run}: tick {k} incomplete");
-        };
-        // Lock-step: the features of tick k. Real time: the frame the estimator took at
-        // tick k, if it took a new one (features are filed under their frame's tick).
-        let features = if scenario.realtime() {
-            let seq = e.header.frame().filter(|&s| Some(s) != last_seq);
-            last_seq = e.header.frame();
-            seq.and_then(|s| ticks.get(s as usize))
-                .and_then(|p| p.features)
-        } else {
-            match p.features {
-                Some(f) => Some(f),
-                None => bail!("run {run}: tick {k} incomplete"),
+        if let Some(sub) = &ports.odometry {
+            while let Some(o) = sub.receive()? {
+                let k = o.header.tick as usize;
+                if o.run == run && k < steps {
+                    self.odometry[k] = Some(o.position);
+                }
             }
-        };
-        let delivered = features.and_then(|f| f.to_frame());
-        if let (Some(seq), Some(hop)) = (
-            delivered.as_ref().map(|d| d.seq),
-            e.header
-                .hops()
-                .iter()
-                .find(|h| h.stage == StageId::Estimator as u32),
-        ) {
-            frames.push(FrameDelay {
-                lag_ticks: (k as u64).saturating_sub(seq),
-                age_ns: hop.recv_ns.saturating_sub(e.header.capture_ns),
-            })
         }
-        let estimate = e.unpack();
-        let (err, row) = record_step(
-            camera,
-            StepInputs {
-                seed,
-                method,
-                tick: k as u64,
-                robot: Vec2::from(t.robot),
-                target: Vec2::from(t.target),
-                delivered: delivered.as_ref(),
-                estimate: &estimate,
-                command: Vec2::from(c.dp),
-            },
-        );
-        errors.push(err);
-        rows.push(row);
+        if let Some(sub) = &ports.journal {
+            while let Some(j) = sub.receive()? {
+                if j.run == run && self.journal.len() < self.journal.capacity() {
+                    self.journal.push(j);
+                }
+            }
+        }
+        let before = self.complete;
+        if realtime {
+            self.complete += newly.len();
+        } else {
+            while self.complete < steps && self.ticks[self.complete].complete(false) {
+                self.complete += 1;
+            }
+        }
+        if self.complete > before {
+            self.last_progress = Instant::now();
+        }
+        Ok(self.complete > before)
     }
-    let summary = summarize(&errors, &scenario.metrics);
-    let end_to_end_ns = ticks
-        .iter()
-        .filter_map(|p| p.command)
-        .filter_map(|c| uvs_probe::end_to_end(&c.header))
-        .collect();
-    Ok(RunRecord {
-        frames,
-        end_to_end_ns,
-        method,
-        seed,
-        rows,
-        errors,
-        summary,
-    })
+
+    /// Real time: the run is over once its last tick has its truth and either its estimate
+    /// and command, or `linger` has passed since.
+    pub(crate) fn finished(&self, realtime: bool, linger: std::time::Duration) -> bool {
+        let steps = self.ticks.len();
+        if !realtime {
+            return self.complete == steps;
+        }
+        let last = &self.ticks[steps - 1];
+        last.truth.is_some()
+            && (last.complete(true)
+                || last.truth.is_some_and(|t| {
+                    uvs_msg::monotonic_ns().saturating_sub(t.header.tick_ns)
+                        > linger.as_nanos() as u64
+                }))
+    }
+
+    /// The resume file's contents for a service restarted now: the run, the clock's origin,
+    /// the robot as last published, and (for the estimator) the journal and the odometry of
+    /// the ticks after it.
+    pub(crate) fn resume(&self, scenario: &Scenario, with_journal: bool) -> Resume {
+        let method = Method::ALL
+            .iter()
+            .position(|&m| m == self.method)
+            .unwrap_or(0) as u32;
+        let period_ns = uvs_service::millis(scenario.pipeline.period_ms).as_nanos() as u64;
+        let origin_ns = self.origin_ns.unwrap_or_else(|| {
+            self.last_truth.map_or(uvs_msg::monotonic_ns(), |t| {
+                t.header.tick_ns.saturating_sub(t.header.tick * period_ns)
+            })
+        });
+        let robot = self.last_truth.map(|t| RobotState {
+            tick: t.header.tick,
+            position: t.robot,
+            heading: t.heading,
+            measured: self
+                .odometry
+                .get(t.header.tick as usize)
+                .copied()
+                .flatten()
+                .unwrap_or(t.robot),
+        });
+        let (journal, missed) = if with_journal {
+            let mut steps: Vec<&EstimatorInput> = self.journal.iter().collect();
+            steps.sort_by_key(|j| j.header.tick);
+            steps.dedup_by_key(|j| j.header.tick);
+            let next = steps.last().map_or(0, |j| j.header.tick + 1);
+            let missed = self
+                .odometry
+                .iter()
+                .enumerate()
+                .skip(next as usize)
+                .filter_map(|(k, p)| p.map(|p| (k as u64, p)))
+                .collect();
+            (steps.into_iter().map(JournalStep::of).collect(), missed)
+        } else {
+            (Vec::new(), Vec::new())
+        };
+        Resume {
+            run: self.run,
+            method,
+            seed: self.seed,
+            origin_ns,
+            robot,
+            journal,
+            missed,
+        }
+    }
+
+    /// The record of the run: lock-step, its ticks complete in order; real time, every tick
+    /// up to the newest with a sample, gaps counted. `complete` says whether the run ran to its
+    /// end.
+    pub(crate) fn record(
+        &self,
+        scenario: &Scenario,
+        camera: &Camera,
+        complete: bool,
+    ) -> Result<RunRecord> {
+        let realtime = scenario.realtime();
+        let upto = if realtime {
+            self.ticks
+                .iter()
+                .rposition(|p| p.truth.is_some() || p.estimate.is_some() || p.command.is_some())
+                .map_or(0, |k| k + 1)
+        } else {
+            self.complete
+        };
+        let ticks = &self.ticks[..upto];
+        let steps = scenario.run.steps as usize;
+        let path = scenario.target_path();
+        let mut rows = Vec::with_capacity(upto);
+        let mut errors = Vec::with_capacity(upto);
+        let mut frames = Vec::new();
+        let mut gaps = Gaps::default();
+        let mut last_seq = None;
+        // A tick without truth: the robot where it last was (its plant was down).
+        let mut robot = Vec2::from(scenario.robot.start);
+        for (k, p) in ticks.iter().enumerate() {
+            match p.truth {
+                Some(t) => robot = Vec2::from(t.robot),
+                None => gaps.truth += 1,
+            }
+            let target = p
+                .truth
+                .map_or_else(|| path.position(k as u64), |t| Vec2::from(t.target));
+            gaps.estimate += p.estimate.is_none() as u64;
+            gaps.command += p.command.is_none() as u64;
+            // Lock-step: the features of tick k. Real time: the frame the estimator took at
+            // tick k, if it took a new one (features are filed under their frame's tick).
+            let features = if realtime {
+                let seq = p
+                    .estimate
+                    .and_then(|e| e.header.frame())
+                    .filter(|&s| Some(s) != last_seq);
+                if let Some(e) = p.estimate {
+                    last_seq = e.header.frame();
+                }
+                seq.and_then(|s| ticks.get(s as usize))
+                    .and_then(|p| p.features)
+            } else {
+                p.features
+            };
+            let delivered = features.and_then(|f| f.to_frame());
+            if let (Some(seq), Some(hop)) = (
+                delivered.as_ref().map(|d| d.seq),
+                p.estimate.and_then(|e| {
+                    e.header
+                        .hops()
+                        .iter()
+                        .find(|h| h.stage == StageId::Estimator as u32)
+                        .map(|h| (e.header.capture_ns, *h))
+                }),
+            ) {
+                frames.push(FrameDelay {
+                    lag_ticks: k as i64 - seq as i64,
+                    age_ns: hop.1.recv_ns.saturating_sub(hop.0),
+                })
+            }
+            let estimate = p.estimate.map(|e| e.unpack());
+            let command = p.command.map(|c| Vec2::from(c.dp));
+            let executed = if !realtime {
+                // Lock-step executes every command, over the period after its tick.
+                (command, "fresh")
+            } else if k + 1 >= steps {
+                (None, "end")
+            } else {
+                match self.ticks.get(k + 1).and_then(|n| n.truth) {
+                    Some(next) => {
+                        let (how, dp, _) = next.executed();
+                        (Some(Vec2::from(dp)), how.name())
+                    }
+                    None => (None, Execution::Down.name()),
+                }
+            };
+            if realtime && k + 1 < steps && executed.1 != Execution::Fresh.name() {
+                gaps.stood_still += (executed.1 != Execution::Late.name()) as u64;
+            }
+            let (err, row) = record_step(
+                camera,
+                StepInputs {
+                    seed: self.seed,
+                    method: self.method,
+                    tick: k as u64,
+                    robot,
+                    target,
+                    delivered: delivered.as_ref(),
+                    estimate: estimate.as_ref(),
+                    command,
+                    executed,
+                },
+            );
+            errors.push(err);
+            rows.push(row);
+        }
+        let summary = summarize(&errors, &scenario.metrics);
+        let end_to_end_ns = ticks
+            .iter()
+            .filter_map(|p| p.command)
+            .filter_map(|c| uvs_probe::end_to_end(&c.header))
+            .collect();
+        Ok(RunRecord {
+            frames,
+            end_to_end_ns,
+            method: self.method,
+            seed: self.seed,
+            rows,
+            errors,
+            summary,
+            complete,
+            gaps,
+        })
+    }
 }
