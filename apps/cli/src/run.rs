@@ -95,14 +95,17 @@ pub fn run(args: RunArgs) -> Result<()> {
         eprintln!("warning: {w}");
     }
     for f in &outcome.faults {
+        let tick = |t: Option<u64>| t.map_or("-".into(), |t| t.to_string());
         println!(
-            "fault: {} {} at tick {} ({}): restarted at tick {}, recovered at tick {}",
+            "fault: {} {} at tick {} ({}): restarted at tick {}, rejoined {}, continued {}, recovered {}",
             f.kind,
             f.service,
             f.tick,
             f.exit.as_deref().unwrap_or("no exit"),
-            f.restarted_at_tick.map_or("-".into(), |t| t.to_string()),
-            f.recovered_tick.map_or("-".into(), |t| t.to_string()),
+            tick(f.restarted_at_tick),
+            tick(f.rejoined_at_tick),
+            tick(f.continued_at_tick),
+            tick(f.recovered_tick),
         );
     }
     if scenario.realtime() {

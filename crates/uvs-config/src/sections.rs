@@ -384,8 +384,8 @@ pub struct PipelineSection {
     pub service_restart: std::collections::BTreeMap<String, RestartPolicy>,
     /// The most restarts of one service over a whole `uvs run` (default 3).
     pub max_restarts: u32,
-    /// The wait before a service's first restart, ms; it doubles with each further restart of
-    /// the same service, up to 2 s (default 20).
+    /// A service's first restart is at once; the wait before its second, ms, which doubles
+    /// with each further restart of the same service, up to 2 s (default 20).
     pub restart_backoff_ms: f64,
     /// A run in which no tick completes for this long ends with status `failed` and the reason
     /// (what it recorded is written), ms (default 10000).

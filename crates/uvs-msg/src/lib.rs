@@ -323,6 +323,8 @@ pub struct Ready {
     pub instance: u32,
     /// The run it is ready for (`u64::MAX` before the first).
     pub run: u64,
+    /// When it became ready (CLOCK_MONOTONIC ns): for a restarted service, when it rejoined.
+    pub ready_ns: u64,
 }
 
 /// The recorder's flow control in lock-step: the odometry publishes tick t only once the

@@ -46,24 +46,48 @@ pub struct FaultRecord {
     pub exit: Option<String>,
     /// The newest tick when the restarted service was started (null: not restarted).
     pub restarted_at_tick: Option<u64>,
-    /// The first tick from which the tracking error stayed within 2× its steady RMS before
-    /// the fault for [`RECOVERY_HOLD`] ticks (null: it never did, or there was no steady
-    /// error before the fault to compare with).
+    /// The newest tick when the restarted service said it was ready for the run (it had
+    /// rebuilt its stage and taken back its state).
+    pub rejoined_at_tick: Option<u64>,
+    /// `stop=MS`: the newest tick when the service was continued (SIGCONT).
+    pub continued_at_tick: Option<u64>,
+    /// When the tracking error was back within 2× its steady RMS before the fault, to stay
+    /// ([`recovered_tick`]; null: it never was, or there was no steady error before the fault
+    /// to compare with).
     pub recovered_tick: Option<u64>,
+}
+
+impl FaultRecord {
+    /// The tick the service was back (rejoined after its restart, or continued), if it came
+    /// back.
+    pub fn back_tick(&self) -> Option<u64> {
+        self.rejoined_at_tick
+            .or(self.continued_at_tick)
+            .or(self.restarted_at_tick)
+    }
 }
 
 /// Ticks the error must stay back within its band to count as recovered.
 pub const RECOVERY_HOLD: usize = 5;
 
+/// Ticks after the service is back within which the fault may still disturb the tracking (a
+/// frame or command in flight, the delay line refilling); an excursion later is not counted as
+/// the fault's (a natural one: the target path's own bends).
+pub const DISTURBED_AFTER: usize = 5;
+
 /// The fewest steady ticks before a fault that give it a steady RMS to recover to.
 pub const MIN_STEADY_BEFORE: usize = 5;
 
-/// The first tick ≥ `fault_tick` from which the workspace error stays within 2× its RMS over
-/// the steady window before the fault (`steady_from` .. `fault_tick`) for [`RECOVERY_HOLD`]
-/// ticks (or to the end of the run).
+/// When the tracking recovered from a fault at `fault_tick` whose service was back at
+/// `back_tick`: the band is 2× the workspace error's RMS over the steady window before the fault
+/// (`steady_from` .. `fault_tick`); recovery is the first tick after the last one out of the
+/// band between the fault and [`DISTURBED_AFTER`] ticks after the service was back from which
+/// the error stays in the band for [`RECOVERY_HOLD`] ticks (or to the end of the run). A fault
+/// whose error never left the band recovered at once (`fault_tick`).
 pub fn recovered_tick(
     errors: &[StepErrors],
     fault_tick: u64,
+    back_tick: Option<u64>,
     metrics: &MetricsConfig,
 ) -> Option<u64> {
     let fault = (fault_tick as usize).min(errors.len());
@@ -74,12 +98,15 @@ pub fn recovered_tick(
     let rms =
         (before.iter().map(|e| e.workspace_mm.powi(2)).sum::<f64>() / before.len() as f64).sqrt();
     let band = 2.0 * rms;
-    (fault..errors.len())
-        .find(|&t| {
-            errors[t..(t + RECOVERY_HOLD).min(errors.len())]
-                .iter()
-                .all(|e| e.workspace_mm <= band)
-        })
+    let out = |t: usize| !(errors[t].workspace_mm <= band);
+    let back = back_tick.map_or(fault, |b| (b as usize).max(fault));
+    let window_end = (back + DISTURBED_AFTER).min(errors.len());
+    let from = match (fault..window_end).rev().find(|&t| out(t)) {
+        None => return Some(fault_tick),
+        Some(last_out) => last_out + 1,
+    };
+    (from..errors.len())
+        .find(|&t| !(t..(t + RECOVERY_HOLD).min(errors.len())).any(out))
         .map(|t| t as u64)
 }
 
@@ -146,25 +173,35 @@ mod tests {
     }
 
     #[test]
-    fn recovery_is_the_first_tick_that_stays_within_twice_the_steady_rms() {
+    fn recovery_is_after_the_last_tick_out_of_twice_the_steady_rms() {
         let m = MetricsConfig {
             steady_from: 2,
             ..Default::default()
         };
-        // Steady 1 mm before the fault at tick 8 (band 2 mm); the error grows, then back
-        // within 2 mm from tick 12, with a one-tick excursion at 11 after a dip at 10.
-        let e = errs(&[
-            50.0, 9.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 6.0, 9.0, 1.5, 3.0, 2.0, 1.0, 1.0, 1.0, 1.0,
-            1.0,
-        ]);
-        assert_eq!(recovered_tick(&e, 8, &m), Some(12));
-        // Never back within the band.
-        let e = errs(&[50.0, 9.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 6.0, 9.0, 3.0, 3.0]);
-        assert_eq!(recovered_tick(&e, 8, &m), None);
+        let steady = [50.0, 9.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0];
+        let run = |after: &[f64]| errs(&[&steady[..], after].concat());
+        // Steady 1 mm before the fault at tick 8 (band 2 mm); the error grows, dips at 10,
+        // is out again at 11 and back from 12 to stay.
+        let e = run(&[6.0, 9.0, 1.5, 3.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(recovered_tick(&e, 8, Some(8), &m), Some(12));
+        // The disturbance shows only after the service is back (at 9): still counted, up to
+        // DISTURBED_AFTER ticks after.
+        let e = run(&[1.0, 1.0, 1.0, 1.0, 8.0, 8.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(recovered_tick(&e, 8, Some(9), &m), Some(14));
+        // Later than that, it is not the fault's.
+        let e = run(&[1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 8.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(recovered_tick(&e, 8, Some(9), &m), Some(8));
+        // Never back within the band to stay.
+        let e = run(&[6.0, 9.0, 3.0, 3.0]);
+        assert_eq!(recovered_tick(&e, 8, None, &m), None);
         // Too few steady ticks before the fault to compare with.
-        assert_eq!(recovered_tick(&e, 5, &m), None);
-        // A fault that does not disturb anything has recovered at once.
-        let e = errs(&[50.0, 9.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
-        assert_eq!(recovered_tick(&e, 8, &m), Some(8));
+        assert_eq!(recovered_tick(&e, 5, None, &m), None);
+        // A fault that does not disturb anything recovered at once.
+        let e = run(&[1.0; 20]);
+        assert_eq!(recovered_tick(&e, 8, Some(9), &m), Some(8));
+        // An excursion long after the service was back is not the fault's.
+        let mut after = [1.0; 30];
+        after[25] = 9.0;
+        assert_eq!(recovered_tick(&run(&after), 8, Some(9), &m), Some(8));
     }
 }

@@ -408,6 +408,7 @@ impl Protocol {
             stage: self.stage as u32,
             instance: self.instance,
             run,
+            ready_ns: uvs_msg::monotonic_ns(),
         })?;
         Ok(())
     }

@@ -9,7 +9,9 @@ use uvs_service::{Flow, RunEvent, ServiceArgs, Wake, millis, start};
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
 ///
 /// Real time: an estimate for a tick that began more than `pipeline.estimate_max_age_ms` ago
-/// (the estimator was stalled, a link was slow) is never turned into a command. After a gap in
+/// (the estimator was stalled, a link was slow), or whose newest frame is more than
+/// `compensation.max_delay_ticks` older than its tick (the camera stalled or died: its
+/// prediction would run open loop), is never turned into a command. After a gap in
 /// the estimates (more than [`GAP_TICKS`] ticks without one: the estimator was down or
 /// stalled) and after the controller's own restart (`--resume`), the first
 /// `pipeline.restart_ramp_ticks` commands are scaled by 1/n, 2/n, …, so that the robot does
@@ -29,7 +31,8 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let mut ramp = Ramp::off();
     // The tick of the last estimate turned into a command.
     let mut last_tick: Option<u64> = None;
-    let mut too_old = 0u64;
+    let max_lag = s.compensation.max_delay_ticks as u64;
+    let mut refused = 0u64;
     svc.serve(&[estimates.listener()], |wake| {
         if let Wake::Control(event) = wake {
             if let RunEvent::Start { run: r, .. } = *event {
@@ -49,13 +52,20 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             if Some(e.run) != run {
                 continue;
             }
-            if s.realtime() && recv_ns.saturating_sub(e.header.tick_ns) > max_age_ns {
-                too_old += 1;
-                if too_old.is_power_of_two() {
+            // Real time: never a command from an estimate of an old tick, nor from one whose
+            // newest frame is older than the compensation reaches (a stalled camera: the
+            // prediction would run open loop).
+            let tick_age = recv_ns.saturating_sub(e.header.tick_ns);
+            let frame_lag = e.header.frame().map_or(0, |f| e.header.tick.saturating_sub(f));
+            if s.realtime() && (tick_age > max_age_ns || frame_lag > max_lag) {
+                refused += 1;
+                if refused.is_power_of_two() {
                     tracing::warn!(
                         tick = e.header.tick,
-                        too_old,
-                        "controller: estimate older than pipeline.estimate_max_age_ms, no command"
+                        tick_age_ms = tick_age as f64 / 1e6,
+                        frame_lag,
+                        refused,
+                        "controller: estimate too old (pipeline.estimate_max_age_ms, compensation.max_delay_ticks), no command"
                     );
                 }
                 continue;

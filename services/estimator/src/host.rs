@@ -183,10 +183,9 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 } else {
                     None
                 };
-                let taken = match estimate_on {
-                    EstimateOn::Tick => r.pending.len(),
-                    EstimateOn::Frame => r.pending.iter().take_while(|f| f.seq <= tick).count(),
-                };
+                // Only frames of this tick or before (after a stall, the odometry backlog is
+                // worked off before the frames that came with it).
+                let taken = r.pending.iter().take_while(|f| f.seq <= tick).count();
                 let recv_ns = monotonic_ns();
                 let est = r
                     .stage

@@ -280,6 +280,7 @@ pub fn run(args: &ProbeArgs) -> Result<ProbeReport> {
                         stage: StageId::Probe as u32,
                         instance: 0,
                         run: u64::MAX,
+                        ready_ns: uvs_msg::monotonic_ns(),
                     });
                 }
             }

@@ -107,6 +107,13 @@ impl Children {
         self.slots.iter().position(|s| s.spec.name == name)
     }
 
+    /// The index of the service of stage code `stage`, instance `instance` (as in `Ready`).
+    pub fn index_of_stage(&self, stage: u32, instance: u32) -> Option<usize> {
+        self.slots
+            .iter()
+            .position(|s| s.spec.stage as u32 == stage && s.spec.instance == instance)
+    }
+
     /// Starts the (exited) service at `index` again, rejoining a run from `resume` if given.
     pub fn restart(&mut self, launch: &Launch, index: usize, resume: Option<&Path>) -> Result<()> {
         let slot = &mut self.slots[index];

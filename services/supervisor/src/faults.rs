@@ -17,10 +17,12 @@ pub const MAX_BACKOFF: Duration = Duration::from_secs(2);
 /// The faults of a batch: those still to inject, the signals and restarts due, and the record.
 pub(crate) struct Faults {
     pending: Vec<FaultSpec>,
-    /// SIGCONT due: (when, service index).
-    conts: Vec<(Instant, usize)>,
+    /// SIGCONT due: (when, service index, index of its record).
+    conts: Vec<(Instant, usize, usize)>,
     /// Restarts due: (when, service index, index of its record).
     restarts: Vec<(Instant, usize, usize)>,
+    /// Restarted services not yet ready for the run: (service index, index of its record).
+    rejoining: Vec<(usize, usize)>,
     /// Every fault so far, in order.
     pub(crate) records: Vec<FaultRecord>,
 }
@@ -40,6 +42,7 @@ impl Faults {
             pending,
             conts: Vec::new(),
             restarts: Vec::new(),
+            rejoining: Vec::new(),
             records: Vec::new(),
         }
     }
@@ -62,7 +65,8 @@ impl Faults {
                 FaultKind::Kill => Signal::SIGKILL,
                 FaultKind::Term => Signal::SIGTERM,
                 FaultKind::Stop(d) => {
-                    self.conts.push((Instant::now() + d, index));
+                    self.conts
+                        .push((Instant::now() + d, index, self.records.len()));
                     Signal::SIGSTOP
                 }
             };
@@ -80,21 +84,24 @@ impl Faults {
                 kind: f.kind.to_string(),
                 exit: None,
                 restarted_at_tick: None,
+                rejoined_at_tick: None,
+                continued_at_tick: None,
                 recovered_tick: None,
             });
         }
     }
 
-    /// Sends the SIGCONTs that are due.
-    pub(crate) fn continue_due(&mut self, children: &Children) {
+    /// Sends the SIGCONTs that are due (`newest`: the robot's clock now).
+    pub(crate) fn continue_due(&mut self, children: &Children, newest: Option<u64>) {
         let now = Instant::now();
-        self.conts.retain(|&(at, index)| {
-            if at <= now {
-                children.signal(index, Signal::SIGCONT);
-                false
-            } else {
-                true
+        let records = &mut self.records;
+        self.conts.retain(|&(at, index, record)| {
+            if at > now {
+                return true;
             }
+            children.signal(index, Signal::SIGCONT);
+            records[record].continued_at_tick = newest;
+            false
         });
     }
 
@@ -123,6 +130,8 @@ impl Faults {
                     kind: "exit".into(),
                     exit: None,
                     restarted_at_tick: None,
+                    rejoined_at_tick: None,
+                    continued_at_tick: None,
                     recovered_tick: None,
                 });
                 self.records.len() - 1
@@ -149,9 +158,13 @@ impl Faults {
                 p.max_restarts
             ));
         }
-        let backoff = uvs_service::millis(p.restart_backoff_ms)
-            .saturating_mul(1 << restarts.min(16))
-            .min(MAX_BACKOFF);
+        // The first restart at once; then restart_backoff_ms, doubling.
+        let backoff = match restarts {
+            0 => Duration::ZERO,
+            n => uvs_service::millis(p.restart_backoff_ms)
+                .saturating_mul(1 << (n - 1).min(16))
+                .min(MAX_BACKOFF),
+        };
         tracing::warn!(
             service = %exit.name,
             status = %how,
@@ -184,8 +197,28 @@ impl Faults {
         !self.restarts.is_empty()
     }
 
+    /// A restarted service (its record `record`) is waiting to say it is ready.
+    pub(crate) fn awaiting(&mut self, index: usize, record: usize) {
+        self.rejoining.push((index, record));
+    }
+
+    /// The service at `index` said it was ready for the run at tick `newest`.
+    pub(crate) fn rejoined(&mut self, index: usize, newest: Option<u64>) {
+        let records = &mut self.records;
+        self.rejoining.retain(|&(i, record)| {
+            if i != index {
+                return true;
+            }
+            records[record].rejoined_at_tick = newest;
+            false
+        });
+    }
+
     /// Is a fault, a SIGCONT or a restart still to come (the recorder then wakes each period)?
     pub(crate) fn busy(&self) -> bool {
-        !self.pending.is_empty() || !self.conts.is_empty() || !self.restarts.is_empty()
+        !self.pending.is_empty()
+            || !self.conts.is_empty()
+            || !self.restarts.is_empty()
+            || !self.rejoining.is_empty()
     }
 }

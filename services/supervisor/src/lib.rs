@@ -282,13 +282,13 @@ impl<'a> Supervisor<'a> {
         // Real time: how long after the last tick its estimate and command may still come.
         let linger = (period * 20).clamp(Duration::from_millis(200), Duration::from_secs(2));
         // Lock-step: woken by every sample. Real time: nothing waits for the recorder, so it
-        // wakes on a timer, every two periods (at least 2 ms, at most 50 ms: an exited service
-        // is noticed, and restarted, within a few ticks), and drains its queues (which hold
-        // ≥ 500 ms); each period while a fault or a restart is due.
+        // wakes on a timer, every period (at least 2 ms, at most 50 ms: an exited service is
+        // noticed, and restarted, within a tick or two), and drains its queues (which hold
+        // ≥ 500 ms).
         let (listeners, interval) = if realtime {
             (
                 vec![],
-                (period * 2).clamp(Duration::from_millis(2), Duration::from_millis(50)),
+                period.clamp(Duration::from_millis(2), Duration::from_millis(50)),
             )
         } else {
             (
@@ -314,7 +314,7 @@ impl<'a> Supervisor<'a> {
             }
             let newest = state.newest_tick();
             self.faults.inject(children, state.run, newest);
-            self.faults.continue_due(children);
+            self.faults.continue_due(children, newest);
             for exit in children.exits() {
                 // What it sent before it went is still in the queues.
                 state.drain(ports, realtime)?;
@@ -337,6 +337,15 @@ impl<'a> Supervisor<'a> {
                 state.resume(scenario, with_journal).write(&path)?;
                 children.restart(self.launch, index, Some(&path))?;
                 self.faults.records[record].restarted_at_tick = state.newest_tick();
+                self.faults.awaiting(index, record);
+            }
+            while let Some(r) = ports.ready.receive()? {
+                if r.run == state.run
+                    && let Some(index) = children.index_of_stage(r.stage, r.instance)
+                {
+                    self.faults
+                        .rejoined(index, state.tick_at(scenario, r.ready_ns));
+                }
             }
             if state.finished(realtime, linger) {
                 end = Some(RunEnd::Complete);
@@ -386,7 +395,12 @@ impl<'a> Supervisor<'a> {
             .iter_mut()
             .filter(|f| f.run == state.run)
         {
-            f.recovered_tick = recovered_tick(&record.errors, f.tick, &self.scenario.metrics);
+            f.recovered_tick = recovered_tick(
+                &record.errors,
+                f.tick,
+                f.back_tick(),
+                &self.scenario.metrics,
+            );
         }
         Ok(record)
     }

@@ -121,6 +121,15 @@ impl RunState {
         self.last_truth.map(|t| t.header.tick)
     }
 
+    /// The tick of the robot's clock at `ns` (CLOCK_MONOTONIC), if the clock's origin is
+    /// known yet.
+    pub(crate) fn tick_at(&self, scenario: &Scenario, ns: u64) -> Option<u64> {
+        let period_ns = uvs_service::millis(scenario.pipeline.period_ms).as_nanos() as u64;
+        self.origin_ns
+            .map(|o| ns.saturating_sub(o) / period_ns.max(1))
+            .or(self.newest_tick())
+    }
+
     /// Drains every recorded topic; returns true if a tick became complete.
     pub(crate) fn drain(&mut self, ports: &Ports, realtime: bool) -> Result<bool> {
         let steps = self.ticks.len();
