@@ -170,8 +170,10 @@ fn killing_the_probe_mid_run_changes_nothing_and_a_new_one_reattaches() {
         if ["uvs/odometry", "uvs/estimate", "uvs/command"]
             .contains(&t["topic"].as_str().unwrap_or(""))
         {
+            // No gap in what it saw, and it saw the stream (50 ticks a second; at least a
+            // fifth of its 1 s even if a busy machine started it late).
             assert_eq!(t["gaps"], 0, "{t}");
-            assert!(t["samples"].as_u64().unwrap_or(0) >= 40, "{t}");
+            assert!(t["samples"].as_u64().unwrap_or(0) >= 10, "{t}");
         }
     }
     assert!(
@@ -241,6 +243,15 @@ fn iceoryx2_prints_nothing_with_the_probe_nor_when_it_cleans_up_a_dead_node() {
     }
     let probe = uvs(&["probe", "--prefix", &dead, "--quiet", "--duration", "0.3"]);
     let lines = iceoryx2_lines(&probe.stderr);
+    let left = uvs_bus::run_files(&dead);
     let _ = uvs_bus::remove_run_files(&dead);
     assert_eq!(lines, Vec::<String>::new());
+    // Nothing was live there: the probe says so in one line, fails, and leaves nothing.
+    let err = String::from_utf8_lossy(&probe.stderr);
+    assert_eq!(probe.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("no live run on prefix") && err.trim_end().lines().count() == 1,
+        "{err}"
+    );
+    assert!(left.is_empty(), "left behind: {left:?}");
 }

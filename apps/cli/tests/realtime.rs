@@ -1,7 +1,9 @@
 //! End to end in real time: `uvs run configs/paper-ring-realtime.toml` (20 ms robot period,
 //! camera on its own 20 ms clock, frames delivered 40 ms after capture) keeps the paper's
 //! ordering, and the delay the run measures from the frames' capture times is what the latency
-//! stage was told to inject, with jitter and drops too. Behaviour only: no wall-time limits are asserted.
+//! stage was told to inject, with jitter and drops too. Behaviour only: no wall-time limits are
+//! asserted, and the figures are asserted on a run that kept its timing (a busy machine's run
+//! that did not is run again, with the reason printed).
 
 mod common;
 
@@ -11,7 +13,47 @@ use common::{REALTIME, tmp, uvs};
 /// of seven to nine processes on two cores miss their periods.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
+/// Runs the real-time config until a run keeps its timing (at most three tries): the science
+/// and the measured delays are asserted on a run the machine let run on time, and a run it
+/// did not is named, with what it lost, and run again. A machine that never lets it run on time
+/// fails the test.
 fn run(prefix: &str, extra: &[&str]) -> serde_json::Value {
+    for attempt in 1..=3 {
+        let s = run_once(prefix, extra);
+        match late(&s) {
+            None => return s,
+            Some(why) if attempt < 3 => {
+                eprintln!(
+                    "{prefix}: the machine did not let the run keep its timing ({why}); once more"
+                )
+            }
+            Some(why) => eprintln!("{prefix}: still not on time after 3 tries ({why})"),
+        }
+        if attempt == 3 {
+            return s;
+        }
+    }
+    unreachable!()
+}
+
+/// Why a run did not keep its timing, from its own record: a tick its robot skipped, or more
+/// than 2 % of the periods in which the robot had no fresh command.
+fn late(s: &serde_json::Value) -> Option<String> {
+    let runs = s["runs"].as_array()?;
+    runs.iter().find_map(|r| {
+        let g = &r["gaps"];
+        let ticks = r["ticks"].as_u64().unwrap_or(0);
+        let (truth, still) = (g["truth"].as_u64()?, g["stood_still"].as_u64()?);
+        (truth > 0 || still * 50 > ticks).then(|| {
+            format!(
+                "{} seed {}: {truth} ticks skipped, {still} of {ticks} periods without a fresh command",
+                r["method"], r["seed"]
+            )
+        })
+    })
+}
+
+fn run_once(prefix: &str, extra: &[&str]) -> serde_json::Value {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = tmp(prefix);
     let mut args = vec!["run", REALTIME, "--prefix", prefix];

@@ -250,6 +250,76 @@ mod properties {
     use super::*;
     use proptest::prelude::*;
 
+    /// A TOML key: one of the scenario's own (sections and keys) or made up.
+    fn toml_key() -> impl Strategy<Value = String> {
+        prop_oneof![
+            prop::sample::select(vec![
+                "run",
+                "camera",
+                "robot",
+                "target",
+                "noise",
+                "render",
+                "features",
+                "estimator",
+                "compensation",
+                "controller",
+                "metrics",
+                "pipeline",
+                "steps",
+                "seeds",
+                "width",
+                "height",
+                "plant",
+                "kind",
+                "path",
+                "pixel_sigma_px",
+                "latency",
+                "delay_ms",
+                "restart",
+                "links",
+                "fit",
+                "window",
+                "degree",
+                "gain",
+                "lambda",
+                "start",
+            ])
+            .prop_map(str::to_owned),
+            "[a-z_]{1,8}",
+        ]
+    }
+
+    /// Any TOML value, nested up to three tables or arrays deep.
+    fn toml_value() -> impl Strategy<Value = toml::Value> {
+        let leaf = prop_oneof![
+            any::<i64>().prop_map(toml::Value::Integer),
+            any::<f64>().prop_map(toml::Value::Float),
+            any::<bool>().prop_map(toml::Value::Boolean),
+            "\\PC{0,12}".prop_map(toml::Value::String),
+        ];
+        leaf.prop_recursive(3, 24, 4, |inner| {
+            prop_oneof![
+                prop::collection::vec(inner.clone(), 0..4).prop_map(toml::Value::Array),
+                prop::collection::btree_map(toml_key(), inner, 0..4)
+                    .prop_map(|m| toml::Value::Table(m.into_iter().collect())),
+            ]
+        })
+    }
+
+    /// A TOML document of tables at the top level.
+    fn toml_doc() -> impl Strategy<Value = toml::Table> {
+        prop::collection::btree_map(
+            toml_key().prop_filter("not a section the paper config already has", |k| {
+                !PAPER.contains(&format!("[{k}]"))
+            }),
+            prop::collection::btree_map(toml_key(), toml_value(), 0..4)
+                .prop_map(|m| toml::Value::Table(m.into_iter().collect())),
+            0..3,
+        )
+        .prop_map(|m| m.into_iter().collect())
+    }
+
     const PAPER: &str = include_str!("../../../configs/paper-ring.toml");
 
     proptest! {
@@ -266,6 +336,61 @@ mod properties {
         fn any_override_gives_a_scenario_or_one_error_line(
             key in "(run|camera|robot|estimator|compensation|controller|metrics)(\\.[a-z_0-9]{1,12}){0,2}",
             value in "[-+0-9.e\"a-z\\[\\],{}= ]{0,24}",
+        ) {
+            match Scenario::from_toml(PAPER, &[format!("{key}={value}")]) {
+                Ok(s) => prop_assert!(s.validate().is_ok()),
+                Err(e) => prop_assert_eq!(e.to_string().lines().count(), 1),
+            }
+        }
+
+        /// Any bytes in a config file (not even UTF-8) are one line of error; never a panic.
+        #[test]
+        fn any_bytes_in_a_file_give_a_scenario_or_one_error_line(
+            bytes in prop::collection::vec(any::<u8>(), 0..400),
+        ) {
+            let dir = std::env::temp_dir().join(format!("uvs-config-bytes-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).expect("dir");
+            let path = dir.join("random.toml");
+            std::fs::write(&path, &bytes).expect("write");
+            if let Err(e) = Scenario::load(&path, &[]) {
+                prop_assert_eq!(e.to_string().lines().count(), 1);
+            }
+        }
+
+        /// Any well-formed TOML laid over the paper config (random tables, keys from the real
+        /// sections and made up, values of every TOML type, nested) is a valid scenario or one
+        /// line of error naming what is wrong; never a panic, never an invalid scenario.
+        #[test]
+        fn any_toml_over_the_paper_config_gives_a_valid_scenario_or_one_error_line(
+            doc in toml_doc(),
+        ) {
+            let text = format!("{PAPER}\n{}", toml::to_string(&doc).expect("toml"));
+            match Scenario::from_toml(&text, &[]) {
+                Ok(s) => prop_assert!(s.validate().is_ok()),
+                Err(e) => prop_assert_eq!(e.to_string().lines().count(), 1),
+            }
+        }
+
+        /// Any override of the pipeline's and the robot's keys (restarts, timeouts, queues)
+        /// validates or names a problem in one line.
+        #[test]
+        fn any_pipeline_override_gives_a_scenario_or_one_error_line(
+            key in prop::sample::select(vec![
+                "pipeline.restart", "pipeline.service_restart", "pipeline.max_restarts",
+                "pipeline.restart_backoff_ms", "pipeline.stall_ms", "pipeline.estimate_max_age_ms",
+                "pipeline.restart_ramp_ticks", "pipeline.frame_queue_ms", "pipeline.period_ms",
+                "pipeline.mode", "pipeline.links", "robot.command_timeout_ms", "noise.pixel_sigma_px",
+                "camera.width", "render.noise_sigma",
+            ]),
+            value in prop_oneof![
+                Just("\"never\"".to_owned()), Just("\"on-failure\"".to_owned()),
+                Just("\"always\"".to_owned()), Just("{ camera = \"always\" }".to_owned()),
+                Just("{ nope = \"always\" }".to_owned()), Just("nan".to_owned()),
+                Just("inf".to_owned()), Just("-inf".to_owned()), Just("1e308".to_owned()),
+                any::<i64>().prop_map(|v| v.to_string()),
+                any::<f64>().prop_map(|v| format!("{v:?}")),
+                "[a-z\"{}=, 0-9.-]{0,16}",
+            ],
         ) {
             match Scenario::from_toml(PAPER, &[format!("{key}={value}")]) {
                 Ok(s) => prop_assert!(s.validate().is_ok()),

@@ -132,17 +132,21 @@ fn real_time_frames_drawn_ahead_equal_the_in_process_renderer_and_expose_on_the_
     let mut cam = ImageCamera::new(s.camera_model().expect("camera"), geometry, s.render, seed);
     let mut want = vec![0u8; geometry.byte_len().expect("geometry")];
     for (i, (fh, bytes)) in got.iter().enumerate() {
-        // Exposure i is due phase + i periods after the robot's first tick, and shows the pose
-        // of the newest tick before it the camera has: tick i (the clocks share their period),
-        // or an older one if this test sent tick i's truth late (a loaded machine).
-        let i = i as u64;
+        // Exposure n (the publisher's number: an exposure a camera stalled by a busy machine
+        // skipped is a number never sent, in its place) is due phase + n periods after the
+        // robot's first tick, and shows the pose of the newest tick before it the camera has:
+        // tick n (the clocks share their period), or an older one if this test sent tick n's
+        // truth late. The frames rendered are the renderer's, in order.
+        let n = fh.header.seq;
+        assert!(i == 0 || n > got[i - 1].0.header.seq, "frame {i}: numbers");
         assert_eq!(
             fh.header.capture_ns,
-            t0 + (phase_ms + i * period_ms) * ms,
-            "frame {i}"
+            t0 + (phase_ms + n * period_ms) * ms,
+            "frame {i} (exposure {n})"
         );
+        let i = i as u64;
         let k = fh.header.frame().expect("a frame");
-        assert!(k <= i, "frame {i} shows tick {k}, after its exposure");
+        assert!(k <= n, "frame {i} shows tick {k}, after its exposure {n}");
         let seen = fh.header.frame_seq;
         assert!(
             i == 0 || got[i as usize - 1].0.header.frame_seq <= seen,

@@ -223,8 +223,13 @@ fn wanted() -> Vec<Wanted> {
         .collect()
 }
 
+/// There is no live run on the prefix to probe.
+#[derive(Debug, thiserror::Error)]
+#[error("no live run on prefix {0:?}: start one with `uvs run CONFIG --prefix {0}` (or `--probe`)")]
+pub struct NoLiveRun(pub String);
+
 /// The exit status for a failed probe: 2 for bad input (a bad prefix, a probe already attached
-/// to it), 1 otherwise.
+/// to it), 1 otherwise (no live run to probe among them).
 pub fn exit_status(e: &anyhow::Error) -> u8 {
     match e.downcast_ref::<uvs_bus::BusError>() {
         Some(uvs_bus::BusError::BadPrefix(_) | uvs_bus::BusError::PrefixInUse { .. }) => 2,
@@ -244,6 +249,17 @@ pub fn run(args: &ProbeArgs) -> Result<ProbeReport> {
     let bus = Bus::open(&args.prefix, "probe")?;
     // What a killed earlier probe left (its ports) goes first.
     bus.cleanup_dead_nodes();
+    // A probe measures a live run: with nothing but itself on the prefix, it says so (and
+    // leaves nothing behind).
+    let me = std::process::id();
+    if uvs_bus::live_nodes(&args.prefix)?
+        .iter()
+        .all(|&(_, pid)| pid == me)
+    {
+        drop(bus);
+        let _ = uvs_bus::remove_run_files(&args.prefix);
+        return Err(NoLiveRun(args.prefix.clone()).into());
+    }
     let mut pending = wanted();
     let mut taps: Vec<Box<dyn AnyTap>> = Vec::new();
     let mut stats = ProbeStats::default();

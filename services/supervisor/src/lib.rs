@@ -256,9 +256,15 @@ impl<'a> Supervisor<'a> {
                 }
             }
         }
-        // The services go first; then what the last run recorded is made into its record.
+        // The services go first (an early end gives them 0.5 s to exit, then 0.5 s after a
+        // SIGTERM, then SIGKILL: all gone within about a second); then what the last run
+        // recorded is made into its record.
         let _ = ports.control.send(Control::exit(run));
-        children.join(Duration::from_secs(3));
+        children.join(if cut_short.is_some() {
+            Duration::from_millis(500)
+        } else {
+            Duration::from_secs(3)
+        });
         if let Some(state) = cut_short {
             records.push(self.record(&state, &camera, false)?);
         }

@@ -25,6 +25,19 @@ use uvs_report::{FrameDelay, Gaps, RunRecord, StepInputs, record_step};
 use uvs_service::resume::JournalStep;
 use uvs_service::{Resume, RobotState};
 
+/// Ticks a run's record reserves room for at its start; a longer run's grows by doubling.
+pub const PREALLOCATED_TICKS: usize = 1 << 16;
+
+/// Makes `v` long enough to hold index `k`, growing its capacity by doubling.
+fn grow<T: Default + Clone>(v: &mut Vec<T>, k: usize) {
+    if k >= v.len() {
+        if k >= v.capacity() {
+            v.reserve((k + 1).max(2 * v.capacity()) - v.len());
+        }
+        v.resize(k + 1, T::default());
+    }
+}
+
 /// Lock-step: ticks the pipeline may run ahead of the recorder (its queues hold 64).
 pub const RECORDER_WINDOW: u64 = 4;
 
@@ -77,6 +90,10 @@ pub(crate) struct RunState {
     pub(crate) run: u64,
     pub(crate) method: Method,
     pub(crate) seed: u64,
+    /// The run's length, ticks.
+    steps: usize,
+    /// The ticks seen so far (grown as they come: a run of a million ticks that is stopped
+    /// early holds only what it saw).
     pub(crate) ticks: Vec<Partial>,
     /// Real time: each tick's odometry reading.
     odometry: Vec<Option<[f64; 2]>>,
@@ -93,8 +110,8 @@ pub(crate) struct RunState {
 }
 
 impl RunState {
-    /// An empty record of run `run` (its buffers sized for the whole run: nothing is
-    /// allocated per sample).
+    /// An empty record of run `run` (its buffers sized for the whole run, up to
+    /// [`PREALLOCATED_TICKS`]; beyond, they grow by doubling: never an allocation per sample).
     pub(crate) fn new(scenario: &Scenario, run: u64, method: Method, seed: u64) -> Self {
         let steps = scenario.run.steps as usize;
         let realtime = scenario.realtime();
@@ -102,13 +119,18 @@ impl RunState {
             run,
             method,
             seed,
-            ticks: vec![Partial::default(); steps],
-            odometry: if realtime {
-                vec![None; steps]
+            steps,
+            ticks: Vec::with_capacity(steps.min(PREALLOCATED_TICKS)),
+            odometry: Vec::with_capacity(if realtime {
+                steps.min(PREALLOCATED_TICKS)
             } else {
-                Vec::new()
-            },
-            journal: Vec::with_capacity(if realtime { steps } else { 0 }),
+                0
+            }),
+            journal: Vec::with_capacity(if realtime {
+                steps.min(PREALLOCATED_TICKS)
+            } else {
+                0
+            }),
             last_truth: None,
             origin_ns: None,
             complete: 0,
@@ -132,18 +154,19 @@ impl RunState {
 
     /// Drains every recorded topic; returns true if a tick became complete.
     pub(crate) fn drain(&mut self, ports: &Ports, realtime: bool) -> Result<bool> {
-        let steps = self.ticks.len();
+        let steps = self.steps;
         let run = self.run;
-        let mut newly = Vec::new();
+        let mut newly = 0usize;
         macro_rules! drain {
             ($sub:expr, $field:ident) => {
                 while let Some(s) = $sub.receive()? {
                     let k = s.header.tick as usize;
                     if s.run == run && k < steps {
+                        grow(&mut self.ticks, k);
                         let was = self.ticks[k].complete(realtime);
                         self.ticks[k].$field = Some(s);
                         if !was && self.ticks[k].complete(realtime) {
-                            newly.push(k);
+                            newly += 1;
                         }
                     }
                 }
@@ -163,10 +186,11 @@ impl RunState {
             {
                 self.last_truth = Some(t);
             }
+            grow(&mut self.ticks, k);
             let was = self.ticks[k].complete(realtime);
             self.ticks[k].truth = Some(t);
             if !was && self.ticks[k].complete(realtime) {
-                newly.push(k);
+                newly += 1;
             }
         }
         drain!(ports.features, features);
@@ -176,22 +200,27 @@ impl RunState {
             while let Some(o) = sub.receive()? {
                 let k = o.header.tick as usize;
                 if o.run == run && k < steps {
+                    grow(&mut self.odometry, k);
                     self.odometry[k] = Some(o.position);
                 }
             }
         }
         if let Some(sub) = &ports.journal {
             while let Some(j) = sub.receive()? {
-                if j.run == run && self.journal.len() < self.journal.capacity() {
+                if j.run == run && self.journal.len() < steps {
                     self.journal.push(j);
                 }
             }
         }
         let before = self.complete;
         if realtime {
-            self.complete += newly.len();
+            self.complete += newly;
         } else {
-            while self.complete < steps && self.ticks[self.complete].complete(false) {
+            while self
+                .ticks
+                .get(self.complete)
+                .is_some_and(|p| p.complete(false))
+            {
                 self.complete += 1;
             }
         }
@@ -204,11 +233,13 @@ impl RunState {
     /// Real time: the run is over once its last tick has its truth and either its estimate
     /// and command, or `linger` has passed since.
     pub(crate) fn finished(&self, realtime: bool, linger: std::time::Duration) -> bool {
-        let steps = self.ticks.len();
+        let steps = self.steps;
         if !realtime {
             return self.complete == steps;
         }
-        let last = &self.ticks[steps - 1];
+        let Some(last) = self.ticks.get(steps - 1) else {
+            return false;
+        };
         last.truth.is_some()
             && (last.complete(true)
                 || last.truth.is_some_and(|t| {
