@@ -6,7 +6,9 @@ use clap::Args;
 use std::path::PathBuf;
 use uvs_core::delay::Method;
 use uvs_report::{BatchStatus, delay_table, measured_delays, write_sim};
-use uvs_supervisor::{FaultSpec, Launch, PipelineOutcome, ServiceExe, current_exe, run_pipeline};
+use uvs_supervisor::{
+    FaultSpec, Launch, PipelineOutcome, ServiceExe, check_launch, current_exe, run_pipeline,
+};
 
 #[derive(Args)]
 pub struct RunArgs {
@@ -35,7 +37,7 @@ pub struct RunArgs {
     /// default), SIGSTOP then SIGCONT after MS, or SIGTERM to the service when the robot's
     /// clock reaches TICK (repeatable). summary.json lists every fault and restart.
     #[arg(long = "fault", value_name = "SERVICE@TICK[:KIND]")]
-    faults: Vec<FaultSpec>,
+    faults: Vec<String>,
 }
 
 /// The probe's end-to-end row in one line.
@@ -64,7 +66,6 @@ pub fn run(args: RunArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| default_out(&args.common.config, "-run"));
-    prepare_out(&out)?;
     let launch = Launch {
         config: args.common.config.clone(),
         overrides,
@@ -79,8 +80,15 @@ pub fn run(args: RunArgs) -> Result<()> {
         },
         ready_timeout: std::time::Duration::from_secs(10),
         probe: args.probe.then(|| out.join("probe.json")),
-        faults: args.faults.clone(),
+        faults: args
+            .faults
+            .iter()
+            .map(|f| f.parse::<FaultSpec>().map_err(UsageError))
+            .collect::<Result<_, _>>()?,
     };
+    // Everything a launch can be refused for, then the output folder: before anything starts.
+    check_launch(&scenario, &launch).map_err(|e| UsageError(e.to_string()))?;
+    prepare_out(&out)?;
     let started = std::time::Instant::now();
     let PipelineOutcome { records, outcome } =
         run_pipeline(&scenario, &methods, &launch).map_err(|e| match e

@@ -292,6 +292,47 @@ fn without_restarts_a_kill_fails_the_run_with_its_outputs_up_to_the_kill() {
     );
     assert_eq!(run0["ticks"], o.rows.len());
     assert_safe(&o, "never");
-    // Its figures are left out of the method's medians.
+    // Its figures are left out of the method's medians; nothing came back to recover.
     assert_eq!(o.summary["methods"]["paper"]["runs"], 0);
+    assert!(o.fault()["recovered_tick"].is_null(), "{}", o.fault());
+}
+
+/// A camera stopped for 300 ms (15 exposures) skips to the present exposure when continued: the
+/// frames the estimator takes are as fresh as before the stall within 10 periods of SIGCONT
+/// (a camera that worked off its backlog showed the past for the rest of the run).
+#[test]
+fn after_a_camera_stall_frames_are_fresh_again_within_ten_periods() {
+    let o = run(
+        "cams",
+        &format!("camera@{FAULT_TICK}:stop=300"),
+        "on-failure",
+    );
+    assert_eq!(o.status, Some(0), "{}", o.stdout);
+    let lag = |k: u64| -> Option<u64> {
+        let seq = o.num(k, "frame_seq")? as u64;
+        Some(k - seq)
+    };
+    // The lag before the stall, steady (its largest over 50 ticks).
+    let steady = (FAULT_TICK - 50..FAULT_TICK)
+        .filter_map(lag)
+        .max()
+        .expect("frames before the stall");
+    let continued = o.tick("continued_at_tick");
+    assert!(continued >= FAULT_TICK + 14, "{}", o.fault());
+    // During the stall no new frame: the lag grew.
+    assert!(
+        lag(continued).is_some_and(|l| l > steady),
+        "lag {:?} at SIGCONT",
+        lag(continued)
+    );
+    // From 10 periods after SIGCONT, the frames taken are as fresh as before the stall: the
+    // median lag over the next 30 ticks no more than the steady largest (a median, so that a
+    // busy machine's single late tick does not count).
+    let mut after: Vec<u64> = (continued + 10..continued + 40).filter_map(lag).collect();
+    after.sort_unstable();
+    let median = after[after.len() / 2];
+    assert!(
+        median <= steady,
+        "lags {after:?} from 10 ticks after SIGCONT at {continued}; steady {steady}"
+    );
 }

@@ -20,7 +20,10 @@ fn read_table(path: &Path) -> Result<toml::Table, ConfigError> {
         path: path.display().to_string(),
         reason: e.to_string(),
     })?;
-    parse_table(&text)
+    parse_table(&text).map_err(|e| match e {
+        ConfigError::Syntax(why) => ConfigError::Syntax(format!("{}: {why}", path.display())),
+        other => other,
+    })
 }
 
 /// Parses TOML text as a table; a syntax error is its first line.

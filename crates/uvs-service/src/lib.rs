@@ -204,6 +204,53 @@ impl Ticker {
     }
 }
 
+/// Real time: how far behind its clock the robot's clock may fall and still take every tick it
+/// missed; further behind, it skips to the present. Whichever is longer of two periods and
+/// [`MAX_BEHIND_MS`].
+pub fn max_behind_ticks(period: std::time::Duration) -> u64 {
+    let period_ms = period.as_secs_f64() * 1e3;
+    ((MAX_BEHIND_MS / period_ms).ceil() as u64).max(2)
+}
+
+/// Real time: the longest the robot's clock works off ticks it missed, ms (a VM's usual
+/// hiccup); see [`max_behind_ticks`].
+pub const MAX_BEHIND_MS: f64 = 5.0;
+
+/// Counts what a real-time stage skipped and says so at most once a second, so that a stage
+/// that keeps falling behind at 1 kHz does not flood the log.
+#[derive(Debug)]
+pub struct SkipLog {
+    what: &'static str,
+    unlogged: u64,
+    last: Option<std::time::Instant>,
+}
+
+impl SkipLog {
+    /// A log of skipped `what` (e.g. "odometry: behind its clock, ticks skipped").
+    pub fn new(what: &'static str) -> Self {
+        Self {
+            what,
+            unlogged: 0,
+            last: None,
+        }
+    }
+
+    /// `n` more were skipped: a warning with the count since the last one, at most once a
+    /// second.
+    pub fn skipped(&mut self, n: u64) {
+        self.unlogged += n;
+        if self.unlogged > 0
+            && self
+                .last
+                .is_none_or(|t| t.elapsed() >= std::time::Duration::from_secs(1))
+        {
+            tracing::warn!(skipped = self.unlogged, "{}", self.what);
+            self.unlogged = 0;
+            self.last = Some(std::time::Instant::now());
+        }
+    }
+}
+
 /// A duration in ms from the config, as a [`std::time::Duration`].
 pub fn millis(ms: f64) -> std::time::Duration {
     std::time::Duration::from_secs_f64(ms.max(0.0) / 1000.0)
@@ -525,6 +572,19 @@ pub fn frame_qos(scenario: &Scenario) -> Qos {
         publishers: 1,
         overflow: true,
     }
+}
+
+/// The shared memory the frame topics of `scenario` reserve, bytes (rendered frames only; 0
+/// otherwise): each of the two frame topics (the camera's and the latency stage's) holds
+/// (subscribers × (buffer + borrowed) + loans) frames of [`frame_qos`].
+pub fn frame_memory_bytes(scenario: &Scenario) -> u64 {
+    if scenario.run.features != uvs_config::FeatureSource::Image {
+        return 0;
+    }
+    let q = frame_qos(scenario);
+    let frames = q.subscribers * (q.buffer + q.borrowed) + q.loans + q.history;
+    let frame = scenario.frame_geometry().byte_len().unwrap_or(usize::MAX) as u64;
+    2u64.saturating_mul(frames as u64).saturating_mul(frame)
 }
 
 #[cfg(test)]

@@ -53,9 +53,10 @@ struct Run {
 /// after it, so that a camera far behind its clock still answers its control port between.
 const EXPOSURES_PER_PASS: usize = 4;
 
-/// Real time: the most exposures a camera behind its clock still takes (the newest ones);
-/// older ones are skipped, counted as gaps. Two: the one due now and the one a wake-up a little
-/// late finds due just before it.
+/// Real time: the most due exposures a camera behind its clock still takes (the newest);
+/// older ones are skipped, each a gap in its place. Two: the one due now and the one a wake-up
+/// a little late finds due just before it; after a stall, frames are fresh again within a few
+/// periods (at 1 kHz, a 5-exposure allowance took 13).
 pub const MAX_BEHIND: u64 = 2;
 
 /// Real time: the fewest poses kept to pick each exposure's from (more when a burst of late
@@ -101,10 +102,11 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let period = millis(s.pipeline.camera_period_ms);
     let phase = millis(s.pipeline.camera_phase_ms);
     let robot_period = millis(s.pipeline.period_ms);
-    // Real time: a camera behind its clock by more than this many exposures skips to the
-    // present: a real camera exposes now, and a queue of old exposures would turn one stall
-    // into latency for the rest of the run.
+    // Real time: a camera behind its clock by more than MAX_BEHIND exposures takes only the
+    // newest and skips the older: a real camera exposes now, and a queue of old exposures would
+    // turn one stall into latency for the rest of the run.
     let burst = MAX_BEHIND;
+    let mut skip_log = uvs_service::SkipLog::new("camera: behind its clock, exposures skipped");
     // Poses enough for the oldest exposure of such a burst to find its own.
     let poses_kept = MIN_POSES.max(
         (burst as f64 * s.pipeline.camera_period_ms / s.pipeline.period_ms).ceil() as usize + 2,
@@ -204,7 +206,22 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     ahead_ns: None,
                 };
                 if let (true, Eye::Image(cam)) = (s.realtime(), &mut r.eye) {
+                    let began = std::time::Instant::now();
                     r.ahead = draw_ahead(cam)?;
+                    // Loudly: a camera that cannot draw a frame in a period skips most of its
+                    // exposures, and the estimator sees few frames or none in time.
+                    // (The first draw pays the page faults of fresh shared memory: only one
+                    // far slower than the clock is worth the warning.)
+                    let took = began.elapsed();
+                    if took > (period * 4).max(std::time::Duration::from_millis(10)) {
+                        tracing::warn!(
+                            "camera: drawing one {}×{} frame takes {:.1} ms, far longer than pipeline.camera_period_ms = {} ms: most exposures will be skipped (smaller frames, or a longer period)",
+                            geometry.width,
+                            geometry.height,
+                            took.as_secs_f64() * 1e3,
+                            s.pipeline.camera_period_ms
+                        );
+                    }
                 }
                 current = Some(r);
             }
@@ -242,7 +259,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         }
         // Every exposure that is due, each with the pose of its own time (a camera exposes on
         // its clock however late this process runs; it then delivers late), a few per pass.
-        // Only those due now, and no more than MAX_BEHIND: a camera slower than its clock
+        // Only those due now, and no more than `burst`: a camera slower than its clock
         // skips to the present exposure, as a sensor drops frames, and still gets back to its
         // control port. A skipped exposure is a number its publisher never sends: a gap to every
         // subscriber (and the probe).
@@ -258,7 +275,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         if let Some(clock) = r.clock.as_mut() {
             let skipped = clock.drop_behind(now, burst);
             if skipped > 0 {
-                tracing::warn!(skipped, "camera: behind its clock, exposures skipped");
+                skip_log.skipped(skipped);
                 skip(skipped);
             }
         }

@@ -297,8 +297,9 @@ fn a_stalled_camera_skips_to_the_present_exposure() {
     }
     let skipped: u64 = got.windows(2).map(|w| w[1].0 - w[0].0 - 1).sum();
     let due = 300_000_000 / period - 1;
+    let max_behind = uvs_camera::host::MAX_BEHIND;
     assert!(
-        skipped >= due - uvs_camera::host::MAX_BEHIND,
+        skipped >= due - max_behind,
         "skipped {skipped} of ≥ {due} exposures due in the stall: {got:?}"
     );
     // Published after the stall but exposed more than a period before its end: at most
@@ -308,7 +309,7 @@ fn a_stalled_camera_skips_to_the_present_exposure() {
         .filter(|f| f.3 >= resumed && f.1 + period < resumed)
         .count();
     assert!(
-        stale as u64 <= uvs_camera::host::MAX_BEHIND,
+        stale as u64 <= max_behind,
         "{stale} old exposures sent after the stall: {got:?}"
     );
 }

@@ -10,8 +10,9 @@
 //!   computed for the previous tick) and publishes the new tick. The robot stands still for a
 //!   period in which no command arrived, and never executes a command computed for a tick that
 //!   began more than `robot.command_timeout_ms` ago: a stalled or dead pipeline cannot keep it
-//!   driving. A clock that fell behind (the process was stalled) skips to the present tick;
-//!   the ticks it skipped are never published (gaps), and the robot stood still over them.
+//!   driving. A clock that fell behind by more than [`uvs_service::max_behind_ticks`] (the
+//!   process was stalled) skips to the present tick; the ticks it skipped are never published
+//!   (gaps), and the robot stood still over them.
 //!   Each truth says what the robot executed over the period before it, and why
 //!   ([`Execution`]).
 //! * Restarted (`--resume`, real time): the plant continues from the pose and odometry
@@ -87,6 +88,8 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let steps = s.run.steps;
     let period = millis(s.pipeline.period_ms);
     let timeout_ns = millis(s.robot.command_timeout_ms).as_nanos() as u64;
+    let max_behind = uvs_service::max_behind_ticks(period);
+    let mut skip_log = uvs_service::SkipLog::new("odometry: behind its clock, ticks skipped");
     let mut current: Option<Run> = None;
     let publish = |r: &Run, recv_ns: u64, tick_ns: u64| -> Result<(), BusError> {
         let k = r.stage.tick();
@@ -246,12 +249,13 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             return Ok(Flow::Continue);
         };
         let now = monotonic_ns();
-        // A clock that fell behind (this process was not scheduled) skips to the present tick.
-        let skipped = clock.drop_behind(now, 1);
+        // A clock that fell behind (this process was not scheduled) by more than a few ms
+        // skips to the present tick.
+        let skipped = clock.drop_behind(now, max_behind);
         if skipped > 0 {
             r.skipped += skipped;
             r.after_gap = true;
-            tracing::warn!(skipped, "odometry: behind its clock, ticks skipped");
+            skip_log.skipped(skipped);
         }
         let due_ns = clock.due_ns();
         if let Some(tick) = clock.take(now) {

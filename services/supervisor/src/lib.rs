@@ -73,10 +73,7 @@ pub fn run_pipeline(
     methods: &[Method],
     launch: &Launch,
 ) -> Result<PipelineOutcome> {
-    uvs_bus::check_prefix(&launch.prefix).map_err(|e| PipelineError::Usage(e.to_string()))?;
-    for f in &launch.faults {
-        f.check(scenario)?;
-    }
+    check_launch(scenario, launch)?;
     let live = uvs_bus::live_nodes(&launch.prefix)?;
     if let Some((name, pid)) = live.first() {
         return Err(PipelineError::Usage(format!(
@@ -97,6 +94,40 @@ pub fn run_pipeline(
     }
     let _ = uvs_bus::remove_run_files(&launch.prefix);
     result
+}
+
+/// Checks what a launch can be refused for before anything starts: the prefix, the faults, and
+/// the frames' shared memory.
+pub fn check_launch(scenario: &Scenario, launch: &Launch) -> Result<(), PipelineError> {
+    uvs_bus::check_prefix(&launch.prefix).map_err(|e| PipelineError::Usage(e.to_string()))?;
+    for f in &launch.faults {
+        f.check(scenario)?;
+    }
+    check_shared_memory(scenario)
+}
+
+/// Refuses frames whose queues would not fit in /dev/shm (they would fail mid-start, or
+/// crowd out every other process's shared memory).
+fn check_shared_memory(scenario: &Scenario) -> Result<(), PipelineError> {
+    let need = uvs_service::frame_memory_bytes(scenario);
+    let Ok(fs) = nix::sys::statvfs::statvfs("/dev/shm") else {
+        return Ok(());
+    };
+    // (Both are u64 on Linux/x86_64, narrower C types elsewhere.)
+    #[allow(clippy::unnecessary_cast)]
+    let free = (fs.blocks_available() as u64).saturating_mul(fs.fragment_size() as u64);
+    // Half of what is free: the rest of the pipeline, and everyone else, need some too.
+    if need > free / 2 {
+        let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
+        return Err(PipelineError::Usage(format!(
+            "camera.width × camera.height = {} × {}: the frame queues need {:.1} GiB of shared memory, more than half of the {:.1} GiB free in /dev/shm (smaller frames, or a shorter pipeline.frame_queue_ms)",
+            scenario.camera.width,
+            scenario.camera.height,
+            gib(need),
+            gib(free)
+        )));
+    }
+    Ok(())
 }
 
 /// How one run ended.
@@ -401,12 +432,10 @@ impl<'a> Supervisor<'a> {
             .iter_mut()
             .filter(|f| f.run == state.run)
         {
-            f.recovered_tick = recovered_tick(
-                &record.errors,
-                f.tick,
-                f.back_tick(),
-                &self.scenario.metrics,
-            );
+            // A service that never came back: nothing recovered.
+            f.recovered_tick = f.back_tick().and_then(|back| {
+                recovered_tick(&record.errors, f.tick, Some(back), &self.scenario.metrics)
+            });
         }
         Ok(record)
     }
