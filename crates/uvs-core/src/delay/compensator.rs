@@ -310,8 +310,11 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
                 }
             }
         }
-        // Frames of the moves still in flight. Give up and restart if they never come.
-        if i > N + self.config.max_delay_ticks + 1 {
+        // Frames of the moves still in flight. Give up and restart if they never come: once a
+        // frame newer than the moves' last is in while one of theirs is missing (frames come in
+        // order: a lost frame, or one without the robot), or after the longest delay.
+        let lost = self.last_seq.is_some_and(|s| s > start + N as u64);
+        if lost || i > N + self.config.max_delay_ticks + 1 {
             return self.restart_exploration(k, &moves);
         }
         Phase::Hold

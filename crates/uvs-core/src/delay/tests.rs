@@ -426,6 +426,15 @@ fn the_fit_extrapolates_a_jacobian_linear_in_p_and_holds_beyond_its_limit() {
 fn explore_with(
     ticks: u64,
     frames_arrive: bool,
+    execute: impl FnMut(u64, Vector2<f64>) -> Vector2<f64>,
+) -> Vec<Phase<2>> {
+    explore_losing(ticks, |_| !frames_arrive, execute)
+}
+
+/// [`explore_with`], the frames of the seqs for which `lost` holds never delivered.
+fn explore_losing(
+    ticks: u64,
+    lost: impl Fn(u64) -> bool,
     mut execute: impl FnMut(u64, Vector2<f64>) -> Vector2<f64>,
 ) -> Vec<Phase<2>> {
     let j = Matrix2::new(0.5, 0.1, -0.05, -0.4);
@@ -441,7 +450,7 @@ fn explore_with(
         });
         let frame = k
             .checked_sub(2)
-            .filter(|_| frames_arrive)
+            .filter(|&s| !lost(s))
             .map(|s| frames[s as usize]);
         let e = comp.step(
             frame.as_ref(),
@@ -498,6 +507,24 @@ fn exploration_restarts_when_its_frames_never_come() {
         assert_eq!(*phase, Phase::Hold, "tick {k}");
     }
     assert!(matches!(phases[12], Phase::Explore(_)), "{:?}", phases[12]);
+}
+
+/// A frame of the exploratory moves lost (frame 1, of ticks 0 … 2): once a newer frame than
+/// the moves' last is in (frame 3, at tick 5), the lost one can never come, and the moves start
+/// again at once rather than after the longest delay (tick 12); the second try's frames come,
+/// and the robot servos once its last is in (frame 7 at tick 9).
+#[test]
+fn exploration_restarts_as_soon_as_one_of_its_frames_is_known_lost() {
+    let phases = explore_losing(12, |s| s == 1, |_, dp| dp);
+    assert!(matches!(phases[0], Phase::Explore(_)));
+    assert!(matches!(phases[1], Phase::Explore(_)));
+    for (k, phase) in phases.iter().enumerate().take(5).skip(2) {
+        assert_eq!(*phase, Phase::Hold, "tick {k}");
+    }
+    assert!(matches!(phases[5], Phase::Explore(_)), "{:?}", phases[5]);
+    assert!(matches!(phases[6], Phase::Explore(_)), "{:?}", phases[6]);
+    assert_eq!(&phases[7..9], &[Phase::Hold, Phase::Hold], "{phases:?}");
+    assert_eq!(phases[9], Phase::Servo, "{phases:?}");
 }
 
 /// The traditional method pairs Δf_s (the frame's change) with the newest motion over as many
