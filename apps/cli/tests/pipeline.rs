@@ -319,3 +319,67 @@ fn runs_whose_prefixes_extend_each_other_do_not_collide() {
     }
     let _ = std::fs::remove_dir_all(&sim);
 }
+
+/// SIGKILL of the supervisor: every service goes with it (PR_SET_PDEATHSIG) within 2 s, and the
+/// next run with that prefix cleans what the dead run left and leaves nothing itself.
+#[test]
+fn a_killed_supervisor_takes_its_services_along_and_the_next_run_cleans_up() {
+    let prefix = format!("e2es{}", std::process::id());
+    let (mut child, pids) = long_run(&prefix, &tmp("supkill"));
+    child.kill().expect("SIGKILL the supervisor");
+    let _ = child.wait();
+    let killed = std::time::Instant::now();
+    let alive = |pid: i32| {
+        // A zombie is gone too: it no longer runs (its parent died; init reaps it).
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .map(|s| {
+                !s.split_whitespace()
+                    .nth(2)
+                    .is_some_and(|state| state == "Z")
+            })
+            .unwrap_or(false)
+    };
+    while pids.iter().any(|&(_, pid)| alive(pid))
+        && killed.elapsed() < std::time::Duration::from_secs(5)
+    {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let gone = killed.elapsed();
+    let left: Vec<&str> = pids
+        .iter()
+        .filter(|&&(_, pid)| alive(pid))
+        .map(|(n, _)| n.as_str())
+        .collect();
+    assert!(left.is_empty(), "still running {gone:?} after: {left:?}");
+    assert!(
+        gone < std::time::Duration::from_secs(2),
+        "services gone after {gone:?}"
+    );
+    // The dead run's files are still there; the next run with its prefix removes them.
+    assert!(
+        !uvs_bus::run_files(&prefix).is_empty(),
+        "the dead run left nothing?"
+    );
+    let out = tmp("supkill-next");
+    let o = uvs(&[
+        "run",
+        CONFIG,
+        "--seeds",
+        "1",
+        "--method",
+        "paper",
+        "--set",
+        "run.steps=5",
+        "--prefix",
+        &prefix,
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        uvs_bus::run_files(&prefix).is_empty(),
+        "left behind: {:?}",
+        uvs_bus::run_files(&prefix)
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
