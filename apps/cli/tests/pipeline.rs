@@ -332,11 +332,7 @@ fn a_killed_supervisor_takes_its_services_along_and_the_next_run_cleans_up() {
     let alive = |pid: i32| {
         // A zombie is gone too: it no longer runs (its parent died; init reaps it).
         std::fs::read_to_string(format!("/proc/{pid}/stat"))
-            .map(|s| {
-                !s.split_whitespace()
-                    .nth(2)
-                    .is_some_and(|state| state == "Z")
-            })
+            .map(|s| s.split_whitespace().nth(2).is_none_or(|state| state != "Z"))
             .unwrap_or(false)
     };
     while pids.iter().any(|&(_, pid)| alive(pid))
