@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Duration;
+use uvs_msg::topic;
 use uvs_probe::Quantiles;
 
 /// What `uvs bench pipeline` is asked to do.
@@ -56,6 +57,8 @@ pub struct PipelineReport {
     pub probe_effect_p50_pct: f64,
     /// Sequence gaps the probe saw, summed over every topic and every probed run.
     pub gaps: u64,
+    /// How far behind its clock each source ran, over every run.
+    pub behind: Behind,
     /// Raw iceoryx2 one-way p50 for the small samples' size, µs (measured by this bench).
     pub raw_small_p50_us: f64,
     /// Raw iceoryx2 one-way p50 for one frame, µs (rendered features only).
@@ -70,6 +73,21 @@ pub struct PipelineReport {
     pub ratio_to_model: f64,
     /// The last probed run's full report (probe.json).
     pub probe: serde_json::Value,
+}
+
+/// How far behind their clocks the pipeline's sources ran: a source further behind than its
+/// bound skips to the present (a gap), so this is what a slow or busy machine shows instead of
+/// latency.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Behind {
+    /// Ticks the robot's clock skipped (no truth published), every run.
+    pub robot_ticks_skipped: u64,
+    /// Exposures the camera skipped: the gaps on its topic the probe saw, probed runs.
+    pub camera_exposures_skipped: u64,
+    /// The oldest frame the estimator took, ticks behind the tick that took it, every run.
+    pub frame_lag_max_ticks: i64,
+    /// Ticks in which the robot executed no command, every run.
+    pub robot_stood_still: u64,
 }
 
 impl PipelineReport {
@@ -95,6 +113,14 @@ impl PipelineReport {
         s += &format!(
             "probe effect on p50: {:+.1} %; gaps seen by the probe (all probed runs): {}\n",
             self.probe_effect_p50_pct, self.gaps
+        );
+        let b = &self.behind;
+        s += &format!(
+            "behind their clocks: robot skipped {} ticks, camera {} exposures (probed runs); oldest frame taken {} ticks behind; robot stood still {} ticks\n",
+            b.robot_ticks_skipped,
+            b.camera_exposures_skipped,
+            b.frame_lag_max_ticks,
+            b.robot_stood_still
         );
         s += &format!(
             "{:<34} {:>10} {:>10}   (p50, µs)\n",
@@ -167,6 +193,7 @@ pub fn run(b: &PipelineBench) -> Result<PipelineReport> {
     let mut with = uvs_probe::Latency::new();
     let mut probe = serde_json::Value::Null;
     let mut gaps = 0;
+    let mut behind = Behind::default();
     let dir = std::env::temp_dir().join(format!("uvs-bench-pipeline-{}", std::process::id()));
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     for i in 0..b.pairs.max(1) {
@@ -186,14 +213,26 @@ pub fn run(b: &PipelineBench) -> Result<PipelineReport> {
             for ns in records.iter().flat_map(|r| &r.end_to_end_ns) {
                 hist.record(*ns);
             }
+            for r in &records {
+                behind.robot_ticks_skipped += r.gaps.truth;
+                behind.robot_stood_still += r.gaps.stood_still;
+                let lag = r.frames.iter().map(|f| f.lag_ticks).max().unwrap_or(0);
+                behind.frame_lag_max_ticks = behind.frame_lag_max_ticks.max(lag);
+            }
             if probed {
                 let text = std::fs::read_to_string(&json)
                     .with_context(|| format!("the probe wrote no {}", json.display()))?;
                 probe = serde_json::from_str(&text)?;
-                gaps += probe["topics"]
-                    .as_array()
-                    .map(|t| t.iter().filter_map(|r| r["gaps"].as_u64()).sum::<u64>())
-                    .unwrap_or(0);
+                let topics = probe["topics"].as_array().cloned().unwrap_or_default();
+                gaps += topics
+                    .iter()
+                    .filter_map(|r| r["gaps"].as_u64())
+                    .sum::<u64>();
+                behind.camera_exposures_skipped += topics
+                    .iter()
+                    .filter(|r| r["topic"] == topic::FRAME || r["topic"] == topic::OBSERVED)
+                    .filter_map(|r| r["gaps"].as_u64())
+                    .sum::<u64>();
             }
         }
     }
@@ -243,6 +282,7 @@ pub fn run(b: &PipelineBench) -> Result<PipelineReport> {
         without_probe: without,
         with_probe: with,
         gaps,
+        behind,
         raw_small_p50_us: raw_small,
         raw_frame_p50_us: raw_frame,
         model,

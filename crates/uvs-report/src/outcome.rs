@@ -82,8 +82,8 @@ pub const MIN_STEADY_BEFORE: usize = 5;
 /// `back_tick`: the band is 2× the workspace error's RMS over the steady window before the fault
 /// (`steady_from` .. `fault_tick`); recovery is the first tick after the last one out of the
 /// band between the fault and [`DISTURBED_AFTER`] ticks after the service was back from which
-/// the error stays in the band for [`RECOVERY_HOLD`] ticks (or to the end of the run). A fault
-/// whose error never left the band recovered at once (`fault_tick`).
+/// the error's RMS over [`RECOVERY_HOLD`] ticks (or to the end of the run) is within the band.
+/// A fault whose error never left the band recovered at once (`fault_tick`).
 pub fn recovered_tick(
     errors: &[StepErrors],
     fault_tick: u64,
@@ -105,8 +105,14 @@ pub fn recovered_tick(
         None => return Some(fault_tick),
         Some(last_out) => last_out + 1,
     };
+    // Back within the band: the RMS over the next RECOVERY_HOLD ticks (one tick of the path's
+    // own bends beyond 2× the steady RMS is common: every 20-30 ticks on the paper's ring).
+    let rms_from = |t: usize| {
+        let w = &errors[t..(t + RECOVERY_HOLD).min(errors.len())];
+        (w.iter().map(|e| e.workspace_mm.powi(2)).sum::<f64>() / w.len() as f64).sqrt()
+    };
     (from..errors.len())
-        .find(|&t| !(t..(t + RECOVERY_HOLD).min(errors.len())).any(out))
+        .find(|&t| rms_from(t) <= band)
         .map(|t| t as u64)
 }
 
@@ -199,6 +205,10 @@ mod tests {
         // A fault that does not disturb anything recovered at once.
         let e = run(&[1.0; 20]);
         assert_eq!(recovered_tick(&e, 8, Some(9), &m), Some(8));
+        // Back in the band in RMS over the hold: one tick of a bend (3 mm, at tick 14) just
+        // after the disturbed window does not push recovery past it.
+        let e = run(&[6.0, 9.0, 1.0, 1.0, 1.0, 1.0, 3.0, 1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(recovered_tick(&e, 8, Some(8), &m), Some(10));
         // An excursion long after the service was back is not the fault's.
         let mut after = [1.0; 30];
         after[25] = 9.0;
