@@ -15,63 +15,26 @@ use uvs_msg::{CONTROL_GO, CONTROL_START, Control, Ready, topic};
 pub const PAPER_CONFIG: &str =
     concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/paper-ring.toml");
 
-/// One service under test.
-pub struct Harness {
-    /// The test's own node under the service's prefix.
-    pub bus: Bus,
-    /// The scenario the service was started with.
-    pub scenario: Scenario,
-    /// The prefix.
-    pub prefix: String,
-    child: Option<Child>,
+/// The supervisor's side of the run protocol, for a test: ready, start, go, exit.
+pub struct RunControl {
     control: Publisher<Control>,
     ready: Subscriber<Ready>,
 }
 
-/// A prefix unique to this process and `tag`.
-pub fn unique_prefix(tag: &str) -> String {
-    format!("{tag}{}", std::process::id())
-}
-
-impl Harness {
-    /// Starts `binary` with the paper config plus `overrides`, and waits until it is ready.
-    /// Create the test's subscribers with [`Harness::bus`] before calling [`Harness::begin`].
-    pub fn start(binary: &str, tag: &str, overrides: &[&str]) -> Self {
-        Self::start_with_args(binary, tag, overrides, &[])
-    }
-
-    /// [`Harness::start`] with further command-line arguments for the service.
-    pub fn start_with_args(binary: &str, tag: &str, overrides: &[&str], args: &[&str]) -> Self {
-        let prefix = unique_prefix(tag);
-        let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-        let scenario = Scenario::load(Path::new(PAPER_CONFIG), &overrides).expect("valid scenario");
-        let bus = Bus::open(&prefix, "test").expect("test node");
+impl RunControl {
+    /// The protocol's ports on the test's node.
+    pub fn open(bus: &Bus) -> Self {
         let qos = uvs_service::control_qos();
-        let control = bus
-            .publisher::<Control>(topic::CONTROL, &qos)
-            .expect("control");
-        let ready = bus.subscriber::<Ready>(topic::READY, &qos).expect("ready");
-        let mut cmd = Command::new(binary);
-        cmd.args(["--config", PAPER_CONFIG, "--prefix", &prefix])
-            .stdin(Stdio::null());
-        for o in &overrides {
-            cmd.args(["--set", o]);
+        Self {
+            control: bus
+                .publisher::<Control>(topic::CONTROL, &qos)
+                .expect("control"),
+            ready: bus.subscriber::<Ready>(topic::READY, &qos).expect("ready"),
         }
-        cmd.args(args);
-        let child = cmd.spawn().expect("service starts");
-        let h = Self {
-            bus,
-            scenario,
-            prefix,
-            child: Some(child),
-            control,
-            ready,
-        };
-        h.wait_ready(u64::MAX);
-        h
     }
 
-    fn wait_ready(&self, run: u64) {
+    /// Waits (at most 10 s) until a service says it is ready for `run` (`u64::MAX`: started).
+    pub fn wait_ready(&self, run: u64) {
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
             while let Some(r) = self.ready.receive().expect("receive ready") {
@@ -102,6 +65,68 @@ impl Harness {
         self.control.send(c(CONTROL_GO)).expect("go");
     }
 
+    /// Says the batch is over.
+    pub fn exit(&self) {
+        let _ = self.control.send(Control::exit(0));
+    }
+}
+
+/// One service under test.
+pub struct Harness {
+    /// The test's own node under the service's prefix.
+    pub bus: Bus,
+    /// The scenario the service was started with.
+    pub scenario: Scenario,
+    /// The prefix.
+    pub prefix: String,
+    child: Option<Child>,
+    run: RunControl,
+}
+
+/// A prefix unique to this process and `tag`.
+pub fn unique_prefix(tag: &str) -> String {
+    format!("{tag}{}", std::process::id())
+}
+
+impl Harness {
+    /// Starts `binary` with the paper config plus `overrides`, and waits until it is ready.
+    /// Create the test's subscribers with [`Harness::bus`] before calling [`Harness::begin`].
+    pub fn start(binary: &str, tag: &str, overrides: &[&str]) -> Self {
+        Self::start_with_args(binary, tag, overrides, &[])
+    }
+
+    /// [`Harness::start`] with further command-line arguments for the service.
+    pub fn start_with_args(binary: &str, tag: &str, overrides: &[&str], args: &[&str]) -> Self {
+        let prefix = unique_prefix(tag);
+        let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+        let scenario = Scenario::load(Path::new(PAPER_CONFIG), &overrides).expect("valid scenario");
+        let bus = Bus::open(&prefix, "test").expect("test node");
+        let run = RunControl::open(&bus);
+        let mut cmd = Command::new(binary);
+        cmd.args(["--config", PAPER_CONFIG, "--prefix", &prefix])
+            .stdin(Stdio::null());
+        for o in &overrides {
+            cmd.args(["--set", o]);
+        }
+        cmd.args(args);
+        let child = cmd.spawn().expect("service starts");
+        let h = Self {
+            bus,
+            scenario,
+            prefix,
+            child: Some(child),
+            run,
+        };
+        h.run.wait_ready(u64::MAX);
+        h
+    }
+
+    /// Starts run `run` with `method` and `seed`, waits until the service is ready for it, and
+    /// says go.
+    pub fn begin(&self, run: u64, method: Method, seed: u64) {
+        self.run.begin(run, method, seed);
+    }
+
     /// Receives from `sub` until `f` returns `Some`, for at most 10 s.
     pub fn recv<T: std::fmt::Debug + Copy + uvs_msg::ZeroCopySend + 'static>(
         &self,
@@ -124,7 +149,7 @@ impl Harness {
 
     /// Asks the service to exit and waits for its status.
     pub fn stop(mut self) -> std::process::ExitStatus {
-        let _ = self.control.send(Control::exit(0));
+        self.run.exit();
         self.wait_child()
     }
 
@@ -147,7 +172,7 @@ impl Harness {
 impl Drop for Harness {
     fn drop(&mut self) {
         if self.child.is_some() {
-            let _ = self.control.send(Control::exit(0));
+            self.run.exit();
             self.wait_child();
         }
     }

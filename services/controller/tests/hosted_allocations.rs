@@ -18,18 +18,14 @@ fn a_hosted_stage_allocates_only_inside_iceoryx2() {
     use std::time::{Duration, Instant};
     use uvs_core::delay::{Estimate, Phase};
     use uvs_core::{Mat2, Vec2};
-    use uvs_msg::{CommandMsg, Control, EstimateMsg, Header, Ready, topic};
+    use uvs_msg::{CommandMsg, EstimateMsg, Header, topic};
     let _profiler = dhat::Profiler::builder().testing().build();
     let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/paper-ring.toml");
     let prefix = format!("alloc{}", std::process::id());
     let scenario = Scenario::from_toml(PAPER, &[]).expect("valid");
     let bus = uvs_bus::Bus::open(&prefix, "test").expect("node");
-    let cq = uvs_service::control_qos();
     let dq = uvs_service::data_qos(&scenario);
-    let control = bus
-        .publisher::<Control>(topic::CONTROL, &cq)
-        .expect("control");
-    let ready = bus.subscriber::<Ready>(topic::READY, &cq).expect("ready");
+    let protocol = uvs_testkit::RunControl::open(&bus);
     let commands = bus
         .subscriber::<CommandMsg>(topic::COMMAND, &dq)
         .expect("commands");
@@ -46,28 +42,8 @@ fn a_hosted_stage_allocates_only_inside_iceoryx2() {
     };
     let host =
         std::thread::spawn(move || uvs_controller::host::run(&args).map_err(|e| e.to_string()));
-    let wait_ready = |run: u64| {
-        let deadline = Instant::now() + Duration::from_secs(10);
-        loop {
-            if let Some(r) = ready.receive().expect("ready")
-                && r.run == run
-            {
-                return;
-            }
-            assert!(Instant::now() < deadline, "host not ready");
-            std::thread::sleep(Duration::from_millis(1));
-        }
-    };
-    wait_ready(u64::MAX);
-    let c = |command| Control {
-        command,
-        method: 3,
-        run: 0,
-        seed: 1,
-    };
-    control.send(c(uvs_msg::CONTROL_START)).expect("start");
-    wait_ready(0);
-    control.send(c(uvs_msg::CONTROL_GO)).expect("go");
+    protocol.wait_ready(u64::MAX);
+    protocol.begin(0, uvs_core::delay::Method::Paper, 1);
     let mut before = None;
     for k in 0..200u64 {
         if k == 100 {
@@ -97,9 +73,9 @@ fn a_hosted_stage_allocates_only_inside_iceoryx2() {
         }
     }
     let allocated = dhat::HeapStats::get().total_blocks - before.expect("measured");
-    control.send(c(uvs_msg::CONTROL_EXIT)).expect("exit");
+    protocol.exit();
     host.join().expect("host thread").expect("host ran");
-    drop((control, ready, commands, estimates, bus));
+    drop((protocol, commands, estimates, bus));
     let _ = uvs_bus::remove_run_files(&prefix);
     eprintln!("{allocated} allocations for samples 100-199");
     // Two sends (1 each) and the host's wake-ups (1 each, usually 1-2 per sample).

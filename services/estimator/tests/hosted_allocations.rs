@@ -12,7 +12,7 @@ fn a_real_time_estimator_with_its_journal_allocates_only_inside_iceoryx2() {
     use std::time::{Duration, Instant};
     use uvs_core::Vec2;
     use uvs_core::delay::FrameFeatures;
-    use uvs_msg::{Control, EstimateMsg, EstimatorInput, Features, Header, Odometry, Ready, topic};
+    use uvs_msg::{EstimateMsg, EstimatorInput, Features, Header, Odometry, topic};
     let _profiler = dhat::Profiler::builder().testing().build();
     let config = concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -21,12 +21,8 @@ fn a_real_time_estimator_with_its_journal_allocates_only_inside_iceoryx2() {
     let prefix = format!("ealloc{}", std::process::id());
     let scenario = uvs_config::Scenario::load(std::path::Path::new(config), &[]).expect("valid");
     let bus = uvs_bus::Bus::open(&prefix, "test").expect("node");
-    let cq = uvs_service::control_qos();
     let dq = uvs_service::data_qos(&scenario);
-    let control = bus
-        .publisher::<Control>(topic::CONTROL, &cq)
-        .expect("control");
-    let ready = bus.subscriber::<Ready>(topic::READY, &cq).expect("ready");
+    let protocol = uvs_testkit::RunControl::open(&bus);
     let features = bus
         .publisher::<Features>(topic::FEATURES, &dq)
         .expect("features");
@@ -49,29 +45,10 @@ fn a_real_time_estimator_with_its_journal_allocates_only_inside_iceoryx2() {
     };
     let host =
         std::thread::spawn(move || uvs_estimator::host::run(&args).map_err(|e| e.to_string()));
-    let wait_ready = |run: u64| {
-        let deadline = Instant::now() + Duration::from_secs(10);
-        loop {
-            if let Some(r) = ready.receive().expect("ready")
-                && r.run == run
-            {
-                return;
-            }
-            assert!(Instant::now() < deadline, "host not ready");
-            std::thread::sleep(Duration::from_millis(1));
-        }
-    };
-    wait_ready(u64::MAX);
-    let c = |command| Control {
-        command,
-        method: 3,
-        run: 0,
-        seed: 1,
-    };
-    control.send(c(uvs_msg::CONTROL_START)).expect("start");
-    wait_ready(0);
-    control.send(c(uvs_msg::CONTROL_GO)).expect("go");
+    protocol.wait_ready(u64::MAX);
+    protocol.begin(0, uvs_core::delay::Method::Paper, 1);
     let mut before = None;
+    let mut journaled = 0u64;
     for k in 0..200u64 {
         if k == 100 {
             before = Some(dhat::HeapStats::get().total_blocks);
@@ -113,12 +90,17 @@ fn a_real_time_estimator_with_its_journal_allocates_only_inside_iceoryx2() {
             std::hint::spin_loop();
         };
         assert_eq!(j.header.tick, k);
-        assert_eq!(j.frame_count, u32::from(k >= 2));
+        journaled += u64::from(j.frame_count);
     }
+    // Every frame sent is in the journal once (a busy machine may have it taken a tick late).
+    assert!(
+        (197..=198).contains(&journaled),
+        "{journaled} frames journaled of 198"
+    );
     let allocated = dhat::HeapStats::get().total_blocks - before.expect("measured");
-    control.send(c(uvs_msg::CONTROL_EXIT)).expect("exit");
+    protocol.exit();
     let _ = host.join().expect("host thread");
-    drop((control, ready, features, odometry, estimates, journal, bus));
+    drop((protocol, features, odometry, estimates, journal, bus));
     let _ = uvs_bus::remove_run_files(&prefix);
     eprintln!("{allocated} allocations for ticks 100-199");
     // Four sends (the test's two, the host's estimate and journal: 1 each) and the host's

@@ -28,12 +28,9 @@ use uvs_service::{Resume, RobotState};
 /// Ticks a run's record reserves room for at its start; a longer run's grows by doubling.
 pub const PREALLOCATED_TICKS: usize = 1 << 16;
 
-/// Makes `v` long enough to hold index `k`, growing its capacity by doubling.
+/// Makes `v` long enough to hold index `k` (`Vec::resize` grows its capacity by doubling).
 fn grow<T: Default + Clone>(v: &mut Vec<T>, k: usize) {
     if k >= v.len() {
-        if k >= v.capacity() {
-            v.reserve((k + 1).max(2 * v.capacity()) - v.len());
-        }
         v.resize(k + 1, T::default());
     }
 }
