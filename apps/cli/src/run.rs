@@ -105,13 +105,15 @@ pub fn run(args: RunArgs) -> Result<()> {
     for f in &outcome.faults {
         let tick = |t: Option<u64>| t.map_or("-".into(), |t| t.to_string());
         println!(
-            "fault: {} {} at tick {} ({}): restarted at tick {}, rejoined {}, continued {}, recovered {}",
+            "fault: {} {} at tick {} ({}): restarted at tick {}, rejoined {}{}, continued {}, recovered {}",
             f.kind,
             f.service,
             f.tick,
             f.exit.as_deref().unwrap_or("no exit"),
             tick(f.restarted_at_tick),
             tick(f.rejoined_at_tick),
+            f.replayed_ticks
+                .map_or(String::new(), |n| format!(" (replayed {n} ticks, equal)")),
             tick(f.continued_at_tick),
             tick(f.recovered_tick),
         );

@@ -1,5 +1,6 @@
 //! End to end through the supervisor: `uvs run` starts the six services under an
-//! isolated prefix, and its steps.csv is byte-identical to `uvs sim` with the same seeds; a
+//! isolated prefix, and its steps.csv is byte-identical to `uvs sim` with the same seeds (also
+//! when services are killed and restarted: the run is replayed); a
 //! service that dies stops the run with its name, and nothing is left behind either way.
 
 mod common;
@@ -9,7 +10,9 @@ use common::{CONFIG, tmp, uvs};
 use std::path::Path;
 use std::process::Command;
 
-fn compare(extra: &[&str], prefix: &str) {
+/// Runs `uvs sim` and `uvs run` (with `run_only` too) with `extra`, asserts their steps.csv
+/// are byte-identical and nothing is left behind, and returns the run's summary.json.
+fn compare(extra: &[&str], run_only: &[&str], prefix: &str) -> serde_json::Value {
     let (sim, run) = (tmp(&format!("sim-{prefix}")), tmp(&format!("run-{prefix}")));
     let mut common = vec![
         CONFIG,
@@ -28,6 +31,7 @@ fn compare(extra: &[&str], prefix: &str) {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let mut r = vec!["run"];
     r.extend_from_slice(&common);
+    r.extend_from_slice(run_only);
     r.extend_from_slice(&["--prefix", prefix, "--out", run.to_str().expect("utf-8")]);
     let o = uvs(&r);
     let stdout = String::from_utf8_lossy(&o.stdout);
@@ -50,14 +54,58 @@ fn compare(extra: &[&str], prefix: &str) {
         "left behind: {:?}",
         uvs_bus::run_files(prefix)
     );
+    let summary = serde_json::from_str(
+        &std::fs::read_to_string(run.join("summary.json")).expect("summary.json"),
+    )
+    .expect("summary.json is JSON");
     for d in [&sim, &run] {
         let _ = std::fs::remove_dir_all(d);
     }
+    summary
 }
 
 #[test]
 fn the_pipeline_matches_the_simulator_bit_for_bit_on_direct_features() {
-    compare(&[], &format!("e2ed{}", std::process::id()));
+    compare(&[], &[], &format!("e2ed{}", std::process::id()));
+}
+
+/// Lock-step, a killed service's tick dies with it; restarted, the run starts again from
+/// tick 0, and as the run is a function of its method and seed, the replay is the very run:
+/// with each of the six services killed once, at six ticks of the first run, steps.csv is
+/// still byte-identical to `uvs sim`'s, and each replay was checked equal, tick by tick, to
+/// what was recorded before its kill.
+#[test]
+fn a_lockstep_run_replays_after_every_restart_and_still_equals_the_simulator() {
+    let kills = [
+        ("camera", 10),
+        ("latency", 25),
+        ("features", 40),
+        ("estimator", 55),
+        ("controller", 70),
+        ("odometry", 85),
+    ];
+    let faults: Vec<String> = kills.iter().map(|(s, t)| format!("{s}@{t}")).collect();
+    let mut run_only = vec!["--set", "pipeline.restart=\"on-failure\""];
+    for f in &faults {
+        run_only.extend_from_slice(&["--fault", f]);
+    }
+    let summary = compare(&[], &run_only, &format!("e2er{}", std::process::id()));
+    assert_eq!(summary["status"], "complete", "{summary}");
+    let records = summary["faults"].as_array().expect("faults");
+    assert_eq!(records.len(), kills.len(), "{summary}");
+    for (f, (service, tick)) in records.iter().zip(kills) {
+        assert_eq!(f["service"], service, "{f}");
+        assert_eq!(f["kind"], "kill", "{f}");
+        assert_eq!(f["run"], 0, "{f}");
+        let at = f["tick"].as_u64().expect("tick");
+        assert!((tick..tick + 8).contains(&at), "{f}");
+        assert_eq!(f["rejoined_at_tick"], 0, "{f}");
+        // Every tick complete before the kill was replayed and found equal (the pipeline runs
+        // at most RECORDER_WINDOW ticks ahead of the recorder, and on until the signal lands).
+        let replayed = f["replayed_ticks"].as_u64().expect("replayed_ticks");
+        let window = uvs_supervisor::RECORDER_WINDOW + 1;
+        assert!(replayed + window >= at && replayed <= at + window, "{f}");
+    }
 }
 
 #[test]
@@ -73,6 +121,7 @@ fn the_pipeline_matches_the_simulator_bit_for_bit_on_rendered_frames() {
             "metrics.steady_to=29",
             "--service-binaries",
         ],
+        &[],
         &format!("e2ei{}", std::process::id()),
     );
 }

@@ -377,7 +377,8 @@ pub struct PipelineSection {
     pub frame_queue_ms: f64,
     /// What to do when a service exits before the batch is over: `never` (default: the run
     /// ends, `failed`), `on-failure` or `always`. A restarted service rejoins the running run
-    /// at its current tick (real time; a lock-step run cannot rejoin: it ends).
+    /// at its current tick (real time) or has the run start again from tick 0 (lock-step: the
+    /// replay is the very run, checked so against the ticks recorded before).
     pub restart: RestartPolicy,
     /// Per-service overrides of `restart`, by service name, e.g.
     /// `service_restart = { camera = "always", controller = "never" }`.

@@ -51,6 +51,10 @@ pub struct FaultRecord {
     pub rejoined_at_tick: Option<u64>,
     /// `stop=MS`: the newest tick when the service was continued (SIGCONT).
     pub continued_at_tick: Option<u64>,
+    /// Lock-step: the run started again from tick 0 after the restart (`rejoined_at_tick` 0),
+    /// and this many ticks recorded before the fault were replayed and found equal, to the
+    /// bit (null: real time, where a restarted service rejoins the run at its tick).
+    pub replayed_ticks: Option<u64>,
     /// When the tracking error was back within 2× its steady RMS before the fault, to stay
     /// ([`recovered_tick`]; null: it never was, or there was no steady error before the fault
     /// to compare with).

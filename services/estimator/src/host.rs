@@ -63,7 +63,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let truth = svc.bus.subscriber::<Truth>(topic::TRUTH, &qos)?;
     let estimates = svc.bus.publisher::<EstimateMsg>(topic::ESTIMATE, &qos)?;
     let realtime = s.realtime();
-    // Real time: the journal a restart replays (lock-step cannot rejoin a run).
+    // Real time: the journal a restart replays (lock-step, a restart replays the whole run).
     let journal = if realtime {
         Some(
             svc.bus

@@ -47,7 +47,7 @@ impl Faults {
         }
     }
 
-    /// Injects the pending faults of run `run` whose tick the robot's clock has reached.
+    /// Injects the pending faults of run `run` (its index in the batch) whose tick the robot's clock has reached.
     pub(crate) fn inject(&mut self, children: &Children, run: u64, newest: Option<u64>) {
         let Some(now_tick) = newest else { return };
         if run != 0 {
@@ -86,6 +86,7 @@ impl Faults {
                 restarted_at_tick: None,
                 rejoined_at_tick: None,
                 continued_at_tick: None,
+                replayed_ticks: None,
                 recovered_tick: None,
             });
         }
@@ -105,8 +106,8 @@ impl Faults {
         });
     }
 
-    /// A service exited during run `run` (`rejoinable`: a real-time run, which a restarted
-    /// service can rejoin): restart it by its policy, or end the run.
+    /// A service exited during run `run`: restart it by its policy (real time, it rejoins the
+    /// run; lock-step, the run starts again), or end the run.
     pub(crate) fn on_exit(
         &mut self,
         exit: &Exit,
@@ -114,7 +115,6 @@ impl Faults {
         children: &Children,
         run: u64,
         newest: Option<u64>,
-        rejoinable: bool,
     ) -> Verdict {
         let how = crate::children::describe_status(&exit.status);
         // An injected kill or term is that fault's exit; anything else is a fault of its own.
@@ -132,6 +132,7 @@ impl Faults {
                     restarted_at_tick: None,
                     rejoined_at_tick: None,
                     continued_at_tick: None,
+                    replayed_ticks: None,
                     recovered_tick: None,
                 });
                 self.records.len() - 1
@@ -148,9 +149,6 @@ impl Faults {
                 "pipeline.restart = \"{policy}\" for {}",
                 exit.name
             ));
-        }
-        if !rejoinable {
-            return fatal("a lock-step run cannot be rejoined: every tick's samples are needed");
         }
         if restarts >= p.max_restarts {
             return fatal(&format!(

@@ -9,7 +9,8 @@
 //!
 //! A service that exits is restarted by its `pipeline.restart` policy after a back-off; in a
 //! real-time run it rejoins the run at its current tick with its state from a resume file
-//! ([`uvs_service::resume`]). A service that may not restart, a stall longer than
+//! ([`uvs_service::resume`]); in a lock-step run, whose tick died with it, the run starts
+//! again from tick 0 and its replayed ticks are checked equal to those recorded before. A service that may not restart, a stall longer than
 //! `pipeline.stall_ms`, or SIGINT/SIGTERM ends the batch early: whatever ends it, the runs
 //! recorded so far (the last one up to its end) come back with a [`BatchOutcome`] that says how
 //! it ended. At the end it sends `EXIT`, waits for the children (SIGTERM, then SIGKILL after a
@@ -135,6 +136,38 @@ enum RunEnd {
     Complete,
     Interrupted,
     Failed(String),
+    /// Lock-step: a service was restarted; the run starts again from tick 0.
+    Replay,
+}
+
+impl RunEnd {
+    /// The batch's status and reason, if it ends here.
+    fn status(self) -> (BatchStatus, Option<String>) {
+        match self {
+            RunEnd::Complete => (BatchStatus::Complete, None),
+            RunEnd::Interrupted => (
+                BatchStatus::Interrupted,
+                Some("interrupted (SIGINT or SIGTERM)".into()),
+            ),
+            RunEnd::Failed(why) => (BatchStatus::Failed, Some(why)),
+            RunEnd::Replay => (
+                BatchStatus::Failed,
+                Some("a lock-step replay did not start".into()),
+            ),
+        }
+    }
+}
+
+/// One attempt at one run of the batch.
+#[derive(Clone, Copy)]
+struct RunId {
+    /// The run's index in the batch.
+    index: u64,
+    /// Its id on the bus (every attempt gets a new one, so nothing of an earlier one is taken
+    /// for it).
+    attempt: u64,
+    method: Method,
+    seed: u64,
 }
 
 struct Supervisor<'a> {
@@ -207,81 +240,44 @@ impl<'a> Supervisor<'a> {
         'batch: for &method in methods {
             for i in 0..scenario.run.seeds {
                 let seed = scenario.run.seed + i;
-                let method_index =
-                    Method::ALL.iter().position(|&m| m == method).unwrap_or(0) as u32;
-                let control = |command| Control {
-                    command,
-                    method: method_index,
-                    run,
-                    seed,
-                };
-                // Every service ready for the run (one that exits meanwhile is started again
-                // by its policy, and everyone is asked again).
-                loop {
-                    ports.control.send(control(CONTROL_START))?;
-                    match wait_ready(
-                        &ports.ready,
-                        &mut children,
-                        &specs,
-                        run,
-                        launch.ready_timeout,
-                    )? {
-                        Ok(()) => break,
-                        Err(NotReady::Exited(exit)) => {
-                            match self
-                                .faults
-                                .on_exit(&exit, scenario, &children, run, None, true)
-                            {
-                                Verdict::Restart => {
-                                    while self.faults.restarts_waiting() {
-                                        std::thread::sleep(Duration::from_millis(5));
-                                        for (index, _) in self.faults.restarts_due() {
-                                            children.restart(launch, index, None)?;
-                                        }
-                                    }
-                                }
-                                Verdict::Fatal(why) => {
-                                    outcome.status = BatchStatus::Failed;
-                                    outcome.reason = Some(why);
-                                    break 'batch;
-                                }
+                let index = records.len() as u64;
+                // Lock-step, a restart starts the run again from tick 0; the attempt before
+                // is kept, to check the ticks replayed against and to fall back on.
+                let mut earlier: Option<RunState> = None;
+                let (end, state) = loop {
+                    let attempt = run;
+                    run += 1;
+                    let id = RunId {
+                        index,
+                        attempt,
+                        method,
+                        seed,
+                    };
+                    if let Some(end) = self.start_run(&ports, &mut children, &specs, id)? {
+                        break (end, None);
+                    }
+                    let mut state = RunState::new(scenario, index, attempt, method, seed);
+                    match self.record_run(&ports, &mut children, &mut state)? {
+                        RunEnd::Replay => {
+                            let failed = self.restart_for_replay(&ports, &mut children, &state)?;
+                            if earlier.as_ref().is_none_or(|e| state.complete > e.complete) {
+                                earlier = Some(state);
+                            }
+                            if let Some(end) = failed {
+                                break (end, None);
                             }
                         }
-                        Err(NotReady::Timeout(why)) => {
-                            outcome.status = BatchStatus::Failed;
-                            outcome.reason = Some(why);
-                            break 'batch;
-                        }
-                        Err(NotReady::Interrupted) => {
-                            outcome.status = BatchStatus::Interrupted;
-                            outcome.reason = Some("interrupted (SIGINT or SIGTERM)".into());
-                            break 'batch;
-                        }
+                        end => break (end, Some(state)),
                     }
-                }
-                if !realtime {
-                    ports.recorded.send(Recorded {
-                        run,
-                        upto: NO_TICK,
-                        window: RECORDER_WINDOW,
-                    })?;
-                }
-                ports.control.send(control(CONTROL_GO))?;
-                let mut state = RunState::new(scenario, run, method, seed);
-                let end = self.record_run(&ports, &mut children, &mut state)?;
-                run += 1;
-                match end {
-                    RunEnd::Complete => records.push(self.record(&state, &camera, true)?),
-                    RunEnd::Interrupted => {
-                        outcome.status = BatchStatus::Interrupted;
-                        outcome.reason = Some("interrupted (SIGINT or SIGTERM)".into());
-                        cut_short = Some(state);
-                        break 'batch;
+                };
+                let (end, state) = self.settle(end, state, earlier, &camera)?;
+                match (end, state) {
+                    (RunEnd::Complete, Some(state)) => {
+                        records.push(self.record(&state, &camera, true)?)
                     }
-                    RunEnd::Failed(why) => {
-                        outcome.status = BatchStatus::Failed;
-                        outcome.reason = Some(why);
-                        cut_short = Some(state);
+                    (end, state) => {
+                        (outcome.status, outcome.reason) = end.status();
+                        cut_short = state;
                         break 'batch;
                     }
                 }
@@ -302,6 +298,186 @@ impl<'a> Supervisor<'a> {
         outcome.faults = std::mem::take(&mut self.faults.records);
         outcome.warnings = uvs_report::outcome::warnings(&records);
         Ok(PipelineOutcome { records, outcome })
+    }
+
+    /// Starts attempt `id` of a run: every service ready for it (one that exits meanwhile is
+    /// restarted by its policy, and everyone is asked again), then `GO`. `Some`: the batch
+    /// ends instead, so.
+    fn start_run(
+        &mut self,
+        ports: &Ports,
+        children: &mut Children,
+        specs: &[ServiceSpec],
+        id: RunId,
+    ) -> Result<Option<RunEnd>> {
+        let method = Method::ALL
+            .iter()
+            .position(|&m| m == id.method)
+            .unwrap_or(0) as u32;
+        let control = |command| Control {
+            command,
+            method,
+            run: id.attempt,
+            seed: id.seed,
+        };
+        loop {
+            ports.control.send(control(CONTROL_START))?;
+            let ready = wait_ready(
+                &ports.ready,
+                children,
+                specs,
+                id.attempt,
+                self.launch.ready_timeout,
+            )?;
+            match ready {
+                Ok(()) => break,
+                Err(NotReady::Exited(exit)) => {
+                    match self
+                        .faults
+                        .on_exit(&exit, self.scenario, children, id.index, None)
+                    {
+                        Verdict::Restart => {
+                            if let Err(end) = self.restart_waiting(ports, children, id.index)? {
+                                return Ok(Some(end));
+                            }
+                        }
+                        Verdict::Fatal(why) => return Ok(Some(RunEnd::Failed(why))),
+                    }
+                }
+                Err(NotReady::Timeout(why)) => return Ok(Some(RunEnd::Failed(why))),
+                Err(NotReady::Interrupted) => return Ok(Some(RunEnd::Interrupted)),
+            }
+        }
+        if !self.scenario.realtime() {
+            ports.recorded.send(Recorded {
+                run: id.attempt,
+                upto: NO_TICK,
+                window: RECORDER_WINDOW,
+            })?;
+        }
+        ports.control.send(control(CONTROL_GO))?;
+        Ok(None)
+    }
+
+    /// Restarts, afresh (no resume file), the services whose restart is due once their
+    /// back-off has passed, and waits until each has said it is up (else it would miss the
+    /// next `START`); one that exits again meanwhile is dealt with by its policy. Returns the
+    /// fault records of those restarted, or how the batch ends instead (`run`: the run's
+    /// index in the batch).
+    fn restart_waiting(
+        &mut self,
+        ports: &Ports,
+        children: &mut Children,
+        run: u64,
+    ) -> Result<Result<Vec<usize>, RunEnd>> {
+        let mut restarted = Vec::new();
+        while self.faults.restarts_waiting() {
+            std::thread::sleep(Duration::from_millis(5));
+            let mut specs = Vec::new();
+            for (index, record) in self.faults.restarts_due() {
+                children.restart(self.launch, index, None)?;
+                specs.extend(children.spec(index).cloned());
+                restarted.push(record);
+            }
+            if specs.is_empty() {
+                continue;
+            }
+            let up = wait_ready(
+                &ports.ready,
+                children,
+                &specs,
+                u64::MAX,
+                self.launch.ready_timeout,
+            )?;
+            match up {
+                Ok(()) => {}
+                Err(NotReady::Exited(exit)) => {
+                    if let Verdict::Fatal(why) =
+                        self.faults
+                            .on_exit(&exit, self.scenario, children, run, None)
+                    {
+                        return Ok(Err(RunEnd::Failed(why)));
+                    }
+                }
+                Err(NotReady::Timeout(why)) => return Ok(Err(RunEnd::Failed(why))),
+                Err(NotReady::Interrupted) => return Ok(Err(RunEnd::Interrupted)),
+            }
+        }
+        Ok(Ok(restarted))
+    }
+
+    /// Lock-step: restarts the services that exited during the attempt `state`, for the run
+    /// to start again from tick 0 (its ticks are a function of the method and seed alone, so
+    /// the replay gives the very run; the ticks recorded before the fault are checked against
+    /// it, [`Self::check_replay`]).
+    fn restart_for_replay(
+        &mut self,
+        ports: &Ports,
+        children: &mut Children,
+        state: &RunState,
+    ) -> Result<Option<RunEnd>> {
+        let newest = state.newest_tick();
+        let restarted = match self.restart_waiting(ports, children, state.index)? {
+            Ok(r) => r,
+            Err(end) => return Ok(Some(end)),
+        };
+        for record in restarted {
+            let f = &mut self.faults.records[record];
+            f.restarted_at_tick = newest;
+            f.rejoined_at_tick = Some(0);
+            f.replayed_ticks = Some(state.complete as u64);
+        }
+        println!(
+            "lock-step: run {} starts again from tick 0 ({} ticks recorded to replay)",
+            state.index, state.complete
+        );
+        Ok(None)
+    }
+
+    /// The attempt that stands for a run and how it ended: the last one, checked against the
+    /// one before a lock-step replay; if the last ended early, whichever got further.
+    fn settle(
+        &self,
+        end: RunEnd,
+        last: Option<RunState>,
+        earlier: Option<RunState>,
+        camera: &uvs_core::camera::Camera,
+    ) -> Result<(RunEnd, Option<RunState>)> {
+        Ok(match (end, last, earlier) {
+            (RunEnd::Complete, Some(last), Some(earlier)) => {
+                let end = self
+                    .check_replay(&earlier, &last, camera)?
+                    .map_or(RunEnd::Complete, RunEnd::Failed);
+                (end, Some(last))
+            }
+            (end, Some(last), Some(earlier)) if earlier.complete > last.complete => {
+                (end, Some(earlier))
+            }
+            (end, last, earlier) => (end, last.or(earlier)),
+        })
+    }
+
+    /// Lock-step: the first tick at which a replayed run's record differs from the one the
+    /// attempt before it recorded (none: the replay is the same run, to the bit).
+    fn check_replay(
+        &self,
+        earlier: &RunState,
+        replayed: &RunState,
+        camera: &uvs_core::camera::Camera,
+    ) -> Result<Option<String>> {
+        let before = earlier.record(self.scenario, camera, false)?;
+        let again = replayed.record(self.scenario, camera, true)?;
+        Ok(before
+            .rows
+            .iter()
+            .zip(&again.rows)
+            .position(|(a, b)| a != b)
+            .map(|k| {
+                format!(
+                    "run {}: its lock-step replay differs from the attempt before the restart at tick {k} (a stage is not deterministic)",
+                    replayed.index
+                )
+            }))
     }
 
     /// Records one run until it is over, restarting the services that exit by their policy and
@@ -350,21 +526,27 @@ impl<'a> Supervisor<'a> {
                 })?;
             }
             let newest = state.newest_tick();
-            self.faults.inject(children, state.run, newest);
+            self.faults.inject(children, state.index, newest);
             self.faults.continue_due(children, newest);
             for exit in children.exits() {
                 // What it sent before it went is still in the queues.
                 state.drain(ports, realtime)?;
                 match self
                     .faults
-                    .on_exit(&exit, scenario, children, state.run, newest, realtime)
+                    .on_exit(&exit, scenario, children, state.index, newest)
                 {
+                    // Real time, it rejoins the run; lock-step, its tick's samples died with
+                    // it, and the run starts again.
+                    Verdict::Restart if !realtime => end = Some(RunEnd::Replay),
                     Verdict::Restart => {}
                     Verdict::Fatal(why) => {
                         end = Some(RunEnd::Failed(why));
                         return Ok(Flow::Stop);
                     }
                 }
+            }
+            if end.is_some() {
+                return Ok(Flow::Stop);
             }
             for (index, record) in self.faults.restarts_due() {
                 let path = self.resume_file(children, index);
@@ -397,7 +579,7 @@ impl<'a> Supervisor<'a> {
                 };
                 end = Some(RunEnd::Failed(format!(
                     "run {} stalled at tick {at} for {stall:?} (pipeline.stall_ms): {}",
-                    state.run,
+                    state.index,
                     state
                         .ticks
                         .get(at)
@@ -430,7 +612,7 @@ impl<'a> Supervisor<'a> {
             .faults
             .records
             .iter_mut()
-            .filter(|f| f.run == state.run)
+            .filter(|f| f.run == state.index)
         {
             // A service that never came back: nothing recovered.
             f.recovered_tick = f.back_tick().and_then(|back| {

@@ -4,8 +4,9 @@
 //! (the odometry may run [`RECORDER_WINDOW`] ticks ahead of it), and turns the ticks into the
 //! run's [`RunRecord`] with the very [`record_step`] `uvs sim` uses.
 //!
-//! Lock-step, every tick must be complete, in order (a missing sample can never come: the run
-//! then ends, `failed`, with the ticks complete so far). Real time, a tick that lacks a sample
+//! Lock-step, every tick must be complete, in order (a missing sample can never come: once the
+//! service that lost it is restarted the run starts again from tick 0, or it ends, `failed`,
+//! with the ticks complete so far). Real time, a tick that lacks a sample
 //! is a gap: it is counted and recorded as it is (a tick without truth holds the robot where it
 //! last was: its plant was down with its odometry, so it stood still).
 
@@ -84,6 +85,9 @@ impl Partial {
 
 /// Everything recorded of one run so far.
 pub(crate) struct RunState {
+    /// The run's index in the batch (its place in the records and in `summary.json`).
+    pub(crate) index: u64,
+    /// The run's id on the bus (a lock-step run started again after a restart gets a new one).
     pub(crate) run: u64,
     pub(crate) method: Method,
     pub(crate) seed: u64,
@@ -109,10 +113,17 @@ pub(crate) struct RunState {
 impl RunState {
     /// An empty record of run `run` (its buffers sized for the whole run, up to
     /// [`PREALLOCATED_TICKS`]; beyond, they grow by doubling: never an allocation per sample).
-    pub(crate) fn new(scenario: &Scenario, run: u64, method: Method, seed: u64) -> Self {
+    pub(crate) fn new(
+        scenario: &Scenario,
+        index: u64,
+        run: u64,
+        method: Method,
+        seed: u64,
+    ) -> Self {
         let steps = scenario.run.steps as usize;
         let realtime = scenario.realtime();
         Self {
+            index,
             run,
             method,
             seed,
