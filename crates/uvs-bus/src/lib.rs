@@ -478,6 +478,40 @@ impl Bus {
     }
 }
 
+/// What this process has done on the bus so far: the waits and sends whose cost iceoryx2
+/// carries (in 0.10 each allocates on the heap: a send its sample's shared state, a WaitSet
+/// wait its event list), so that a bench or a test can tell them from its own code's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct BusCounters {
+    /// Samples and frames sent, by every [`Publisher`] and [`FramePublisher`] of the process.
+    pub sends: u64,
+    /// WaitSet waits, by every [`serve`] loop of the process.
+    pub waits: u64,
+}
+
+static SENDS: AtomicU64 = AtomicU64::new(0);
+static WAITS: AtomicU64 = AtomicU64::new(0);
+
+/// This process's [`BusCounters`] so far.
+pub fn counters() -> BusCounters {
+    BusCounters {
+        sends: SENDS.load(Ordering::Relaxed),
+        waits: WAITS.load(Ordering::Relaxed),
+    }
+}
+
+impl std::ops::Sub for BusCounters {
+    type Output = BusCounters;
+
+    /// What was done between two readings.
+    fn sub(self, earlier: BusCounters) -> BusCounters {
+        BusCounters {
+            sends: self.sends - earlier.sends,
+            waits: self.waits - earlier.waits,
+        }
+    }
+}
+
 /// Publishes `T` and wakes the subscribers; numbers every sample it sends ([`Sequenced`]).
 pub struct Publisher<T: Debug + Copy + ZeroCopySend + Sequenced + 'static> {
     publisher: iceoryx2::port::publisher::Publisher<Ipc, T, ()>,
@@ -490,6 +524,7 @@ impl<T: Debug + Copy + ZeroCopySend + Sequenced + 'static> Publisher<T> {
     /// Numbers `value`, writes it into a loaned sample, sends it and notifies.
     pub fn send(&self, mut value: T) -> Result<(), BusError> {
         let sample = try_ipc!(self.publisher.loan_uninit(), "loan on {}", self.topic)?;
+        SENDS.fetch_add(1, Ordering::Relaxed);
         value.set_seq(self.seq.fetch_add(1, Ordering::Relaxed));
         try_ipc!(sample.write_payload(value).send(), "send on {}", self.topic)?;
         try_ipc!(self.notifier.notify(), "notify on {}", self.topic)?;
@@ -615,6 +650,7 @@ impl FramePublisher {
 
     /// Numbers a loaned frame ([`Header::seq`](uvs_msg::Header::seq)), sends it and notifies.
     pub fn send(&self, mut frame: FrameLoan) -> Result<(), BusError> {
+        SENDS.fetch_add(1, Ordering::Relaxed);
         frame.user_header_mut().header.seq = self.seq.fetch_add(1, Ordering::Relaxed);
         try_ipc!(frame.send(), "send on {}", self.topic)?;
         try_ipc!(self.notifier.notify(), "notify on {}", self.topic)?;
@@ -750,6 +786,7 @@ pub fn serve<E: From<BusError>>(
                     }
                     Ok(iceoryx2::waitset::WaitSetRunResult::AllEventsHandled)
                 } else {
+                    WAITS.fetch_add(1, Ordering::Relaxed);
                     waitset.wait_and_process_once_with_timeout(
                         |_id| {
                             notified = true;

@@ -3,6 +3,8 @@
 //! gives the test a bus node to feed inputs and read outputs; dropping it stops the service and
 //! checks that the prefix left nothing in /dev/shm or /tmp/iceoryx2.
 
+pub mod heap;
+
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
