@@ -77,6 +77,16 @@ impl Scenario {
             .collect()
     }
 
+    /// The host the service `name` runs on (`None`: the pipeline runs on one host). Services
+    /// not placed by `pipeline.hosts` run on the supervisor's host.
+    pub fn host_of(&self, name: &str) -> Option<&str> {
+        let placed = &self.pipeline.hosts;
+        placed
+            .get(name)
+            .or_else(|| placed.get(crate::SUPERVISOR))
+            .map(String::as_str)
+    }
+
     /// True in real-time mode.
     pub fn realtime(&self) -> bool {
         self.pipeline.mode == PipelineMode::Realtime

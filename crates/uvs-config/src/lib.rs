@@ -25,6 +25,23 @@ pub use error::ConfigError;
 pub use overlay::{EXTENDS, apply_override};
 pub use sections::*;
 
+/// The supervisor's name in `pipeline.hosts`.
+pub const SUPERVISOR: &str = "supervisor";
+
+/// Is `name` a usable host name (1 to 32 ASCII letters, digits, `-`, `_`)?
+pub fn valid_host_name(name: &str) -> bool {
+    (1..=32).contains(&name.len())
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+}
+
+/// The socket address of a Zenoh TCP endpoint `tcp/ADDRESS:PORT` (an IPv6 address in
+/// brackets), if it is one.
+pub fn parse_endpoint(endpoint: &str) -> Option<std::net::SocketAddr> {
+    endpoint.strip_prefix("tcp/")?.parse().ok()
+}
+
 impl Scenario {
     /// Reads a scenario file and the bases it extends, applies the overrides, deserializes and
     /// validates.

@@ -398,6 +398,26 @@ pub struct PipelineSection {
     /// by 1/n, 2/n, …, 1 over this many ticks, so that the robot does not jump at an error that
     /// grew while the loop was open (default 3; 0: off).
     pub restart_ramp_ticks: u32,
+    /// Which host of `[hosts]` each service runs on, by service name, e.g.
+    /// `hosts = { supervisor = "main", camera = "cam" }`. The supervisor's host (the key
+    /// `supervisor`, required with any other) runs every service not named. Empty (default):
+    /// the whole pipeline on one host.
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub hosts: std::collections::BTreeMap<String, String>,
+}
+
+/// `[hosts.NAME]`: one host a pipeline spans; its bridge links its iceoryx2 bus to the other
+/// hosts' over Zenoh (peer mode, explicit endpoints).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HostSection {
+    /// Where this host's bridge listens for the others: a Zenoh endpoint `tcp/ADDRESS:PORT`,
+    /// e.g. `tcp/10.0.0.2:7447` (the other bridges connect to it).
+    pub endpoint: String,
+    /// Zenoh's multicast scouting (default false: the bridges know each other by their
+    /// endpoints alone, and find nothing else on the network).
+    #[serde(default)]
+    pub scouting: bool,
 }
 
 impl PipelineSection {
@@ -433,6 +453,7 @@ impl Default for PipelineSection {
             stall_ms: 10_000.0,
             estimate_max_age_ms: 100.0,
             restart_ramp_ticks: 3,
+            hosts: Default::default(),
         }
     }
 }
@@ -466,4 +487,8 @@ pub struct Scenario {
     /// `[pipeline]` (optional).
     #[serde(default)]
     pub pipeline: PipelineSection,
+    /// `[hosts]` (optional): the hosts a pipeline spans, by name (`pipeline.hosts` places the
+    /// services on them).
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub hosts: std::collections::BTreeMap<String, HostSection>,
 }

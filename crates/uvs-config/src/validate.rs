@@ -239,6 +239,7 @@ impl Scenario {
                 &format!("a service of this pipeline: {}", names.join(", ")),
             ));
         }
+        self.validate_hosts()?;
         validate_latency("pipeline.latency", &p.latency)?;
         for (link, l) in &p.links {
             validate_latency(&format!("pipeline.links.{}", link.name()), l)?;
@@ -262,6 +263,68 @@ impl Scenario {
                     ),
                 ));
             }
+        }
+        Ok(())
+    }
+
+    /// `[hosts]` and `pipeline.hosts`: every host placed on is defined, with an endpoint
+    /// `tcp/ADDRESS:PORT`; every service placed is one of the pipeline's (or the supervisor);
+    /// the supervisor's host is named.
+    fn validate_hosts(&self) -> Result<(), ConfigError> {
+        for (name, h) in &self.hosts {
+            if !crate::valid_host_name(name) {
+                return Err(range(
+                    &format!("hosts.{name}"),
+                    name,
+                    "a host name of 1 to 32 ASCII letters, digits, '-' and '_'",
+                ));
+            }
+            if crate::parse_endpoint(&h.endpoint).is_none() {
+                return Err(range(
+                    &format!("hosts.{name}.endpoint"),
+                    &h.endpoint,
+                    "a Zenoh endpoint tcp/ADDRESS:PORT, e.g. \"tcp/10.0.0.2:7447\"",
+                ));
+            }
+        }
+        let placed = &self.pipeline.hosts;
+        if placed.is_empty() {
+            return Ok(());
+        }
+        let names = self.service_names();
+        for (service, host) in placed {
+            if service != crate::SUPERVISOR && !names.contains(service) {
+                return Err(range(
+                    &format!("pipeline.hosts.{service}"),
+                    service,
+                    &format!(
+                        "supervisor or a service of this pipeline: {}",
+                        names.join(", ")
+                    ),
+                ));
+            }
+            if !self.hosts.contains_key(host) {
+                let defined: Vec<&str> = self.hosts.keys().map(String::as_str).collect();
+                return Err(range(
+                    &format!("pipeline.hosts.{service}"),
+                    host,
+                    &format!(
+                        "a host of [hosts] ({})",
+                        if defined.is_empty() {
+                            "none is defined".to_owned()
+                        } else {
+                            defined.join(", ")
+                        }
+                    ),
+                ));
+            }
+        }
+        if !placed.contains_key(crate::SUPERVISOR) {
+            return Err(range(
+                "pipeline.hosts.supervisor",
+                "missing",
+                "the host the supervisor and every service not placed run on",
+            ));
         }
         Ok(())
     }

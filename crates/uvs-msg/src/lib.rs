@@ -171,7 +171,9 @@ impl StageId {
 }
 
 /// One stage on a sample's path: when it received its input and when it published.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, bincode::Encode, bincode::Decode,
+)]
 #[repr(C)]
 #[type_name("uvs::Hop")]
 pub struct Hop {
@@ -186,7 +188,7 @@ pub struct Hop {
 }
 
 /// The header every sample starts with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, bincode::Encode, bincode::Decode)]
 #[repr(C)]
 #[type_name("uvs::Header")]
 pub struct Header {
@@ -279,7 +281,7 @@ pub fn monotonic_ns() -> u64 {
 }
 
 /// How a run's processes should behave (published by the supervisor).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, bincode::Encode, bincode::Decode)]
 #[repr(C)]
 #[type_name("uvs::Control")]
 pub struct Control {
@@ -313,7 +315,7 @@ pub const CONTROL_EXIT: u32 = 2;
 pub const CONTROL_GO: u32 = 3;
 
 /// A service reports that its ports are up (and for which run it is ready).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, bincode::Encode, bincode::Decode)]
 #[repr(C)]
 #[type_name("uvs::Ready")]
 pub struct Ready {
@@ -331,7 +333,7 @@ pub struct Ready {
 /// recorder has every sample of tick t − `window` − 1, so no queue of the recorder can fill, every
 /// data topic may drop its oldest sample when full, and no subscriber (the probe) can hold a
 /// publisher back.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, bincode::Encode, bincode::Decode)]
 #[repr(C)]
 #[type_name("uvs::Recorded")]
 pub struct Recorded {
@@ -354,7 +356,7 @@ impl Recorded {
 }
 
 /// Ground truth of tick k (camera and recorder only).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bincode::Encode, bincode::Decode)]
 #[repr(C)]
 #[type_name("uvs::Truth")]
 pub struct Truth {
@@ -462,7 +464,9 @@ pub mod pixel_format {
 }
 
 /// The user header of a frame slice.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, bincode::Encode, bincode::Decode,
+)]
 #[repr(C)]
 #[type_name("uvs::FrameHeader")]
 pub struct FrameHeader {
@@ -510,7 +514,7 @@ impl FrameHeader {
 }
 
 /// The markers found in one (delayed) frame, as delivered to the estimator at tick k.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bincode::Encode, bincode::Decode)]
 #[repr(C)]
 #[type_name("uvs::Features")]
 pub struct Features {
@@ -561,7 +565,7 @@ impl Features {
 }
 
 /// Odometry of tick k.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bincode::Encode, bincode::Decode)]
 #[repr(C)]
 #[type_name("uvs::Odometry")]
 pub struct Odometry {
@@ -602,7 +606,7 @@ fn unmat(j: &[f64; 4]) -> Mat2 {
 }
 
 /// The estimator's output at tick k.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bincode::Encode, bincode::Decode)]
 #[repr(C)]
 #[type_name("uvs::Estimate")]
 pub struct EstimateMsg {
@@ -670,7 +674,7 @@ impl EstimateMsg {
 }
 
 /// The motion command of tick k.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bincode::Encode, bincode::Decode)]
 #[repr(C)]
 #[type_name("uvs::Command")]
 pub struct CommandMsg {
@@ -686,7 +690,9 @@ pub struct CommandMsg {
 pub const MAX_TICK_FRAMES: usize = 16;
 
 /// One frame's features as the estimator took them, inside an [`EstimatorInput`].
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bincode::Encode, bincode::Decode,
+)]
 #[repr(C)]
 #[type_name("uvs::FrameRecord")]
 pub struct FrameRecord {
@@ -730,7 +736,7 @@ impl FrameRecord {
 /// Everything the estimator's stage took at one tick (real time): the tick's odometry, the
 /// frames, and the true Jacobian for the oracle. The stage is deterministic, so replaying these
 /// in order rebuilds its whole state bit for bit: the journal of a warm restart.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bincode::Encode, bincode::Decode)]
 #[repr(C)]
 #[type_name("uvs::EstimatorInput")]
 pub struct EstimatorInput {

@@ -1,0 +1,5 @@
+//! `uvs-bridge`: the bridge service.
+
+fn main() {
+    let _ = zenoh::Config::default();
+}
