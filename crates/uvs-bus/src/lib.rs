@@ -531,6 +531,17 @@ impl<T: Debug + Copy + ZeroCopySend + Sequenced + 'static> Publisher<T> {
         Ok(())
     }
 
+    /// Sends `value` with the number it already carries (a bridge forwarding what a publisher
+    /// on another host numbered: a jump still shows a sample lost anywhere before), and
+    /// notifies.
+    pub fn forward(&self, value: T) -> Result<(), BusError> {
+        let sample = try_ipc!(self.publisher.loan_uninit(), "loan on {}", self.topic)?;
+        SENDS.fetch_add(1, Ordering::Relaxed);
+        try_ipc!(sample.write_payload(value).send(), "send on {}", self.topic)?;
+        try_ipc!(self.notifier.notify(), "notify on {}", self.topic)?;
+        Ok(())
+    }
+
     /// Counts `n` samples this publisher was due to send and did not make (a clocked stage
     /// that skipped ticks): their numbers are never sent, so subscribers count them as gaps.
     pub fn skip(&self, n: u64) {
@@ -652,6 +663,15 @@ impl FramePublisher {
     pub fn send(&self, mut frame: FrameLoan) -> Result<(), BusError> {
         SENDS.fetch_add(1, Ordering::Relaxed);
         frame.user_header_mut().header.seq = self.seq.fetch_add(1, Ordering::Relaxed);
+        try_ipc!(frame.send(), "send on {}", self.topic)?;
+        try_ipc!(self.notifier.notify(), "notify on {}", self.topic)?;
+        Ok(())
+    }
+
+    /// Sends a loaned frame with the number its header already carries (a bridge forwarding a
+    /// frame numbered on another host), and notifies.
+    pub fn forward(&self, frame: FrameLoan) -> Result<(), BusError> {
+        SENDS.fetch_add(1, Ordering::Relaxed);
         try_ipc!(frame.send(), "send on {}", self.topic)?;
         try_ipc!(self.notifier.notify(), "notify on {}", self.topic)?;
         Ok(())
@@ -823,6 +843,11 @@ pub fn serve<E: From<BusError>>(
             }
         }
     }
+}
+
+/// Has SIGINT or SIGTERM arrived? (iceoryx2's signal handler, the one [`serve`] obeys.)
+pub fn termination_requested() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
 }
 
 /// The live nodes (name, pid) under a run prefix: another run that is still going.

@@ -135,11 +135,13 @@ pub enum StageId {
     Controller = 7,
     /// The latency probe (an observer; it publishes nothing but `Ready`).
     Probe = 8,
+    /// A bridge between hosts (its hop: received from the link, published on this host).
+    Bridge = 9,
 }
 
 impl StageId {
     /// Every stage.
-    pub const ALL: [StageId; 8] = [
+    pub const ALL: [StageId; 9] = [
         StageId::Supervisor,
         StageId::Odometry,
         StageId::Camera,
@@ -148,6 +150,7 @@ impl StageId {
         StageId::Estimator,
         StageId::Controller,
         StageId::Probe,
+        StageId::Bridge,
     ];
 
     /// The stage of a [`Hop::stage`] code.
@@ -166,6 +169,7 @@ impl StageId {
             StageId::Estimator => "estimator",
             StageId::Controller => "controller",
             StageId::Probe => "probe",
+            StageId::Bridge => "bridge",
         }
     }
 }
@@ -260,6 +264,24 @@ impl Header {
         } else {
             self.hops[n] = hop;
             self.hop_count = n as u32 + 1;
+        }
+    }
+
+    /// Moves every stamp (capture, tick start, each hop's) by `delta_ns`: a header that
+    /// arrives from another host is put on this host's clock by the measured offset between
+    /// the two. A stamp of 0 ("none") stays 0.
+    pub fn shift_clock(&mut self, delta_ns: i64) {
+        let shift = |t: &mut u64| {
+            if *t != 0 {
+                *t = t.saturating_add_signed(delta_ns);
+            }
+        };
+        shift(&mut self.capture_ns);
+        shift(&mut self.tick_ns);
+        let n = (self.hop_count as usize).min(MAX_HOPS);
+        for hop in &mut self.hops[..n] {
+            shift(&mut hop.recv_ns);
+            shift(&mut hop.publish_ns);
         }
     }
 

@@ -8,6 +8,7 @@
 //!   run's method and seed); the supervisor sends `GO` when all are ready and `EXIT` at the end.
 
 pub mod resume;
+pub mod routes;
 
 pub use resume::{Resume, RobotState};
 

@@ -9,4 +9,5 @@
 //! it.
 
 pub mod clock;
+pub mod host;
 pub mod wire;
