@@ -207,6 +207,7 @@ pub fn run(b: &PipelineBench) -> Result<PipelineReport> {
                 ready_timeout: Duration::from_secs(10),
                 probe: probed.then(|| json.clone()),
                 faults: Vec::new(),
+                host: None,
             };
             let records = run_pipeline(&scenario, &methods, &launch)?.into_complete()?;
             let hist = if probed { &mut with } else { &mut without };

@@ -306,6 +306,7 @@ pub fn run(b: &StageBench) -> Result<StageReport> {
         ready_timeout: Duration::from_secs(10),
         probe: None,
         faults: Vec::new(),
+        host: None,
     };
     uvs_bus::check_prefix(&launch.prefix)?;
     let _ = uvs_bus::remove_run_files(&launch.prefix);

@@ -102,6 +102,12 @@ fn main() -> ExitCode {
                     uvs_report::BatchStatus::Interrupted => 130,
                     _ => 1,
                 })
+            } else if let Some(part) = e.downcast_ref::<run::PartEnded>() {
+                eprintln!("error: {part}");
+                ExitCode::from(match part.status {
+                    uvs_report::BatchStatus::Interrupted => 130,
+                    _ => 1,
+                })
             } else if let Some(u) = e.downcast_ref::<UsageError>() {
                 eprintln!("error: {u}");
                 ExitCode::from(2)

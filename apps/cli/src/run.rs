@@ -38,6 +38,11 @@ pub struct RunArgs {
     /// clock reaches TICK (repeatable). summary.json lists every fault and restart.
     #[arg(long = "fault", value_name = "SERVICE@TICK[:KIND]")]
     faults: Vec<String>,
+    /// A pipeline across hosts ([hosts], pipeline.hosts): the host this is (default: the
+    /// supervisor's). On another host, `uvs run` starts that host's bridge and services and
+    /// follows the supervisor's host until it says EXIT; it writes nothing.
+    #[arg(long)]
+    host: Option<String>,
 }
 
 /// The probe's end-to-end row in one line.
@@ -54,6 +59,60 @@ pub fn probe_line(report: &serde_json::Value) -> String {
     }
 }
 
+/// This host's name for a pipeline across hosts (`--host`, else the supervisor's host), or
+/// `None` on one host.
+fn this_host(scenario: &uvs_config::Scenario, arg: Option<&str>) -> Result<Option<String>> {
+    if scenario.pipeline.hosts.is_empty() {
+        return match arg {
+            Some(h) => Err(UsageError(format!(
+                "--host {h}: this config runs on one host (it has no pipeline.hosts)"
+            ))
+            .into()),
+            None => Ok(None),
+        };
+    }
+    let host = arg
+        .or(scenario.host_of(uvs_config::SUPERVISOR))
+        .unwrap_or_default();
+    if !scenario.hosts.contains_key(host) {
+        let known: Vec<&str> = scenario.hosts.keys().map(String::as_str).collect();
+        return Err(UsageError(format!(
+            "--host {host}: allowed {} (the config's [hosts])",
+            known.join(", ")
+        ))
+        .into());
+    }
+    Ok(Some(host.to_owned()))
+}
+
+/// Another host's part of a pipeline: its services until the supervisor's host says `EXIT`.
+fn follow(scenario: &uvs_config::Scenario, launch: &Launch) -> Result<()> {
+    check_launch(scenario, launch).map_err(|e| UsageError(e.to_string()))?;
+    match uvs_supervisor::run_follower(scenario, launch).map_err(|e| {
+        match e.downcast_ref::<uvs_supervisor::PipelineError>() {
+            Some(p) => UsageError(p.to_string()).into(),
+            None => e,
+        }
+    })? {
+        uvs_supervisor::FollowerEnd::Exit => {
+            println!("the supervisor's host said EXIT; this host's part is done");
+            Ok(())
+        }
+        uvs_supervisor::FollowerEnd::Interrupted => Err(PartEnded {
+            host: launch.host.clone().unwrap_or_default(),
+            status: BatchStatus::Interrupted,
+            reason: "interrupted (SIGINT or SIGTERM)".into(),
+        }
+        .into()),
+        uvs_supervisor::FollowerEnd::Failed(why) => Err(PartEnded {
+            host: launch.host.clone().unwrap_or_default(),
+            status: BatchStatus::Failed,
+            reason: why,
+        }
+        .into()),
+    }
+}
+
 pub fn run(args: RunArgs) -> Result<()> {
     let overrides = overrides(&args.common, &args.methods, args.delay);
     let scenario = load(&args.common, &args.methods, args.delay)?;
@@ -66,6 +125,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| default_out(&args.common.config, "-run"));
+    let host = this_host(&scenario, args.host.as_deref())?;
     let launch = Launch {
         config: args.common.config.clone(),
         overrides,
@@ -78,14 +138,20 @@ pub fn run(args: RunArgs) -> Result<()> {
                 ServiceExe::SelfExe(exe)
             }
         },
-        ready_timeout: std::time::Duration::from_secs(10),
+        // Across hosts, the other hosts' bridges may come up later (started by hand).
+        ready_timeout: std::time::Duration::from_secs(if host.is_some() { 60 } else { 10 }),
         probe: args.probe.then(|| out.join("probe.json")),
         faults: args
             .faults
             .iter()
             .map(|f| f.parse::<FaultSpec>().map_err(UsageError))
             .collect::<Result<_, _>>()?,
+        host: host.clone(),
     };
+    let main = scenario.host_of(uvs_config::SUPERVISOR);
+    if host.is_some() && host.as_deref() != main {
+        return follow(&scenario, &launch);
+    }
     // Everything a launch can be refused for, then the output folder: before anything starts.
     check_launch(&scenario, &launch).map_err(|e| UsageError(e.to_string()))?;
     prepare_out(&out)?;
@@ -171,3 +237,17 @@ pub struct EndedEarly {
     /// Where the outputs are.
     pub out: PathBuf,
 }
+
+/// Another host's part of a pipeline ended before the supervisor's host said `EXIT` (exit
+/// status 130 if interrupted, else 1).
+#[derive(Debug, thiserror::Error)]
+#[error("host {host}'s part of the run ended early ({status:?}): {reason}")]
+pub struct PartEnded {
+    /// This host.
+    pub host: String,
+    /// How it ended.
+    pub status: BatchStatus,
+    /// Why.
+    pub reason: String,
+}
+

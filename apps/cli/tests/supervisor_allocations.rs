@@ -38,6 +38,7 @@ fn run(config: &str, tag: &str, steps: u64, extra: &[&str]) {
         ready_timeout: std::time::Duration::from_secs(10),
         probe: None,
         faults: Vec::new(),
+        host: None,
     };
     let bus = uvs_bus::counters();
     let records = uvs_supervisor::run_pipeline(&scenario, &[Method::Paper], &launch)

@@ -118,6 +118,7 @@ impl Service {
             };
             on(Wake::Control(&start))?;
             self.protocol.ready(r.run)?;
+            self.protocol.current.set(Some((r.run, true)));
             on(Wake::Control(&RunEvent::Go { run: r.run }))?;
         }
         let mut listeners = vec![self.protocol.control().listener()];
@@ -257,14 +258,19 @@ pub fn millis(ms: f64) -> std::time::Duration {
     std::time::Duration::from_secs_f64(ms.max(0.0) / 1000.0)
 }
 
-/// Logging to stderr, filtered by `RUST_LOG` (default `warn`); iceoryx2 logs errors only, unless
-/// `IOX2_LOG_LEVEL` says otherwise ([`uvs_bus::quiet_iceoryx2`]).
+/// The log filter without `RUST_LOG`: uvs's warnings, and of Zenoh's (the bridge) only errors
+/// (its warnings are about peers not up yet, which a bridge that starts first always sees).
+pub const QUIET_LOGS: &str =
+    "warn,zenoh=error,zenoh_transport=error,zenoh_link_tcp=error,zenoh_config=error";
+
+/// Logging to stderr, filtered by `RUST_LOG` (default [`QUIET_LOGS`]); iceoryx2 logs errors
+/// only, unless `IOX2_LOG_LEVEL` says otherwise ([`uvs_bus::quiet_iceoryx2`]).
 pub fn init_logging() {
     uvs_bus::quiet_iceoryx2();
     let _ = tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(QUIET_LOGS)),
         )
         .with_writer(std::io::stderr)
         .try_init();
@@ -406,6 +412,10 @@ pub struct Protocol {
     instance: u32,
     control: Subscriber<Control>,
     ready: Publisher<Ready>,
+    /// The run last started, and whether it has had its `GO`: a `START` sent again (over a
+    /// network the supervisor repeats it until every service answers) only says ready again,
+    /// and a repeated `GO` is ignored.
+    current: std::cell::Cell<Option<(u64, bool)>>,
 }
 
 /// What a control message asks of a service.
@@ -440,6 +450,7 @@ impl Protocol {
             instance,
             control,
             ready,
+            current: std::cell::Cell::new(None),
         };
         p.ready(u64::MAX)?;
         Ok(p)
@@ -468,10 +479,18 @@ impl Protocol {
         while let Some(event) = self.next()? {
             match event {
                 RunEvent::Start { run, .. } => {
-                    on_event(&event)?;
+                    if self.current.get().is_none_or(|(r, _)| r != run) {
+                        on_event(&event)?;
+                        self.current.set(Some((run, false)));
+                    }
                     self.ready(run)?;
                 }
-                RunEvent::Go { .. } => on_event(&event)?,
+                RunEvent::Go { run } => {
+                    if self.current.get() != Some((run, true)) {
+                        self.current.set(Some((run, true)));
+                        on_event(&event)?;
+                    }
+                }
                 RunEvent::Exit => return Ok(uvs_bus::Flow::Stop),
             }
         }

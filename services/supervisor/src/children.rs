@@ -213,6 +213,9 @@ fn command(launch: &Launch, spec: &ServiceSpec) -> Result<Command> {
     } else {
         spec.name.as_str()
     };
+    if spec.stage == StageId::Bridge {
+        return bridge_command(launch);
+    }
     let mut cmd = match &launch.services {
         ServiceExe::SelfExe(exe) => {
             let mut c = Command::new(exe);
@@ -242,6 +245,36 @@ fn command(launch: &Launch, spec: &ServiceSpec) -> Result<Command> {
     }
     if let Some(link) = spec.link {
         cmd.args(["--link", link.name()]);
+    }
+    Ok(cmd)
+}
+
+/// The bridge of this host: `uvs-bridge` beside the `uvs` executable (its own binary, so that
+/// `uvs` never builds Zenoh).
+fn bridge_command(launch: &Launch) -> Result<Command> {
+    let dir = match &launch.services {
+        ServiceExe::SelfExe(exe) => exe.parent().map(Path::to_path_buf).unwrap_or_default(),
+        ServiceExe::Binaries(dir) => dir.clone(),
+    };
+    let exe = dir.join("uvs-bridge");
+    if !exe.exists() {
+        return Err(PipelineError::Usage(format!(
+            "{} not found: a pipeline across hosts needs the bridge (cargo build --release -p uvs-bridge)",
+            exe.display()
+        ))
+        .into());
+    }
+    let host = launch.host.as_deref().unwrap_or_default();
+    let mut cmd = Command::new(exe);
+    cmd.arg("--config")
+        .arg(&launch.config)
+        .arg("--prefix")
+        .arg(&launch.prefix)
+        .args(["--host", host])
+        .stdin(Stdio::null())
+        .process_group(0);
+    for o in &launch.overrides {
+        cmd.arg("--set").arg(o);
     }
     Ok(cmd)
 }
@@ -297,7 +330,21 @@ pub fn wait_ready(
     run: u64,
     timeout: Duration,
 ) -> Result<Result<(), NotReady>> {
+    wait_ready_asking(ready_port, children, specs, run, timeout, None)
+}
+
+/// [`wait_ready`], asking again (`ask`) every `every` of the wait: over a network a `START`
+/// can be lost, and a service answers a repeated one by saying ready again.
+pub fn wait_ready_asking(
+    ready_port: &Subscriber<Ready>,
+    children: &mut Children,
+    specs: &[ServiceSpec],
+    run: u64,
+    timeout: Duration,
+    mut ask: Option<(Duration, &mut dyn FnMut() -> Result<()>)>,
+) -> Result<Result<(), NotReady>> {
     let deadline = Instant::now() + timeout;
+    let mut asked = Instant::now();
     let mut ready: BTreeMap<(u32, u32), bool> = specs
         .iter()
         .map(|s| ((s.stage as u32, s.instance), false))
@@ -315,6 +362,12 @@ pub fn wait_ready(
             }
             if ready.values().all(|&v| v) {
                 return Ok(Flow::Stop);
+            }
+            if let Some((every, ask)) = ask.as_mut()
+                && asked.elapsed() >= *every
+            {
+                asked = Instant::now();
+                ask()?;
             }
             if let Some(e) = children.exits().into_iter().next() {
                 failure = Some(NotReady::Exited(e));

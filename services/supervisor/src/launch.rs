@@ -60,6 +60,30 @@ pub fn services(scenario: &Scenario) -> Vec<ServiceSpec> {
         .collect()
 }
 
+/// The services of `scenario` that run on `host` (all of them on one host, `None`), and on a
+/// pipeline that spans hosts the host's bridge (`uvs-bridge`), first.
+pub fn local_services(scenario: &Scenario, host: Option<&str>) -> Vec<ServiceSpec> {
+    let Some(host) = host else {
+        return services(scenario);
+    };
+    let bridge = ServiceSpec {
+        name: BRIDGE.to_owned(),
+        stage: StageId::Bridge,
+        instance: 0,
+        link: None,
+    };
+    std::iter::once(bridge)
+        .chain(
+            services(scenario)
+                .into_iter()
+                .filter(|s| scenario.host_of(&s.name) == Some(host)),
+        )
+        .collect()
+}
+
+/// The bridge's service name.
+pub const BRIDGE: &str = "bridge";
+
 /// Which executables the services run as.
 #[derive(Debug, Clone)]
 pub enum ServiceExe {
@@ -86,6 +110,9 @@ pub struct Launch {
     pub probe: Option<PathBuf>,
     /// Faults to inject in the first run.
     pub faults: Vec<FaultSpec>,
+    /// This host's name in `[hosts]`, for a pipeline that spans hosts (`None`: one host). The
+    /// supervisor then starts only the services placed on this host, and the bridge.
+    pub host: Option<String>,
 }
 
 /// The running `uvs` executable and its directory (where cargo puts the service binaries too).

@@ -21,11 +21,14 @@ mod faults;
 pub mod launch;
 pub mod recorder;
 
-pub use children::{Children, Exit, NotReady, spawn, wait_ready};
+pub use children::{Children, Exit, NotReady, spawn, wait_ready, wait_ready_asking};
 pub use launch::{
-    FaultKind, FaultSpec, Launch, PipelineError, SERVICES, ServiceExe, ServiceSpec, current_exe,
-    services,
+    BRIDGE, FaultKind, FaultSpec, Launch, PipelineError, SERVICES, ServiceExe, ServiceSpec,
+    current_exe, local_services, services,
 };
+
+/// Across hosts, how often a `START` is sent again until every service has answered it.
+pub const START_AGAIN: Duration = Duration::from_millis(500);
 pub use recorder::RECORDER_WINDOW;
 
 use crate::children::{ProbeChild, wait_probe};
@@ -214,12 +217,15 @@ impl<'a> Supervisor<'a> {
                 None
             },
         };
+        // Every service of the pipeline answers each START; only those of this host (and its
+        // bridge, which is up once it reaches the other hosts' bridges) are started here.
         let specs = services(scenario);
-        let mut children = spawn(launch, &specs)?;
+        let local = local_services(scenario, launch.host.as_deref());
+        let mut children = spawn(launch, &local)?;
         wait_ready(
             &ports.ready,
             &mut children,
-            &specs,
+            &local,
             u64::MAX,
             launch.ready_timeout,
         )??;
@@ -322,12 +328,23 @@ impl<'a> Supervisor<'a> {
         };
         loop {
             ports.control.send(control(CONTROL_START))?;
-            let ready = wait_ready(
+            // Across hosts a START may be lost before the link has carried one: ask again.
+            let mut again = || -> Result<()> {
+                ports.control.send(control(CONTROL_START))?;
+                Ok(())
+            };
+            let ask = self
+                .launch
+                .host
+                .is_some()
+                .then_some((START_AGAIN, &mut again as &mut dyn FnMut() -> Result<()>));
+            let ready = wait_ready_asking(
                 &ports.ready,
                 children,
                 specs,
                 id.attempt,
                 self.launch.ready_timeout,
+                ask,
             )?;
             match ready {
                 Ok(()) => break,
@@ -631,4 +648,98 @@ impl<'a> Supervisor<'a> {
         }
         path
     }
+}
+
+/// How a follower host's part of a run ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum FollowerEnd {
+    /// The supervisor's host said `EXIT`.
+    Exit,
+    /// SIGINT or SIGTERM.
+    Interrupted,
+    /// A service here exited and may not restart (or the bridge went), with the reason.
+    Failed(String),
+}
+
+/// The part of a pipeline that runs on another host than the supervisor's (`launch.host`):
+/// starts the bridge and the services placed on this host, restarts them by their policy,
+/// and ends when the supervisor's host says `EXIT` (which the bridge brings here), on
+/// SIGINT/SIGTERM, or when a service may not restart. It records nothing: the supervisor's
+/// host records the run from what crosses.
+pub fn run_follower(scenario: &Scenario, launch: &Launch) -> Result<FollowerEnd> {
+    check_launch(scenario, launch)?;
+    let host = launch
+        .host
+        .clone()
+        .ok_or_else(|| PipelineError::Usage("a follower needs its host".into()))?;
+    let live = uvs_bus::live_nodes(&launch.prefix)?;
+    if let Some((name, pid)) = live.first() {
+        return Err(PipelineError::Usage(format!(
+            "run prefix {:?} is in use: a live process (pid {pid}) is its {name}",
+            launch.prefix
+        ))
+        .into());
+    }
+    let _ = uvs_bus::remove_run_files(&launch.prefix);
+    let end = follow(scenario, launch, &host);
+    let _ = uvs_bus::remove_run_files(&launch.prefix);
+    end
+}
+
+fn follow(scenario: &Scenario, launch: &Launch, host: &str) -> Result<FollowerEnd> {
+    let bus = Bus::open(&launch.prefix, "supervisor")?;
+    bus.cleanup_dead_nodes();
+    let qos = uvs_service::control_qos();
+    let control = bus.subscriber::<Control>(topic::CONTROL, &qos)?;
+    let ready = bus.subscriber::<Ready>(topic::READY, &qos)?;
+    let local = local_services(scenario, Some(host));
+    let mut children = spawn(launch, &local)?;
+    match wait_ready(&ready, &mut children, &local, u64::MAX, launch.ready_timeout)? {
+        Ok(()) => {}
+        Err(NotReady::Interrupted) => return Ok(FollowerEnd::Interrupted),
+        Err(e) => return Ok(FollowerEnd::Failed(e.to_string())),
+    }
+    let main = scenario.host_of(uvs_config::SUPERVISOR).unwrap_or("?");
+    println!(
+        "host {host}: {} services up, following the supervisor on host {main}",
+        local.len()
+    );
+    let mut faults = Faults::new(Vec::new());
+    let mut end = None;
+    let stopped = serve::<anyhow::Error>(
+        &[control.listener()],
+        WaitMode::Block,
+        Duration::from_millis(50),
+        || {
+            while let Some(c) = control.receive()? {
+                if c.command == uvs_msg::CONTROL_EXIT {
+                    end = Some(FollowerEnd::Exit);
+                    return Ok(Flow::Stop);
+                }
+            }
+            while ready.receive()?.is_some() {}
+            for exit in children.exits() {
+                if exit.name == BRIDGE {
+                    end = Some(FollowerEnd::Failed(format!(
+                        "{} (the link to the other hosts is gone)",
+                        exit.describe()
+                    )));
+                    return Ok(Flow::Stop);
+                }
+                if let Verdict::Fatal(why) = faults.on_exit(&exit, scenario, &children, 0, None) {
+                    end = Some(FollowerEnd::Failed(why));
+                    return Ok(Flow::Stop);
+                }
+            }
+            for (index, _) in faults.restarts_due() {
+                children.restart(launch, index, None)?;
+            }
+            Ok(Flow::Continue)
+        },
+    )?;
+    children.join(Duration::from_secs(3));
+    if stopped == uvs_bus::Stopped::Signal {
+        return Ok(FollowerEnd::Interrupted);
+    }
+    Ok(end.unwrap_or(FollowerEnd::Exit))
 }
