@@ -250,4 +250,3 @@ pub struct PartEnded {
     /// Why.
     pub reason: String,
 }
-

@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::{REALTIME, tmp, uvs};
+use common::{REALTIME, late, tmp, uvs};
 
 /// One real-time pipeline at a time: these test binaries are debug builds, and three pipelines
 /// of seven to nine processes on two cores miss their periods.
@@ -34,23 +34,6 @@ fn run(prefix: &str, extra: &[&str]) -> serde_json::Value {
         }
     }
     unreachable!()
-}
-
-/// Why a run did not keep its timing, from its own record: a tick its robot skipped, or more
-/// than 2 % of the periods in which the robot had no fresh command.
-fn late(s: &serde_json::Value) -> Option<String> {
-    let runs = s["runs"].as_array()?;
-    runs.iter().find_map(|r| {
-        let g = &r["gaps"];
-        let ticks = r["ticks"].as_u64().unwrap_or(0);
-        let (truth, still) = (g["truth"].as_u64()?, g["stood_still"].as_u64()?);
-        (truth > 0 || still * 50 > ticks).then(|| {
-            format!(
-                "{} seed {}: {truth} ticks skipped, {still} of {ticks} periods without a fresh command",
-                r["method"], r["seed"]
-            )
-        })
-    })
 }
 
 fn run_once(prefix: &str, extra: &[&str]) -> serde_json::Value {

@@ -694,7 +694,13 @@ fn follow(scenario: &Scenario, launch: &Launch, host: &str) -> Result<FollowerEn
     let ready = bus.subscriber::<Ready>(topic::READY, &qos)?;
     let local = local_services(scenario, Some(host));
     let mut children = spawn(launch, &local)?;
-    match wait_ready(&ready, &mut children, &local, u64::MAX, launch.ready_timeout)? {
+    match wait_ready(
+        &ready,
+        &mut children,
+        &local,
+        u64::MAX,
+        launch.ready_timeout,
+    )? {
         Ok(()) => {}
         Err(NotReady::Interrupted) => return Ok(FollowerEnd::Interrupted),
         Err(e) => return Ok(FollowerEnd::Failed(e.to_string())),

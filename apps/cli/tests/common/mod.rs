@@ -55,3 +55,20 @@ pub fn assert_usage_error(args: &[&str]) {
     assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
     assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
 }
+
+/// Why a run did not keep its timing, from its own record: a tick its robot skipped, or more
+/// than 2 % of the periods in which the robot had no fresh command.
+pub fn late(s: &serde_json::Value) -> Option<String> {
+    let runs = s["runs"].as_array()?;
+    runs.iter().find_map(|r| {
+        let g = &r["gaps"];
+        let ticks = r["ticks"].as_u64().unwrap_or(0);
+        let (truth, still) = (g["truth"].as_u64()?, g["stood_still"].as_u64()?);
+        (truth > 0 || still * 50 > ticks).then(|| {
+            format!(
+                "{} seed {}: {truth} ticks skipped, {still} of {ticks} periods without a fresh command",
+                r["method"], r["seed"]
+            )
+        })
+    })
+}

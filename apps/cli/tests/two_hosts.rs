@@ -1,0 +1,199 @@
+//! Two hosts on one machine: two network namespaces joined by a veth pair (10.77.0.1 and
+//! 10.77.0.2, the addresses of `configs/two-hosts.toml`, which exist only inside them). The
+//! camera host's part of `uvs run configs/two-hosts.toml --host cam` runs in one, the main
+//! host's in the other; the frames cross from one bridge to the other over Zenoh TCP, and the
+//! robot still servos: paper < 20 mm and < traditional / 5 over 5 seeds, with the probe showing
+//! the bridge hop. The namespaces (and the veth pair with them) are removed however the test
+//! ends; where they cannot be created (no CAP_NET_ADMIN, no `ip`), the test says so and skips.
+
+mod common;
+
+use common::{late, tmp};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const TWO_HOSTS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/two-hosts.toml");
+
+/// Runs `ip ARGS`; the error says what failed.
+fn ip(args: &[&str]) -> Result<(), String> {
+    let o = Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
+    if o.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "ip {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&o.stderr).trim()
+        ))
+    }
+}
+
+/// Two namespaces, `main` (10.77.0.1/24) and `cam` (10.77.0.2/24), joined by a veth pair;
+/// deleted on drop (which deletes the pair too).
+struct Hosts {
+    main: String,
+    cam: String,
+}
+
+impl Hosts {
+    fn create() -> Result<Self, String> {
+        let id = std::process::id();
+        let hosts = Hosts {
+            main: format!("uvsmain{id}"),
+            cam: format!("uvscam{id}"),
+        };
+        let (vm, vc) = (format!("uvm{id}"), format!("uvc{id}"));
+        // Every step after the first is undone by the drop, whichever fails.
+        ip(&["netns", "add", &hosts.main])?;
+        ip(&["netns", "add", &hosts.cam])?;
+        ip(&["link", "add", &vm, "type", "veth", "peer", "name", &vc])?;
+        ip(&["link", "set", &vm, "netns", &hosts.main])?;
+        ip(&["link", "set", &vc, "netns", &hosts.cam])?;
+        for (ns, dev, addr) in [
+            (&hosts.main, &vm, "10.77.0.1/24"),
+            (&hosts.cam, &vc, "10.77.0.2/24"),
+        ] {
+            ip(&["-n", ns, "addr", "add", addr, "dev", dev])?;
+            ip(&["-n", ns, "link", "set", dev, "up"])?;
+            ip(&["-n", ns, "link", "set", "lo", "up"])?;
+        }
+        Ok(hosts)
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        for ns in [&self.main, &self.cam] {
+            let _ = ip(&["netns", "del", ns]);
+        }
+    }
+}
+
+/// `uvs` inside namespace `ns`.
+fn uvs_in(ns: &str) -> Command {
+    let mut c = Command::new("ip");
+    c.args(["netns", "exec", ns, env!("CARGO_BIN_EXE_uvs")]);
+    c
+}
+
+/// One two-host run; the main host's summary.json and probe.json.
+fn run_once(hosts: &Hosts, tag: &str, out: &Path) -> (serde_json::Value, serde_json::Value) {
+    let (cam_prefix, main_prefix) = (format!("thc{tag}"), format!("thm{tag}"));
+    let mut cam = uvs_in(&hosts.cam)
+        .args(["run", TWO_HOSTS, "--host", "cam", "--prefix", &cam_prefix])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the camera host's part starts");
+    let main = uvs_in(&hosts.main)
+        .args([
+            "run",
+            TWO_HOSTS,
+            "--prefix",
+            &main_prefix,
+            "--probe",
+            "--seeds",
+            "5",
+        ])
+        .args(["--method", "traditional", "--method", "paper", "--out"])
+        .arg(out)
+        .output()
+        .expect("the main host's part runs");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let cam_status = loop {
+        if let Some(s) = cam.try_wait().expect("wait") {
+            break Some(s);
+        }
+        if Instant::now() > deadline {
+            let _ = cam.kill();
+            let _ = cam.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let cam_out = cam.wait_with_output().expect("output");
+    let text = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+    assert!(
+        main.status.success(),
+        "main host: {}\n{}",
+        text(&main.stdout),
+        text(&main.stderr)
+    );
+    assert!(
+        cam_status.is_some_and(|s| s.success()),
+        "camera host ({cam_status:?}): {}\n{}",
+        text(&cam_out.stdout),
+        text(&cam_out.stderr)
+    );
+    for p in [&cam_prefix, &main_prefix] {
+        assert!(
+            uvs_bus::run_files(p).is_empty(),
+            "left behind: {:?}",
+            uvs_bus::run_files(p)
+        );
+    }
+    let read = |f: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(out.join(f)).expect(f)).expect("JSON")
+    };
+    (read("summary.json"), read("probe.json"))
+}
+
+#[test]
+fn a_camera_on_another_host_servos_over_zenoh_tcp() {
+    let bridge = PathBuf::from(env!("CARGO_BIN_EXE_uvs")).with_file_name("uvs-bridge");
+    if !bridge.exists() {
+        eprintln!(
+            "SKIPPED: {} is not built (cargo test --workspace builds it)",
+            bridge.display()
+        );
+        return;
+    }
+    let hosts = match Hosts::create() {
+        Ok(h) => h,
+        Err(why) => {
+            eprintln!("SKIPPED: cannot create network namespaces here: {why}");
+            return;
+        }
+    };
+    let out = tmp("two-hosts");
+    let mut result = None;
+    for attempt in 1..=3 {
+        let (summary, probe) = run_once(&hosts, &attempt.to_string(), &out);
+        match late(&summary) {
+            Some(why) if attempt < 3 => {
+                eprintln!("the machine did not let the run keep its timing ({why}); once more")
+            }
+            _ => {
+                result = Some((summary, probe));
+                break;
+            }
+        }
+    }
+    let (summary, probe) = result.expect("a run");
+    let _ = std::fs::remove_dir_all(&out);
+    let steady = |m: &str| {
+        summary["methods"][m]["steady_rms_mm"]
+            .as_f64()
+            .unwrap_or(f64::NAN)
+    };
+    let (paper, traditional) = (steady("paper"), steady("traditional"));
+    assert!(paper < 20.0, "paper {paper} mm");
+    assert!(
+        paper < traditional / 5.0,
+        "paper {paper} mm, traditional {traditional} mm"
+    );
+    let rows = probe["latencies"].as_array().expect("latencies");
+    let hop = rows
+        .iter()
+        .find(|r| r["what"] == "camera → bridge")
+        .unwrap_or_else(|| panic!("no bridge hop in the probe: {probe}"));
+    assert!(hop["count"].as_u64().unwrap_or(0) > 0, "{hop}");
+    eprintln!(
+        "paper {paper:.2} mm, traditional {traditional:.1} mm; camera → bridge p50 {:.0} µs",
+        hop["p50_us"].as_f64().unwrap_or(f64::NAN)
+    );
+}
