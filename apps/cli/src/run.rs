@@ -184,6 +184,12 @@ pub fn run(args: RunArgs) -> Result<()> {
             tick(f.recovered_tick),
         );
     }
+    for c in &outcome.clocks {
+        println!(
+            "clock of host {}: {:+.3} ms ± {:.3} ms relative to this host's ({} exchanges); its stamps were read on this host's clock",
+            c.host, c.offset_ms, c.bound_ms, c.exchanges
+        );
+    }
     if scenario.realtime() {
         let p = &scenario.pipeline;
         println!(

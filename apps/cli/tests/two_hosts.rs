@@ -40,8 +40,8 @@ struct Hosts {
 }
 
 impl Hosts {
-    fn create() -> Result<Self, String> {
-        let id = std::process::id();
+    fn create(tag: &str) -> Result<Self, String> {
+        let id = format!("{tag}{}", std::process::id());
         let hosts = Hosts {
             main: format!("uvsmain{id}"),
             cam: format!("uvscam{id}"),
@@ -80,26 +80,27 @@ fn uvs_in(ns: &str) -> Command {
     c
 }
 
-/// One two-host run; the main host's summary.json and probe.json.
-fn run_once(hosts: &Hosts, tag: &str, out: &Path) -> (serde_json::Value, serde_json::Value) {
+/// One two-host run (`args`: the main host's further arguments, `skew_ns`: how far the camera
+/// host's clock is moved); the main host's summary.json and probe.json.
+fn run_once(
+    hosts: &Hosts,
+    tag: &str,
+    out: &Path,
+    args: &[&str],
+    skew_ns: i64,
+) -> (serde_json::Value, serde_json::Value) {
     let (cam_prefix, main_prefix) = (format!("thc{tag}"), format!("thm{tag}"));
     let mut cam = uvs_in(&hosts.cam)
         .args(["run", TWO_HOSTS, "--host", "cam", "--prefix", &cam_prefix])
+        .env(uvs_msg::CLOCK_SKEW_VAR, skew_ns.to_string())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .expect("the camera host's part starts");
     let main = uvs_in(&hosts.main)
-        .args([
-            "run",
-            TWO_HOSTS,
-            "--prefix",
-            &main_prefix,
-            "--probe",
-            "--seeds",
-            "5",
-        ])
-        .args(["--method", "traditional", "--method", "paper", "--out"])
+        .args(["run", TWO_HOSTS, "--prefix", &main_prefix, "--probe"])
+        .args(args)
+        .arg("--out")
         .arg(out)
         .output()
         .expect("the main host's part runs");
@@ -142,39 +143,65 @@ fn run_once(hosts: &Hosts, tag: &str, out: &Path) -> (serde_json::Value, serde_j
     (read("summary.json"), read("probe.json"))
 }
 
-#[test]
-fn a_camera_on_another_host_servos_over_zenoh_tcp() {
+/// The two hosts, or why the test skips (printed).
+fn hosts(tag: &str) -> Option<Hosts> {
     let bridge = PathBuf::from(env!("CARGO_BIN_EXE_uvs")).with_file_name("uvs-bridge");
     if !bridge.exists() {
         eprintln!(
             "SKIPPED: {} is not built (cargo test --workspace builds it)",
             bridge.display()
         );
-        return;
+        return None;
     }
-    let hosts = match Hosts::create() {
-        Ok(h) => h,
+    match Hosts::create(tag) {
+        Ok(h) => Some(h),
         Err(why) => {
             eprintln!("SKIPPED: cannot create network namespaces here: {why}");
-            return;
+            None
         }
-    };
-    let out = tmp("two-hosts");
-    let mut result = None;
-    for attempt in 1..=3 {
-        let (summary, probe) = run_once(&hosts, &attempt.to_string(), &out);
-        match late(&summary) {
+    }
+}
+
+/// One two-host pipeline at a time (debug builds on two cores).
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// A two-host run that kept its timing (at most three tries; see realtime.rs).
+fn run(
+    hosts: &Hosts,
+    tag: &str,
+    args: &[&str],
+    skew_ns: i64,
+) -> (serde_json::Value, serde_json::Value) {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tmp(&format!("two-hosts-{tag}"));
+    let mut attempt = 1;
+    loop {
+        let r = run_once(hosts, &format!("{tag}{attempt}"), &out, args, skew_ns);
+        match late(&r.0) {
             Some(why) if attempt < 3 => {
-                eprintln!("the machine did not let the run keep its timing ({why}); once more")
+                eprintln!("the machine did not let the run keep its timing ({why}); once more");
+                attempt += 1;
             }
             _ => {
-                result = Some((summary, probe));
-                break;
+                let _ = std::fs::remove_dir_all(&out);
+                return r;
             }
         }
     }
-    let (summary, probe) = result.expect("a run");
-    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_camera_on_another_host_servos_over_zenoh_tcp() {
+    let Some(hosts) = hosts("s") else { return };
+    let args = [
+        "--seeds",
+        "5",
+        "--method",
+        "traditional",
+        "--method",
+        "paper",
+    ];
+    let (summary, probe) = run(&hosts, "s", &args, 0);
     let steady = |m: &str| {
         summary["methods"][m]["steady_rms_mm"]
             .as_f64()
@@ -195,5 +222,45 @@ fn a_camera_on_another_host_servos_over_zenoh_tcp() {
     eprintln!(
         "paper {paper:.2} mm, traditional {traditional:.1} mm; camera → bridge p50 {:.0} µs",
         hop["p50_us"].as_f64().unwrap_or(f64::NAN)
+    );
+}
+
+/// With the camera host's clock 37 ms ahead, the bridge measures the offset within 1 ms, and
+/// the ages of the frames the estimator took (read on the main host's clock) are within 1 ms of
+/// those of the same run without the offset: every stamp that crossed was moved onto this
+/// host's clock (the latency stage releases each frame 40 ms after its capture, so a stamp
+/// 37 ms off would move every age by 37 ms).
+#[test]
+fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_hosts_clock() {
+    let Some(hosts) = hosts("o") else { return };
+    let args = ["--seeds", "1", "--method", "paper"];
+    let (plain, _) = run(&hosts, "o0", &args, 0);
+    let (skewed, _) = run(&hosts, "o37", &args, 37_000_000);
+    let offset = |s: &serde_json::Value| -> (f64, f64) {
+        let c = &s["clocks"][0];
+        assert_eq!(c["host"], "cam", "{s}");
+        (
+            c["offset_ms"].as_f64().expect("offset"),
+            c["bound_ms"].as_f64().expect("bound"),
+        )
+    };
+    let age = |s: &serde_json::Value| {
+        s["measured_delay"]["paper"]["age_ms_p50"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no measured delay: {s}"))
+    };
+    let ((o0, b0), (o37, b37)) = (offset(&plain), offset(&skewed));
+    eprintln!(
+        "offset {o0:+.3} ± {b0:.3} ms and {o37:+.3} ± {b37:.3} ms; frame age p50 {:.3} ms and {:.3} ms",
+        age(&plain),
+        age(&skewed)
+    );
+    assert!(o0.abs() < 1.0, "no offset: {o0} ms");
+    assert!((o37 - 37.0).abs() < 1.0, "37 ms offset: {o37} ms");
+    assert!(
+        (age(&skewed) - age(&plain)).abs() < 1.0,
+        "frame ages {} ms with the offset, {} ms without",
+        age(&skewed),
+        age(&plain)
     );
 }

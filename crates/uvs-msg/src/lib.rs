@@ -50,6 +50,8 @@ pub mod topic {
     /// Estimator → supervisor (real time): what the estimator took at each tick, the journal
     /// a restarted estimator replays to get its state back.
     pub const ESTIMATOR_INPUT: &str = "uvs/estimator_input";
+    /// [`crate::ClockOffset`]: a bridge's measured offset to another host's clock.
+    pub const CLOCK_OFFSET: &str = "uvs/clock_offset";
 }
 
 /// A sample with a [`Header`] and a run index: what a latency stage can hold back.
@@ -108,7 +110,58 @@ macro_rules! unsequenced {
     )*};
 }
 
-unsequenced!(Control, Ready, Recorded);
+unsequenced!(Control, Ready, Recorded, ClockOffset);
+
+/// The longest host name a [`ClockOffset`] carries.
+pub const HOST_NAME_LEN: usize = 32;
+
+/// A bridge's estimate of another host's clock relative to its own (the NTP exchange's
+/// tightest round trip of its window): stamps from `host` are moved by `-offset_ns` as they
+/// arrive. Published by each bridge every 100 ms, for the supervisor and the probe.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, bincode::Encode, bincode::Decode)]
+#[repr(C)]
+#[type_name("uvs::ClockOffset")]
+pub struct ClockOffset {
+    /// The other host's name, UTF-8, zero-padded.
+    pub host: [u8; HOST_NAME_LEN],
+    /// Its clock minus this host's, ns.
+    pub offset_ns: i64,
+    /// The true offset is within `offset_ns ± bound_ns`, ns.
+    pub bound_ns: u64,
+    /// Exchanges in the estimator's window.
+    pub exchanges: u32,
+    /// Padding.
+    pub reserved: u32,
+    /// When the estimate was published (this host's CLOCK_MONOTONIC ns).
+    pub measured_ns: u64,
+}
+
+impl ClockOffset {
+    /// The offset to `host` (a longer name is cut at [`HOST_NAME_LEN`] bytes).
+    pub fn new(host: &str, offset_ns: i64, bound_ns: u64, exchanges: u32) -> Self {
+        let mut name = [0u8; HOST_NAME_LEN];
+        let n = host.len().min(HOST_NAME_LEN);
+        name[..n].copy_from_slice(&host.as_bytes()[..n]);
+        Self {
+            host: name,
+            offset_ns,
+            bound_ns,
+            exchanges,
+            reserved: 0,
+            measured_ns: monotonic_ns(),
+        }
+    }
+
+    /// The other host's name.
+    pub fn host(&self) -> String {
+        let end = self
+            .host
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(HOST_NAME_LEN);
+        String::from_utf8_lossy(&self.host[..end]).into_owned()
+    }
+}
 
 /// `frame_seq` of a sample that derives from no frame ("no frame yet").
 pub const NO_FRAME: u64 = u64::MAX;
@@ -294,12 +347,28 @@ impl Header {
     }
 }
 
-/// CLOCK_MONOTONIC now, ns: the one clock every stamp uses, shared by all processes.
+/// CLOCK_MONOTONIC now, ns: the one clock every stamp uses, shared by all processes of a
+/// host. [`CLOCK_SKEW_VAR`] in the environment moves it, for the processes that read it (a
+/// test of a host whose clock differs from another's).
 pub fn monotonic_ns() -> u64 {
     use iceoryx2_bb_posix::clock::{ClockType, Time};
-    Time::now_with_clock(ClockType::Monotonic)
+    let now = Time::now_with_clock(ClockType::Monotonic)
         .map(|t| t.as_duration().as_nanos() as u64)
-        .unwrap_or(0)
+        .unwrap_or(0);
+    now.saturating_add_signed(clock_skew_ns())
+}
+
+/// The environment variable that moves this process's [`monotonic_ns`] by that many ns.
+pub const CLOCK_SKEW_VAR: &str = "UVS_CLOCK_SKEW_NS";
+
+fn clock_skew_ns() -> i64 {
+    static SKEW: std::sync::OnceLock<i64> = std::sync::OnceLock::new();
+    *SKEW.get_or_init(|| {
+        std::env::var(CLOCK_SKEW_VAR)
+            .ok()
+            .and_then(|v| v.trim().parse().ok())
+            .unwrap_or(0)
+    })
 }
 
 /// How a run's processes should behave (published by the supervisor).

@@ -99,6 +99,9 @@ struct SummaryFile<'a> {
     /// What went wrong without ending the batch.
     #[serde(skip_serializing_if = "<[String]>::is_empty")]
     warnings: &'a [String],
+    /// Across hosts: each other host's clock offset, as measured.
+    #[serde(skip_serializing_if = "<[crate::outcome::ClockRecord]>::is_empty")]
+    clocks: &'a [crate::outcome::ClockRecord],
 }
 
 /// Per method, the measured delay of the frames the estimator took (`uvs run` only).
@@ -175,6 +178,7 @@ pub fn write_sim(
             .collect(),
         faults: &outcome.faults,
         warnings: &outcome.warnings,
+        clocks: &outcome.clocks,
         config: scenario,
         mode: scenario.pipeline.mode,
         measured_delay: delays

@@ -20,7 +20,7 @@ pub mod summary;
 pub use files::{
     ReportError, SweepRow, delay_table, measured_delays, method_summaries, write_sim, write_sweep,
 };
-pub use outcome::{BatchOutcome, BatchStatus, FaultRecord, Gaps, recovered_tick};
+pub use outcome::{BatchOutcome, BatchStatus, ClockRecord, FaultRecord, Gaps, recovered_tick};
 pub use record::{FrameDelay, RunRecord, StepInputs, record_step};
 pub use steps::{STEPS_HEADER, StepRow, write_steps_csv};
 pub use summary::{

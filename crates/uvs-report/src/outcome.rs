@@ -121,7 +121,7 @@ pub fn recovered_tick(
 }
 
 /// How a batch ended: `summary.json`'s status, reason, faults and warnings.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct BatchOutcome {
     /// How it ended.
     pub status: BatchStatus,
@@ -131,6 +131,24 @@ pub struct BatchOutcome {
     pub faults: Vec<FaultRecord>,
     /// What went wrong without ending the batch (e.g. an estimator that took no frame).
     pub warnings: Vec<String>,
+    /// Across hosts: the offset of each other host's clock, as this host's bridge last
+    /// measured it (empty on one host).
+    pub clocks: Vec<ClockRecord>,
+}
+
+/// Another host's clock relative to this one's, as `summary.json` gives it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ClockRecord {
+    /// The other host.
+    pub host: String,
+    /// Its clock minus this host's, ms (the stamps that came from it were moved by minus
+    /// this).
+    pub offset_ms: f64,
+    /// The true offset is within `offset_ms ± bound_ms` (half the round trip of the exchange
+    /// it comes from), ms.
+    pub bound_ms: f64,
+    /// Exchanges in the bridge's window.
+    pub exchanges: u32,
 }
 
 impl BatchOutcome {
@@ -141,6 +159,7 @@ impl BatchOutcome {
             reason: None,
             faults: Vec::new(),
             warnings: Vec::new(),
+            clocks: Vec::new(),
         }
     }
 }

@@ -406,6 +406,20 @@ pub fn control_qos() -> Qos {
     }
 }
 
+/// Queue sizes of the clock-offset topic: the newest estimates only, never a publisher that
+/// waits (a bridge must not stall on a reader that drains once a run).
+pub fn clock_qos() -> Qos {
+    Qos {
+        buffer: 8,
+        borrowed: 1,
+        history: 1,
+        loans: 2,
+        subscribers: 4,
+        publishers: 4,
+        overflow: true,
+    }
+}
+
 /// The run protocol's ports of one service.
 pub struct Protocol {
     stage: StageId,

@@ -24,8 +24,8 @@ use std::time::Duration;
 use uvs_bus::{Bus, Flow, FramePublisher, FrameSubscriber, Publisher, Subscriber, WaitMode};
 use uvs_config::Scenario;
 use uvs_msg::{
-    CONTROL_EXIT, CommandMsg, Control, EstimateMsg, EstimatorInput, Features, Odometry, Ready,
-    Recorded, StageId, Truth, monotonic_ns,
+    CONTROL_EXIT, ClockOffset, CommandMsg, Control, EstimateMsg, EstimatorInput, Features,
+    Odometry, Ready, Recorded, StageId, Truth, monotonic_ns,
 };
 use uvs_service::routes::{Carries, Route, routes};
 use zenoh::Wait;
@@ -116,6 +116,15 @@ impl Clocks {
             .entry(peer.to_owned())
             .or_insert_with(|| OffsetEstimator::new(CLOCK_WINDOW))
             .add(e);
+    }
+
+    /// Every peer's estimate so far.
+    fn estimates(&self) -> Vec<(String, crate::clock::OffsetEstimate)> {
+        let peers = self.peers.lock().unwrap_or_else(|p| p.into_inner());
+        peers
+            .iter()
+            .filter_map(|(p, e)| Some((p.clone(), e.estimate()?)))
+            .collect()
     }
 
     /// The offset to add to a stamp of `peer`'s clock to read it on this host's, ns.
@@ -604,6 +613,8 @@ pub fn run(args: &BridgeArgs) -> Result<()> {
         arriving = subscribers.len(),
         "bridge up"
     );
+    let offsets =
+        bus.publisher::<ClockOffset>(uvs_msg::topic::CLOCK_OFFSET, &uvs_service::clock_qos())?;
     let listeners: Vec<&uvs_bus::Wakeup> = outbound.iter().map(Outbound::listener).collect();
     let mut next_probe = 0u64;
     let mut probe_id = 0u64;
@@ -633,6 +644,14 @@ pub fn run(args: &BridgeArgs) -> Result<()> {
                 );
                 put(&probes, msg)?;
                 next_probe = now + CLOCK_PERIOD.as_nanos() as u64;
+                for (peer, e) in clocks.estimates() {
+                    offsets.send(ClockOffset::new(
+                        &peer,
+                        e.offset_ns,
+                        e.bound_ns,
+                        e.exchanges as u32,
+                    ))?;
+                }
             }
             Ok(Flow::WakeIn(Duration::from_nanos(
                 next_probe.saturating_sub(now),

@@ -178,6 +178,8 @@ struct Supervisor<'a> {
     launch: &'a Launch,
     faults: Faults,
     resume_files: Vec<PathBuf>,
+    /// Across hosts: the newest measured offset of each other host's clock.
+    clocks: std::collections::BTreeMap<String, uvs_msg::ClockOffset>,
 }
 
 impl<'a> Supervisor<'a> {
@@ -187,6 +189,7 @@ impl<'a> Supervisor<'a> {
             launch,
             faults: Faults::new(launch.faults.clone()),
             resume_files: Vec::new(),
+            clocks: Default::default(),
         }
     }
 
@@ -206,6 +209,14 @@ impl<'a> Supervisor<'a> {
             features: bus.subscriber::<Features>(topic::FEATURES, &data)?,
             estimate: bus.subscriber::<EstimateMsg>(topic::ESTIMATE, &data)?,
             command: bus.subscriber::<CommandMsg>(topic::COMMAND, &data)?,
+            clock: if launch.host.is_some() {
+                Some(bus.subscriber::<uvs_msg::ClockOffset>(
+                    topic::CLOCK_OFFSET,
+                    &uvs_service::clock_qos(),
+                )?)
+            } else {
+                None
+            },
             odometry: if realtime {
                 Some(bus.subscriber::<Odometry>(topic::ODOMETRY, &data)?)
             } else {
@@ -301,6 +312,17 @@ impl<'a> Supervisor<'a> {
         if let Some(state) = cut_short {
             records.push(self.record(&state, &camera, false)?);
         }
+        self.drain_clocks(&ports)?;
+        outcome.clocks = self
+            .clocks
+            .values()
+            .map(|c| uvs_report::ClockRecord {
+                host: c.host(),
+                offset_ms: c.offset_ns as f64 / 1e6,
+                bound_ms: c.bound_ns as f64 / 1e6,
+                exchanges: c.exchanges,
+            })
+            .collect();
         outcome.faults = std::mem::take(&mut self.faults.records);
         outcome.warnings = uvs_report::outcome::warnings(&records);
         Ok(PipelineOutcome { records, outcome })
@@ -542,6 +564,7 @@ impl<'a> Supervisor<'a> {
                     window: RECORDER_WINDOW,
                 })?;
             }
+            self.drain_clocks(ports)?;
             let newest = state.newest_tick();
             self.faults.inject(children, state.index, newest);
             self.faults.continue_due(children, newest);
@@ -637,6 +660,16 @@ impl<'a> Supervisor<'a> {
             });
         }
         Ok(record)
+    }
+
+    /// Keeps the newest clock offset of each other host the bridge measured.
+    fn drain_clocks(&mut self, ports: &Ports) -> Result<()> {
+        if let Some(sub) = &ports.clock {
+            while let Some(c) = sub.receive()? {
+                self.clocks.insert(c.host(), c);
+            }
+        }
+        Ok(())
     }
 
     /// Where the resume file of the service at `index` goes.

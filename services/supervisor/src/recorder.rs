@@ -49,6 +49,8 @@ pub(crate) struct Ports {
     pub(crate) features: Subscriber<Features>,
     pub(crate) estimate: Subscriber<EstimateMsg>,
     pub(crate) command: Subscriber<CommandMsg>,
+    /// Across hosts: the bridge's measured offsets to the other hosts' clocks.
+    pub(crate) clock: Option<Subscriber<uvs_msg::ClockOffset>>,
     /// Real time: the odometry (the direct topic) and the estimator's journal.
     pub(crate) odometry: Option<Subscriber<Odometry>>,
     pub(crate) journal: Option<Subscriber<EstimatorInput>>,
