@@ -235,7 +235,7 @@ fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_host
     let Some(hosts) = hosts("o") else { return };
     let args = ["--seeds", "1", "--method", "paper"];
     let (plain, _) = run(&hosts, "o0", &args, 0);
-    let (skewed, _) = run(&hosts, "o37", &args, 37_000_000);
+    let (skewed, probe) = run(&hosts, "o37", &args, 37_000_000);
     let offset = |s: &serde_json::Value| -> (f64, f64) {
         let c = &s["clocks"][0];
         assert_eq!(c["host"], "cam", "{s}");
@@ -257,6 +257,11 @@ fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_host
     );
     assert!(o0.abs() < 1.0, "no offset: {o0} ms");
     assert!((o37 - 37.0).abs() < 1.0, "37 ms offset: {o37} ms");
+    // The probe's table says so too.
+    let c = &probe["clocks"][0];
+    assert_eq!(c["host"], "cam", "{probe}");
+    let probed = c["offset_ms"].as_f64().expect("offset");
+    assert!((probed - 37.0).abs() < 1.0, "the probe: {probed} ms");
     assert!(
         (age(&skewed) - age(&plain)).abs() < 1.0,
         "frame ages {} ms with the offset, {} ms without",

@@ -10,6 +10,7 @@
 use crate::{ProbeStats, Quantiles, TopicRole};
 use anyhow::{Context, Result};
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use uvs_bus::{Bus, Flow, FrameTap, Tap, WaitMode, serve};
@@ -70,6 +71,21 @@ pub struct ProbeReport {
     pub topics: Vec<TopicRow>,
     /// Per stage compute, per hop transport, end to end.
     pub latencies: Vec<LatencyRow>,
+    /// Across hosts: each other host's clock as this host's bridge measures it (the stamps
+    /// from it are read on this host's clock).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub clocks: Vec<ClockRow>,
+}
+
+/// Another host's clock relative to this one's.
+#[derive(Debug, Clone, Serialize)]
+pub struct ClockRow {
+    /// The other host.
+    pub host: String,
+    /// Its clock minus this host's, ms.
+    pub offset_ms: f64,
+    /// The true offset is within `offset_ms ± bound_ms`, ms.
+    pub bound_ms: f64,
 }
 
 fn stage_name(code: u32) -> String {
@@ -116,6 +132,7 @@ impl ProbeReport {
             attached_s: attached.as_secs_f64(),
             topics,
             latencies,
+            clocks: Vec::new(),
         }
     }
 
@@ -142,7 +159,26 @@ impl ProbeReport {
                 l.kind, l.what, q.count, q.p50_us, q.p90_us, q.p99_us, q.p999_us, q.max_us
             );
         }
+        for c in &self.clocks {
+            s += &format!(
+                "clock of host {}: {:+.3} ms ± {:.3} ms (its stamps read on this host's clock)\n",
+                c.host, c.offset_ms, c.bound_ms
+            );
+        }
         s
+    }
+
+    /// The report with the newest clock offsets of the other hosts.
+    pub fn with_clocks(mut self, clocks: &BTreeMap<String, uvs_msg::ClockOffset>) -> Self {
+        self.clocks = clocks
+            .values()
+            .map(|c| ClockRow {
+                host: c.host(),
+                offset_ms: c.offset_ns as f64 / 1e6,
+                bound_ms: c.bound_ns as f64 / 1e6,
+            })
+            .collect();
+        self
     }
 }
 
@@ -268,6 +304,9 @@ pub fn run(args: &ProbeArgs) -> Result<ProbeReport> {
     let mut last_print = Instant::now();
     let mut ready = None::<uvs_bus::Publisher<uvs_msg::Ready>>;
     let mut ready_sent = 0u32;
+    // Across hosts, the bridge's clock offsets (a topic only a bridge publishes).
+    let mut clock_tap = None::<Tap<uvs_msg::ClockOffset>>;
+    let mut clocks = BTreeMap::new();
     let end = args
         .duration
         .map(|s| started + Duration::from_secs_f64(s.max(0.0)));
@@ -281,6 +320,9 @@ pub fn run(args: &ProbeArgs) -> Result<ProbeReport> {
                 }
             }
             pending = still;
+            if clock_tap.is_none() {
+                clock_tap = bus.tap(topic::CLOCK_OFFSET)?;
+            }
             // Tell a supervisor that started us that we are attached, at the first passes
             // (a sample sent before the subscriber has connected to the new publisher is lost;
             // only a few, as the protocol topic does not drop and nobody may drain it later).
@@ -306,11 +348,18 @@ pub fn run(args: &ProbeArgs) -> Result<ProbeReport> {
         for t in &taps {
             t.drain(&mut stats, now)?;
         }
+        if let Some(tap) = &clock_tap {
+            while let Some(c) = tap.receive()? {
+                clocks.insert(c.host(), c);
+            }
+        }
         if !args.quiet && last_print.elapsed() >= Duration::from_secs(1) {
             last_print = Instant::now();
             print!(
                 "{}",
-                ProbeReport::new(&args.prefix, started.elapsed(), &stats).table()
+                ProbeReport::new(&args.prefix, started.elapsed(), &stats)
+                    .with_clocks(&clocks)
+                    .table()
             );
         }
         Ok(match end {
@@ -318,7 +367,7 @@ pub fn run(args: &ProbeArgs) -> Result<ProbeReport> {
             _ => Flow::WakeIn(DRAIN),
         })
     })?;
-    let report = ProbeReport::new(&args.prefix, started.elapsed(), &stats);
+    let report = ProbeReport::new(&args.prefix, started.elapsed(), &stats).with_clocks(&clocks);
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
