@@ -72,6 +72,12 @@ fn extractor(format: PixelFormat) -> FeatureExtractor {
 }
 
 fn worst_error(k1: f64, format: PixelFormat) -> f64 {
+    worst_error_through(k1, format, None)
+}
+
+/// The worst centroid error over the workspace's five poses; `jpeg`: each frame crosses as a
+/// JPEG of that quality first (encoded and decoded, as on a link between hosts).
+fn worst_error_through(k1: f64, format: PixelFormat, jpeg: Option<u8>) -> f64 {
     let cam = camera(k1);
     let g = FrameGeometry::packed(640, 480, format);
     let mut renderer = SceneRenderer::new(cam.clone(), g, render_config(format, 0.0), 0);
@@ -88,6 +94,11 @@ fn worst_error(k1: f64, format: PixelFormat) -> f64 {
         let robot = Vec2::new(rx, ry);
         let target = Vec2::new(-rx * 0.5 + 60.0, 480.0 + 0.3 * ry);
         renderer.render(&robot, &target, &mut frame).unwrap();
+        if let Some(q) = jpeg {
+            let mut bytes = Vec::new();
+            uvs_jpeg::encode(&g, &frame, q, &mut bytes).unwrap();
+            uvs_jpeg::decode_into(&bytes, &g, &mut frame).unwrap();
+        }
         let d = ex.extract(&g, &frame).unwrap();
         for (pos, det) in [(robot, d.robot), (target, d.target)] {
             let truth = cam.project_plane(&pos).unwrap();
@@ -95,7 +106,7 @@ fn worst_error(k1: f64, format: PixelFormat) -> f64 {
             worst = worst.max((det.centroid - truth).norm());
         }
     }
-    eprintln!("k1 = {k1}, {format:?}: worst centroid error {worst:.4} px");
+    eprintln!("k1 = {k1}, {format:?}, jpeg {jpeg:?}: worst centroid error {worst:.4} px");
     worst
 }
 
@@ -179,4 +190,17 @@ fn off_image_and_tiny_markers_are_not_found() {
         "{:?}",
         d.robot
     );
+}
+
+/// Frames that crossed as JPEG at the default quality (90) keep the extractor's accuracy; at
+/// lower qualities the figures are printed (README: link compression).
+#[test]
+fn centroids_survive_jpeg_at_the_default_quality() {
+    for q in [50, 75] {
+        worst_error_through(0.0, PixelFormat::Rgb8, Some(q));
+    }
+    let e = worst_error_through(0.0, PixelFormat::Rgb8, Some(uvs_jpeg::DEFAULT_QUALITY));
+    assert!(e < 0.05, "worst centroid error through JPEG {e} px");
+    let e = worst_error_through(0.0, PixelFormat::Mono8, Some(uvs_jpeg::DEFAULT_QUALITY));
+    assert!(e < 0.05, "mono, worst centroid error through JPEG {e} px");
 }
