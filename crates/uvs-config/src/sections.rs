@@ -418,6 +418,29 @@ pub struct HostSection {
     /// endpoints alone, and find nothing else on the network).
     #[serde(default)]
     pub scouting: bool,
+    /// How the frames this host sends cross: `raw` (default) or `jpeg` (encoded here, decoded
+    /// on the receiving host, straight into its frame buffer).
+    #[serde(default)]
+    pub frames: FrameCodec,
+    /// `frames = "jpeg"`: the quality, 1–100 (default 90: from 90 up the encoder keeps every
+    /// colour sample, and the markers' centroids stay within 0.05 px).
+    #[serde(default = "default_jpeg_quality")]
+    pub jpeg_quality: u8,
+}
+
+fn default_jpeg_quality() -> u8 {
+    90
+}
+
+/// How frames cross the link between hosts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FrameCodec {
+    /// As they are.
+    #[default]
+    Raw,
+    /// As JPEG.
+    Jpeg,
 }
 
 impl PipelineSection {

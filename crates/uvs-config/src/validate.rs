@@ -279,6 +279,13 @@ impl Scenario {
                     "a host name of 1 to 32 ASCII letters, digits, '-' and '_'",
                 ));
             }
+            if !(1..=100).contains(&h.jpeg_quality) {
+                return Err(range(
+                    &format!("hosts.{name}.jpeg_quality"),
+                    h.jpeg_quality,
+                    "1 ≤ jpeg_quality ≤ 100",
+                ));
+            }
             if crate::parse_endpoint(&h.endpoint).is_none() {
                 return Err(range(
                     &format!("hosts.{name}.endpoint"),

@@ -190,11 +190,16 @@ pub enum StageId {
     Probe = 8,
     /// A bridge between hosts (its hop: received from the link, published on this host).
     Bridge = 9,
+    /// A bridge encoding a frame as JPEG before it crosses (its hop: received, encoded).
+    JpegEncode = 10,
+    /// A bridge decoding a frame that crossed as JPEG (its hop: received from the link,
+    /// decoded into this host's frame and published).
+    JpegDecode = 11,
 }
 
 impl StageId {
     /// Every stage.
-    pub const ALL: [StageId; 9] = [
+    pub const ALL: [StageId; 11] = [
         StageId::Supervisor,
         StageId::Odometry,
         StageId::Camera,
@@ -204,6 +209,8 @@ impl StageId {
         StageId::Controller,
         StageId::Probe,
         StageId::Bridge,
+        StageId::JpegEncode,
+        StageId::JpegDecode,
     ];
 
     /// The stage of a [`Hop::stage`] code.
@@ -223,6 +230,8 @@ impl StageId {
             StageId::Controller => "controller",
             StageId::Probe => "probe",
             StageId::Bridge => "bridge",
+            StageId::JpegEncode => "jpeg encode",
+            StageId::JpegDecode => "jpeg decode",
         }
     }
 }

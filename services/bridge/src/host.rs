@@ -15,7 +15,7 @@
 //! The bridge ends on `EXIT` (seen in either direction) or SIGINT/SIGTERM.
 
 use crate::clock::{ClockProbe, Exchange, OffsetEstimator};
-use crate::wire::{self, Kind};
+use crate::wire::{self, Kind, WireError};
 use anyhow::{Context, Result};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -257,7 +257,13 @@ impl Outbound {
     }
 
     /// Puts every queued sample on Zenoh; true if one was `EXIT`.
-    fn drain(&self, publisher: &zenoh::pubsub::Publisher<'_>, counts: &Counts) -> Result<bool> {
+    /// `jpeg`: frames cross as JPEG of this quality.
+    fn drain(
+        &self,
+        publisher: &zenoh::pubsub::Publisher<'_>,
+        counts: &Counts,
+        jpeg: Option<u8>,
+    ) -> Result<bool> {
         fn each<T: Crossing + uvs_msg::ZeroCopySend>(
             sub: &Subscriber<T>,
             publisher: &zenoh::pubsub::Publisher<'_>,
@@ -285,11 +291,33 @@ impl Outbound {
             Self::EstimatorInput(s) => each(s, publisher, counts),
             Self::Frame(s) => {
                 while let Some(frame) = s.receive()? {
-                    let header = *frame.user_header();
+                    let recv_ns = monotonic_ns();
+                    let mut header = *frame.user_header();
                     let pixels = frame.payload();
                     let n = wire::pixel_bytes(&header).min(pixels.len());
                     let mut msg = Vec::with_capacity(wire::PREFIX_LEN + 256 + n);
-                    wire::encode_frame(&header, &pixels[..n], &mut msg);
+                    let geometry = header.geometry().filter(|_| header.valid != 0);
+                    let mut coded = Vec::new();
+                    let jpeg = match (jpeg, geometry) {
+                        (Some(q), Some(g)) => {
+                            match uvs_jpeg::encode(&g, &pixels[..n], q, &mut coded) {
+                                Ok(()) => true,
+                                Err(e) => {
+                                    tracing::warn!("frame {} crosses raw: {e}", header.header.seq);
+                                    false
+                                }
+                            }
+                        }
+                        _ => false,
+                    };
+                    if jpeg {
+                        header
+                            .header
+                            .push_hop(StageId::JpegEncode, recv_ns, monotonic_ns());
+                        wire::encode_jpeg_frame(&header, &coded, &mut msg);
+                    } else {
+                        wire::encode_frame(&header, &pixels[..n], &mut msg);
+                    }
                     drop(frame);
                     put(publisher, msg)?;
                     counts.sent.fetch_add(1, Ordering::Relaxed);
@@ -318,7 +346,8 @@ enum Inbound {
     Estimate(Publisher<EstimateMsg>),
     Command(Publisher<CommandMsg>),
     EstimatorInput(Publisher<EstimatorInput>),
-    Frame(FramePublisher),
+    /// Frames, with the most bytes one may have (the config's frame size).
+    Frame(FramePublisher, usize),
 }
 
 impl Inbound {
@@ -336,7 +365,8 @@ impl Inbound {
             Carries::Command => Self::Command(bus.publisher(t, &q)?),
             Carries::EstimatorInput => Self::EstimatorInput(bus.publisher(t, &q)?),
             Carries::Frame => {
-                Self::Frame(bus.frame_publisher(t, scenario.frame_geometry().byte_len()?, &q)?)
+                let len = scenario.frame_geometry().byte_len()?;
+                Self::Frame(bus.frame_publisher(t, len, &q)?, len)
             }
         })
     }
@@ -372,11 +402,49 @@ impl Inbound {
             Self::Estimate(p) => one(p, msg, delta_ns, recv_ns),
             Self::Command(p) => one(p, msg, delta_ns, recv_ns),
             Self::EstimatorInput(p) => one(p, msg, delta_ns, recv_ns),
-            Self::Frame(p) => {
+            Self::Frame(p, max_len) => {
+                let too_long = |len: usize| WireError::Pixels {
+                    width: 0,
+                    height: 0,
+                    stride: 0,
+                    expected: *max_len,
+                    found: len,
+                };
+                if wire::kind_of(msg) == Some(Kind::JpegFrame as u8) {
+                    // Decoded straight into the loaned frame.
+                    let (mut header, jpeg) = match wire::decode_jpeg_frame(msg) {
+                        Ok(f) => f,
+                        Err(e) => return Ok(Err(e)),
+                    };
+                    let len = wire::pixel_bytes(&header);
+                    let Some(g) = header.geometry() else {
+                        return Ok(Err(WireError::Sample(format!(
+                            "unknown pixel format {}",
+                            header.format
+                        ))));
+                    };
+                    if len > *max_len {
+                        return Ok(Err(too_long(len)));
+                    }
+                    let mut loan = p.loan(len)?;
+                    if let Err(e) = uvs_jpeg::decode_into(jpeg, &g, loan.payload_mut()) {
+                        return Ok(Err(WireError::Jpeg(e.to_string())));
+                    }
+                    header.header.shift_clock(delta_ns);
+                    header
+                        .header
+                        .push_hop(StageId::JpegDecode, recv_ns, monotonic_ns());
+                    *loan.user_header_mut() = header;
+                    p.forward(loan)?;
+                    return Ok(Ok(false));
+                }
                 let (mut header, pixels) = match wire::decode_frame(msg) {
                     Ok(f) => f,
                     Err(e) => return Ok(Err(e)),
                 };
+                if pixels.len() > *max_len {
+                    return Ok(Err(too_long(pixels.len())));
+                }
                 header.header.shift_clock(delta_ns);
                 header
                     .header
@@ -616,12 +684,14 @@ pub fn run(args: &BridgeArgs) -> Result<()> {
     let offsets =
         bus.publisher::<ClockOffset>(uvs_msg::topic::CLOCK_OFFSET, &uvs_service::clock_qos())?;
     let listeners: Vec<&uvs_bus::Wakeup> = outbound.iter().map(Outbound::listener).collect();
+    let this = &scenario.hosts[me];
+    let jpeg = (this.frames == uvs_config::FrameCodec::Jpeg).then_some(this.jpeg_quality);
     let mut next_probe = 0u64;
     let mut probe_id = 0u64;
     let stopped =
         uvs_bus::serve::<anyhow::Error>(&listeners, WaitMode::Block, CLOCK_PERIOD, || {
             for (o, p) in outbound.iter().zip(&publishers) {
-                if o.drain(p, &counts)? {
+                if o.drain(p, &counts, jpeg)? {
                     stop.store(true, Ordering::Relaxed);
                 }
             }

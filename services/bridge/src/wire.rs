@@ -29,6 +29,28 @@ pub enum Kind {
     Frame = 2,
     /// A clock probe of the offset exchange ([`crate::clock`]).
     Clock = 3,
+    /// A frame as JPEG: its [`FrameHeader`], then the JPEG.
+    JpegFrame = 4,
+}
+
+/// The kind byte of a message, if it has a uvs prefix of this version.
+pub fn kind_of(msg: &[u8]) -> Option<u8> {
+    (msg.len() >= PREFIX_LEN && msg[..4] == MAGIC && msg[4] == VERSION).then(|| msg[5])
+}
+
+/// Encodes a frame as its header and a JPEG of its pixels.
+pub fn encode_jpeg_frame(header: &FrameHeader, jpeg: &[u8], out: &mut Vec<u8>) {
+    encode(Kind::JpegFrame, header, out);
+    out.extend_from_slice(jpeg);
+}
+
+/// Decodes a JPEG frame: its header and the JPEG (borrowed from `msg`; decoding it is the
+/// caller's, into its frame buffer).
+pub fn decode_jpeg_frame(msg: &[u8]) -> Result<(FrameHeader, &[u8]), WireError> {
+    let body = body(msg, Kind::JpegFrame)?;
+    let (header, used): (FrameHeader, usize) =
+        bincode::decode_from_slice(body, config()).map_err(|e| WireError::Sample(e.to_string()))?;
+    Ok((header, &body[used..]))
 }
 
 /// Why a message was refused.
@@ -54,6 +76,9 @@ pub enum WireError {
     /// The sample did not decode.
     #[error("sample does not decode: {0}")]
     Sample(String),
+    /// A frame's JPEG did not decode into it.
+    #[error("frame's JPEG: {0}")]
+    Jpeg(String),
     /// Bytes left after a sample.
     #[error("{0} bytes after the sample")]
     Trailing(usize),

@@ -20,7 +20,7 @@ pub mod host;
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::collections::BTreeMap;
-use uvs_msg::{Header, Hop};
+use uvs_msg::{Header, Hop, StageId};
 
 /// A latency distribution, ns.
 #[derive(Debug, Clone)]
@@ -225,6 +225,18 @@ impl ProbeStats {
                 .entry(s.stage)
                 .or_default()
                 .record(s.compute_ns);
+            // A frame that crossed hosts as JPEG was encoded on the other host: its encoding
+            // hop is the one before its decoding, and is taken here, once, with it.
+            let hops = header.hops();
+            if s.stage == StageId::JpegDecode as u32
+                && let [.., encode, _] = hops
+                && encode.stage == StageId::JpegEncode as u32
+            {
+                self.compute
+                    .entry(encode.stage)
+                    .or_default()
+                    .record(encode.publish_ns.saturating_sub(encode.recv_ns));
+            }
             if let Some((from, ns)) = s.transport {
                 self.transport
                     .entry((from, s.stage))
@@ -245,6 +257,27 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
     use uvs_msg::StageId;
+
+    #[test]
+    fn a_frame_that_crossed_as_jpeg_gives_its_encoding_and_decoding_their_own_rows() {
+        let mut h = Header::new(3);
+        h.frame_seq = 3;
+        h.capture_ns = 1_000;
+        h.push_hop(StageId::Camera, 1_000, 2_000);
+        h.push_hop(StageId::JpegEncode, 2_100, 6_100);
+        h.push_hop(StageId::JpegDecode, 9_000, 12_000);
+        let mut stats = ProbeStats::default();
+        stats.observe("uvs/frame", TopicRole::Hops, &h, 12_500);
+        let p50 = |stage: StageId| stats.compute[&(stage as u32)].quantiles().p50_us;
+        assert!((p50(StageId::JpegEncode) - 4.0).abs() < 0.01);
+        assert!((p50(StageId::JpegDecode) - 3.0).abs() < 0.01);
+        let link = (StageId::JpegEncode as u32, StageId::JpegDecode as u32);
+        assert!((stats.transport[&link].quantiles().p50_us - 2.9).abs() < 0.01);
+        // A sample derived from it downstream carries the hops on, and is not counted again.
+        h.push_hop(StageId::Latency, 12_600, 40_000);
+        stats.observe("uvs/frame_delayed", TopicRole::Hops, &h, 40_100);
+        assert_eq!(stats.compute[&(StageId::JpegEncode as u32)].count(), 1);
+    }
 
     #[test]
     fn quantiles_of_a_known_distribution() {
