@@ -37,16 +37,19 @@ fn ip(args: &[&str]) -> Result<(), String> {
 struct Hosts {
     main: String,
     cam: String,
+    /// The camera host's end of the veth pair.
+    cam_link: String,
 }
 
 impl Hosts {
     fn create(tag: &str) -> Result<Self, String> {
         let id = format!("{tag}{}", std::process::id());
+        let (vm, vc) = (format!("uvm{id}"), format!("uvc{id}"));
         let hosts = Hosts {
             main: format!("uvsmain{id}"),
             cam: format!("uvscam{id}"),
+            cam_link: vc.clone(),
         };
-        let (vm, vc) = (format!("uvm{id}"), format!("uvc{id}"));
         // Every step after the first is undone by the drop, whichever fails.
         ip(&["netns", "add", &hosts.main])?;
         ip(&["netns", "add", &hosts.cam])?;
@@ -62,6 +65,51 @@ impl Hosts {
             ip(&["-n", ns, "link", "set", "lo", "up"])?;
         }
         Ok(hosts)
+    }
+}
+
+impl Hosts {
+    /// Narrows what the camera host sends to `rate` (tc's token bucket on its end of the link)
+    /// and loses `loss_percent` % of its packets to the main host at random (nftables): the
+    /// kernel here has no netem, so a fixed delay stays with the latency stage.
+    fn limit(&self, rate: &str, loss_percent: u32) -> Result<(), String> {
+        ip(&[
+            "netns",
+            "exec",
+            &self.cam,
+            "tc",
+            "qdisc",
+            "add",
+            "dev",
+            &self.cam_link,
+            "root",
+            "tbf",
+            "rate",
+            rate,
+            "burst",
+            "64kb",
+            "latency",
+            "200ms",
+        ])?;
+        let rules = format!(
+            "table inet uvsloss {{\n  chain out {{\n    type filter hook output priority 0; policy accept;\n    ip daddr 10.77.0.1 numgen random mod 100 < {loss_percent} drop\n  }}\n}}\n"
+        );
+        let mut nft = Command::new("ip")
+            .args(["netns", "exec", &self.cam, "nft", "-f", "-"])
+            .stdin(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| format!("nft: {e}"))?;
+        std::io::Write::write_all(&mut nft.stdin.take().expect("stdin"), rules.as_bytes())
+            .map_err(|e| format!("nft: {e}"))?;
+        let o = nft.wait_with_output().map_err(|e| format!("nft: {e}"))?;
+        if !o.status.success() {
+            return Err(format!(
+                "nft: {}",
+                String::from_utf8_lossy(&o.stderr).trim()
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -88,10 +136,13 @@ fn run_once(
     out: &Path,
     args: &[&str],
     skew_ns: i64,
+    set: &[&str],
 ) -> (serde_json::Value, serde_json::Value) {
     let (cam_prefix, main_prefix) = (format!("thc{tag}"), format!("thm{tag}"));
+    let sets: Vec<&str> = set.iter().flat_map(|s| ["--set", s]).collect();
     let mut cam = uvs_in(&hosts.cam)
         .args(["run", TWO_HOSTS, "--host", "cam", "--prefix", &cam_prefix])
+        .args(&sets)
         .env(uvs_msg::CLOCK_SKEW_VAR, skew_ns.to_string())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -99,6 +150,7 @@ fn run_once(
         .expect("the camera host's part starts");
     let main = uvs_in(&hosts.main)
         .args(["run", TWO_HOSTS, "--prefix", &main_prefix, "--probe"])
+        .args(&sets)
         .args(args)
         .arg("--out")
         .arg(out)
@@ -171,12 +223,13 @@ fn run(
     tag: &str,
     args: &[&str],
     skew_ns: i64,
+    set: &[&str],
 ) -> (serde_json::Value, serde_json::Value) {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = tmp(&format!("two-hosts-{tag}"));
     let mut attempt = 1;
     loop {
-        let r = run_once(hosts, &format!("{tag}{attempt}"), &out, args, skew_ns);
+        let r = run_once(hosts, &format!("{tag}{attempt}"), &out, args, skew_ns, set);
         match late(&r.0) {
             Some(why) if attempt < 3 => {
                 eprintln!("the machine did not let the run keep its timing ({why}); once more");
@@ -201,7 +254,7 @@ fn a_camera_on_another_host_servos_over_zenoh_tcp() {
         "--method",
         "paper",
     ];
-    let (summary, probe) = run(&hosts, "s", &args, 0);
+    let (summary, probe) = run(&hosts, "s", &args, 0, &[]);
     let steady = |m: &str| {
         summary["methods"][m]["steady_rms_mm"]
             .as_f64()
@@ -234,8 +287,8 @@ fn a_camera_on_another_host_servos_over_zenoh_tcp() {
 fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_hosts_clock() {
     let Some(hosts) = hosts("o") else { return };
     let args = ["--seeds", "1", "--method", "paper"];
-    let (plain, _) = run(&hosts, "o0", &args, 0);
-    let (skewed, probe) = run(&hosts, "o37", &args, 37_000_000);
+    let (plain, _) = run(&hosts, "o0", &args, 0, &[]);
+    let (skewed, probe) = run(&hosts, "o37", &args, 37_000_000, &[]);
     let offset = |s: &serde_json::Value| -> (f64, f64) {
         let c = &s["clocks"][0];
         assert_eq!(c["host"], "cam", "{s}");
@@ -268,4 +321,110 @@ fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_host
         age(&skewed),
         age(&plain)
     );
+}
+
+/// The camera host's uplink narrowed to 20 Mbit/s, with 5 % of its packets lost at random: raw
+/// 640 × 480 rgb8 frames at 50 Hz (369 Mbit/s) do not fit (nearly every one is lost, counted as
+/// a gap, and the few that cross queue for hundreds of ms, too late to use), JPEG ones at the
+/// default quality (~31 KB, 12 Mbit/s) do, with the delay of the retransmitted ones in the
+/// link's tail, and paper still servos: the estimator aligns by frame sequence number.
+#[test]
+fn a_narrow_lossy_link_carries_jpeg_frames_and_not_raw_ones() {
+    if Command::new("nft").arg("--version").output().is_err() {
+        eprintln!("SKIPPED: nft (nftables) is not installed (scripts/test installs it)");
+        return;
+    }
+    let Some(hosts) = hosts("n") else { return };
+    // With namespaces to hand, shaping the link must work.
+    hosts
+        .limit("20mbit", 5)
+        .expect("tc and nftables shape the link");
+    let args = [
+        "--seeds",
+        "3",
+        "--method",
+        "traditional",
+        "--method",
+        "paper",
+    ];
+    let (jpeg, jpeg_probe) = run(&hosts, "nj", &args, 0, &["hosts.cam.frames=\"jpeg\""]);
+    let steady = |s: &serde_json::Value, m: &str| {
+        s["methods"][m]["steady_rms_mm"]
+            .as_f64()
+            .unwrap_or(f64::NAN)
+    };
+    let (paper, traditional) = (steady(&jpeg, "paper"), steady(&jpeg, "traditional"));
+    let row = |probe: &serde_json::Value, what: &str| -> serde_json::Value {
+        probe["latencies"]
+            .as_array()
+            .expect("latencies")
+            .iter()
+            .find(|r| r["what"] == what)
+            .cloned()
+            .unwrap_or(serde_json::Value::Null)
+    };
+    let gaps = |probe: &serde_json::Value| -> (u64, u64) {
+        let t = probe["topics"]
+            .as_array()
+            .expect("topics")
+            .iter()
+            .find(|t| t["topic"] == "uvs/frame")
+            .cloned()
+            .unwrap_or(serde_json::Value::Null);
+        (
+            t["samples"].as_u64().unwrap_or(0),
+            t["gaps"].as_u64().unwrap_or(0),
+        )
+    };
+    let link = row(&jpeg_probe, "jpeg encode → jpeg decode");
+    eprintln!(
+        "jpeg over 20 Mbit/s, 5 % loss: paper {paper:.2} mm, traditional {traditional:.1} mm; link p50 {:.0} µs, p99 {:.0} µs; frames (seen, lost) {:?}",
+        link["p50_us"].as_f64().unwrap_or(f64::NAN),
+        link["p99_us"].as_f64().unwrap_or(f64::NAN),
+        gaps(&jpeg_probe)
+    );
+    assert!(
+        paper < 20.0,
+        "paper over the narrow link, as JPEG: {paper} mm"
+    );
+    assert!(
+        paper < traditional / 5.0,
+        "paper {paper} mm, traditional {traditional} mm"
+    );
+    let (seen, lost) = gaps(&jpeg_probe);
+    assert!(
+        lost * 20 < seen,
+        "JPEG frames lost: {lost} of {}",
+        seen + lost
+    );
+    // Raw frames: a 20th of what the camera sends fits. (Run once: a run without frames has
+    // no commands either, which is no timing fault to retry.)
+    let out = tmp("two-hosts-raw");
+    let (raw, raw_probe) = run_once(
+        &hosts,
+        "nr",
+        &out,
+        &["--seeds", "1", "--method", "paper"],
+        0,
+        &[],
+    );
+    let _ = std::fs::remove_dir_all(&out);
+    let ticks = raw["runs"][0]["ticks"].as_u64().unwrap_or(0);
+    let (seen, lost) = gaps(&raw_probe);
+    let hop = row(&raw_probe, "camera → bridge");
+    eprintln!(
+        "raw over 20 Mbit/s: {seen} frames crossed in {ticks} ticks ({lost} lost between those); camera → bridge p50 {:.0} µs",
+        hop["p50_us"].as_f64().unwrap_or(f64::NAN)
+    );
+    assert!(ticks >= 90, "the raw run ran: {raw}");
+    assert!(
+        seen * 5 < ticks,
+        "raw frames that crossed: {seen} in {ticks} ticks"
+    );
+    if let Some(queued) = hop["p50_us"].as_f64() {
+        assert!(
+            queued > 50_000.0,
+            "raw frames queue: camera → bridge p50 {queued} µs"
+        );
+    }
 }

@@ -190,6 +190,10 @@ impl Crossing for Recorded {
 pub struct Counts {
     /// Messages put on Zenoh.
     pub sent: AtomicU64,
+    /// Bytes of the frames put on Zenoh.
+    pub frame_bytes: AtomicU64,
+    /// Frames put on Zenoh.
+    pub frames: AtomicU64,
     /// Messages published on this host's bus.
     pub received: AtomicU64,
     /// Messages dropped: the in-thread's queue was full.
@@ -319,6 +323,10 @@ impl Outbound {
                         wire::encode_frame(&header, &pixels[..n], &mut msg);
                     }
                     drop(frame);
+                    counts.frames.fetch_add(1, Ordering::Relaxed);
+                    counts
+                        .frame_bytes
+                        .fetch_add(msg.len() as u64, Ordering::Relaxed);
                     put(publisher, msg)?;
                     counts.sent.fetch_add(1, Ordering::Relaxed);
                 }
@@ -744,6 +752,8 @@ pub fn run(args: &BridgeArgs) -> Result<()> {
     }
     tracing::info!(
         sent = counts.sent.load(Ordering::Relaxed),
+        frames = counts.frames.load(Ordering::Relaxed),
+        frame_bytes = counts.frame_bytes.load(Ordering::Relaxed),
         received = counts.received.load(Ordering::Relaxed),
         dropped = counts.dropped.load(Ordering::Relaxed),
         refused = counts.refused.load(Ordering::Relaxed),
