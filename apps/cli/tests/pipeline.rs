@@ -69,6 +69,59 @@ fn the_pipeline_matches_the_simulator_bit_for_bit_on_direct_features() {
     compare(&[], &[], &format!("e2ed{}", std::process::id()));
 }
 
+/// Across hosts, lock-step: the camera on a host of its own (its own prefix, its own `uvs run
+/// --host cam` and bridge, Zenoh TCP on loopback) changes nothing: steps.csv is still
+/// byte-identical to `uvs sim`'s.
+#[test]
+fn a_lockstep_run_across_two_hosts_equals_the_simulator() {
+    let bridge = std::path::PathBuf::from(env!("CARGO_BIN_EXE_uvs")).with_file_name("uvs-bridge");
+    if !bridge.exists() {
+        eprintln!(
+            "SKIPPED: {} is not built (cargo test --workspace builds it)",
+            bridge.display()
+        );
+        return;
+    }
+    let port = || {
+        std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .expect("a free port")
+            .port()
+    };
+    let hosts = format!(
+        "hosts={{ main = {{ endpoint = \"tcp/127.0.0.1:{}\" }}, cam = {{ endpoint = \"tcp/127.0.0.1:{}\" }} }}",
+        port(),
+        port()
+    );
+    let place = "pipeline.hosts={ supervisor = \"main\", camera = \"cam\" }";
+    let cam_prefix = format!("e2ehc{}", std::process::id());
+    let mut cam = Command::new(env!("CARGO_BIN_EXE_uvs"))
+        .args(["run", CONFIG, "--set", place, "--set", &hosts])
+        .args(["--host", "cam", "--prefix", &cam_prefix])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("the camera host's part starts");
+    let summary = compare(
+        &["--set", place, "--set", &hosts],
+        &[],
+        &format!("e2ehm{}", std::process::id()),
+    );
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while cam.try_wait().expect("wait").is_none() && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let _ = cam.kill();
+    let out = cam.wait_with_output().expect("output");
+    assert!(
+        out.status.success(),
+        "camera host: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(uvs_bus::run_files(&cam_prefix).is_empty());
+    assert_eq!(summary["clocks"][0]["host"], "cam", "{summary}");
+}
+
 /// Lock-step, a killed service's tick dies with it; restarted, the run starts again from
 /// tick 0, and as the run is a function of its method and seed, the replay is the very run:
 /// with each of the six services killed once, at six ticks of the first run, steps.csv is
