@@ -769,3 +769,33 @@ pub fn run(args: &BridgeArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scenario(extra: &[&str]) -> Scenario {
+        let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/two-hosts.toml");
+        let set: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        Scenario::load(std::path::Path::new(config), &set).expect("valid")
+    }
+
+    #[test]
+    fn a_host_listens_on_its_endpoint_connects_to_the_others_and_does_not_scout() {
+        let s = scenario(&[]);
+        let c = zenoh_config(&s, "cam").expect("config");
+        let json = |key: &str| c.get_json(key).expect(key);
+        assert_eq!(json("mode"), "\"peer\"");
+        assert_eq!(json("listen/endpoints"), "[\"tcp/10.77.0.2:7447\"]");
+        assert_eq!(json("connect/endpoints"), "[\"tcp/10.77.0.1:7447\"]");
+        assert_eq!(json("scouting/multicast/enabled"), "false");
+        assert!(zenoh_config(&s, "nowhere").is_err());
+    }
+
+    #[test]
+    fn keys_name_their_sending_host_and_topic() {
+        assert_eq!(key("cam", uvs_msg::topic::FRAME), "uvs/cam/frame");
+        assert_eq!(sender("uvs/cam/frame"), Some("cam"));
+        assert_eq!(sender("other/cam/frame"), None);
+    }
+}
