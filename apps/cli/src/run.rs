@@ -87,7 +87,6 @@ fn this_host(scenario: &uvs_config::Scenario, arg: Option<&str>) -> Result<Optio
 
 /// Another host's part of a pipeline: its services until the supervisor's host says `EXIT`.
 fn follow(scenario: &uvs_config::Scenario, launch: &Launch) -> Result<()> {
-    check_launch(scenario, launch).map_err(|e| UsageError(e.to_string()))?;
     match uvs_supervisor::run_follower(scenario, launch).map_err(|e| {
         match e.downcast_ref::<uvs_supervisor::PipelineError>() {
             Some(p) => UsageError(p.to_string()).into(),

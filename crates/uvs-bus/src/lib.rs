@@ -523,12 +523,8 @@ pub struct Publisher<T: Debug + Copy + ZeroCopySend + Sequenced + 'static> {
 impl<T: Debug + Copy + ZeroCopySend + Sequenced + 'static> Publisher<T> {
     /// Numbers `value`, writes it into a loaned sample, sends it and notifies.
     pub fn send(&self, mut value: T) -> Result<(), BusError> {
-        let sample = try_ipc!(self.publisher.loan_uninit(), "loan on {}", self.topic)?;
-        SENDS.fetch_add(1, Ordering::Relaxed);
         value.set_seq(self.seq.fetch_add(1, Ordering::Relaxed));
-        try_ipc!(sample.write_payload(value).send(), "send on {}", self.topic)?;
-        try_ipc!(self.notifier.notify(), "notify on {}", self.topic)?;
-        Ok(())
+        self.forward(value)
     }
 
     /// Sends `value` with the number it already carries (a bridge forwarding what a publisher
@@ -661,11 +657,8 @@ impl FramePublisher {
 
     /// Numbers a loaned frame ([`Header::seq`](uvs_msg::Header::seq)), sends it and notifies.
     pub fn send(&self, mut frame: FrameLoan) -> Result<(), BusError> {
-        SENDS.fetch_add(1, Ordering::Relaxed);
         frame.user_header_mut().header.seq = self.seq.fetch_add(1, Ordering::Relaxed);
-        try_ipc!(frame.send(), "send on {}", self.topic)?;
-        try_ipc!(self.notifier.notify(), "notify on {}", self.topic)?;
-        Ok(())
+        self.forward(frame)
     }
 
     /// Sends a loaned frame with the number its header already carries (a bridge forwarding a

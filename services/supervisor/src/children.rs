@@ -213,25 +213,26 @@ fn command(launch: &Launch, spec: &ServiceSpec) -> Result<Command> {
     } else {
         spec.name.as_str()
     };
-    if spec.stage == StageId::Bridge {
-        return bridge_command(launch);
-    }
-    let mut cmd = match &launch.services {
-        ServiceExe::SelfExe(exe) => {
-            let mut c = Command::new(exe);
-            c.args(["service", name]);
-            c
-        }
-        ServiceExe::Binaries(dir) => {
-            let exe = dir.join(format!("uvs-{name}"));
-            if !exe.exists() {
-                return Err(PipelineError::Usage(format!(
-                    "service binary {} not found: build the workspace first (cargo build --release --workspace)",
-                    exe.display()
-                ))
-                .into());
+    let mut cmd = if spec.stage == StageId::Bridge {
+        bridge_command(launch)?
+    } else {
+        match &launch.services {
+            ServiceExe::SelfExe(exe) => {
+                let mut c = Command::new(exe);
+                c.args(["service", name]);
+                c
             }
-            Command::new(exe)
+            ServiceExe::Binaries(dir) => {
+                let exe = dir.join(format!("uvs-{name}"));
+                if !exe.exists() {
+                    return Err(PipelineError::Usage(format!(
+                        "service binary {} not found: build the workspace first (cargo build --release --workspace)",
+                        exe.display()
+                    ))
+                    .into());
+                }
+                Command::new(exe)
+            }
         }
     };
     cmd.arg("--config")
@@ -249,8 +250,8 @@ fn command(launch: &Launch, spec: &ServiceSpec) -> Result<Command> {
     Ok(cmd)
 }
 
-/// The bridge of this host: `uvs-bridge` beside the `uvs` executable (its own binary, so that
-/// `uvs` never builds Zenoh).
+/// The bridge of this host: `uvs-bridge --host HOST` beside the `uvs` executable (its own
+/// binary, so that `uvs` never builds Zenoh).
 fn bridge_command(launch: &Launch) -> Result<Command> {
     let dir = match &launch.services {
         ServiceExe::SelfExe(exe) => exe.parent().map(Path::to_path_buf).unwrap_or_default(),
@@ -264,18 +265,8 @@ fn bridge_command(launch: &Launch) -> Result<Command> {
         ))
         .into());
     }
-    let host = launch.host.as_deref().unwrap_or_default();
     let mut cmd = Command::new(exe);
-    cmd.arg("--config")
-        .arg(&launch.config)
-        .arg("--prefix")
-        .arg(&launch.prefix)
-        .args(["--host", host])
-        .stdin(Stdio::null())
-        .process_group(0);
-    for o in &launch.overrides {
-        cmd.arg("--set").arg(o);
-    }
+    cmd.args(["--host", launch.host.as_deref().unwrap_or_default()]);
     Ok(cmd)
 }
 

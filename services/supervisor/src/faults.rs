@@ -47,7 +47,8 @@ impl Faults {
         }
     }
 
-    /// Injects the pending faults of run `run` (its index in the batch) whose tick the robot's clock has reached.
+    /// Injects the pending faults of run `run` (its index in the batch) whose tick the robot's
+    /// clock has reached.
     pub(crate) fn inject(&mut self, children: &Children, run: u64, newest: Option<u64>) {
         let Some(now_tick) = newest else { return };
         if run != 0 {

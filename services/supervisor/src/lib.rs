@@ -10,7 +10,8 @@
 //! A service that exits is restarted by its `pipeline.restart` policy after a back-off; in a
 //! real-time run it rejoins the run at its current tick with its state from a resume file
 //! ([`uvs_service::resume`]); in a lock-step run, whose tick died with it, the run starts
-//! again from tick 0 and its replayed ticks are checked equal to those recorded before. A service that may not restart, a stall longer than
+//! again from tick 0 and its replayed ticks are checked equal to those recorded before. A
+//! service that may not restart, a stall longer than
 //! `pipeline.stall_ms`, or SIGINT/SIGTERM ends the batch early: whatever ends it, the runs
 //! recorded so far (the last one up to its end) come back with a [`BatchOutcome`] that says how
 //! it ended. At the end it sends `EXIT`, waits for the children (SIGTERM, then SIGKILL after a
@@ -77,6 +78,20 @@ pub fn run_pipeline(
     methods: &[Method],
     launch: &Launch,
 ) -> Result<PipelineOutcome> {
+    claim_prefix(scenario, launch)?;
+    let mut sup = Supervisor::new(scenario, launch);
+    let result = sup.supervise(methods);
+    // Whatever happened, nothing of this run stays behind.
+    for path in &sup.resume_files {
+        let _ = std::fs::remove_file(path);
+    }
+    let _ = uvs_bus::remove_run_files(&launch.prefix);
+    result
+}
+
+/// Checks the launch ([`check_launch`]), refuses a prefix a live process uses, and removes what
+/// a crashed earlier run with the prefix left.
+fn claim_prefix(scenario: &Scenario, launch: &Launch) -> Result<()> {
     check_launch(scenario, launch)?;
     let live = uvs_bus::live_nodes(&launch.prefix)?;
     if let Some((name, pid)) = live.first() {
@@ -90,14 +105,7 @@ pub fn run_pipeline(
     if removed > 0 {
         tracing::info!(removed, prefix = %launch.prefix, "removed files an earlier run left");
     }
-    let mut sup = Supervisor::new(scenario, launch);
-    let result = sup.supervise(methods);
-    // Whatever happened, nothing of this run stays behind.
-    for path in &sup.resume_files {
-        let _ = std::fs::remove_file(path);
-    }
-    let _ = uvs_bus::remove_run_files(&launch.prefix);
-    result
+    Ok(())
 }
 
 /// Checks what a launch can be refused for before anything starts: the prefix, the faults, and
@@ -700,20 +708,11 @@ pub enum FollowerEnd {
 /// SIGINT/SIGTERM, or when a service may not restart. It records nothing: the supervisor's
 /// host records the run from what crosses.
 pub fn run_follower(scenario: &Scenario, launch: &Launch) -> Result<FollowerEnd> {
-    check_launch(scenario, launch)?;
     let host = launch
         .host
         .clone()
         .ok_or_else(|| PipelineError::Usage("a follower needs its host".into()))?;
-    let live = uvs_bus::live_nodes(&launch.prefix)?;
-    if let Some((name, pid)) = live.first() {
-        return Err(PipelineError::Usage(format!(
-            "run prefix {:?} is in use: a live process (pid {pid}) is its {name}",
-            launch.prefix
-        ))
-        .into());
-    }
-    let _ = uvs_bus::remove_run_files(&launch.prefix);
+    claim_prefix(scenario, launch)?;
     let end = follow(scenario, launch, &host);
     let _ = uvs_bus::remove_run_files(&launch.prefix);
     end
