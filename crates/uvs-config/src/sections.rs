@@ -75,6 +75,99 @@ pub struct CameraConfig {
     pub position: [f64; 3],
     /// Point looked at, world mm.
     pub look_at: [f64; 3],
+    /// Where the frames come from: the renderer (default), an MJPEG stream, a folder of
+    /// images, or a V4L2 device.
+    #[serde(default, skip_serializing_if = "CameraSource::is_render")]
+    pub source: CameraSource,
+}
+
+/// `camera.source`: where the camera service's frames come from. Every source delivers frames
+/// of `camera.width` × `camera.height` in `camera.format`; a frame of another size is counted and
+/// skipped.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum CameraSource {
+    /// The simulated scene, rendered (the default).
+    #[default]
+    Render,
+    /// An IP camera's `multipart/x-mixed-replace` JPEG stream over HTTP (real time only). Each
+    /// frame is stamped with the camera's own `X-Timestamp` where the stream carries one, else
+    /// on arrival, and numbered by the robot tick of that time.
+    Mjpeg {
+        /// `http://HOST:PORT/PATH`.
+        url: String,
+        /// The first wait before reconnecting after the stream is lost, ms; it doubles after
+        /// each failed attempt up to `max_backoff_ms`. Default 100.
+        #[serde(default = "default_reconnect_ms")]
+        reconnect_ms: f64,
+        /// The longest wait between reconnection attempts, ms. Default 2000.
+        #[serde(default = "default_max_backoff_ms")]
+        max_backoff_ms: f64,
+        /// A stream silent this long is taken as lost, ms. Default 2000.
+        #[serde(default = "default_stream_timeout_ms")]
+        timeout_ms: f64,
+        /// The largest part accepted, bytes; a larger one is skipped. Default 16 MiB.
+        #[serde(default = "default_max_part_bytes")]
+        max_part_bytes: u64,
+    },
+    /// A folder of PNG or JPEG frames, in name order (recorded data). Lock-step: image k is the
+    /// frame of tick k. Real time: shown at `fps` on the camera's clock.
+    Images {
+        /// The folder.
+        dir: std::path::PathBuf,
+        /// Frames per second in real time. Default 20.
+        #[serde(default = "default_fps")]
+        fps: f64,
+    },
+    /// A local V4L2 camera (`uvs-camera` built with the `v4l2` feature).
+    V4l2 {
+        /// The device, e.g. `/dev/video0`.
+        device: std::path::PathBuf,
+        /// Frames per second asked of the device. Default 30.
+        #[serde(default = "default_v4l2_fps")]
+        fps: f64,
+    },
+}
+
+impl CameraSource {
+    /// Whether this is the renderer (the default).
+    pub fn is_render(&self) -> bool {
+        matches!(self, CameraSource::Render)
+    }
+
+    /// Its `kind`, as in the config.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            CameraSource::Render => "render",
+            CameraSource::Mjpeg { .. } => "mjpeg",
+            CameraSource::Images { .. } => "images",
+            CameraSource::V4l2 { .. } => "v4l2",
+        }
+    }
+}
+
+fn default_reconnect_ms() -> f64 {
+    100.0
+}
+
+fn default_max_backoff_ms() -> f64 {
+    2000.0
+}
+
+fn default_stream_timeout_ms() -> f64 {
+    2000.0
+}
+
+fn default_max_part_bytes() -> u64 {
+    16 << 20
+}
+
+fn default_fps() -> f64 {
+    20.0
+}
+
+fn default_v4l2_fps() -> f64 {
+    30.0
 }
 
 /// `[robot]`: plant, start and odometry noise.

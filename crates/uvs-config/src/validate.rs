@@ -108,6 +108,7 @@ impl Scenario {
         self.validate_path()?;
         self.validate_pipeline()?;
         self.validate_image()?;
+        self.validate_source()?;
         self.validate_estimator()?;
         let ctl = &self.controller;
         if !(ctl.gain > 0.0 && ctl.gain <= 2.0) {
@@ -438,6 +439,105 @@ impl Scenario {
                 f.min_area_px,
                 "≤ features.max_area_px",
             ));
+        }
+        Ok(())
+    }
+
+    fn validate_source(&self) -> Result<(), ConfigError> {
+        let source = &self.camera.source;
+        if source.is_render() {
+            return Ok(());
+        }
+        let kind = source.kind();
+        if self.run.features != crate::FeatureSource::Image {
+            return Err(range(
+                "run.features",
+                "\"direct\"",
+                &format!(
+                    "\"image\" with camera.source.kind = \"{kind}\" (its frames are read, not projected)"
+                ),
+            ));
+        }
+        let positive = |key: &str, v: f64| -> Result<(), ConfigError> {
+            if v > 0.0 && v.is_finite() {
+                Ok(())
+            } else {
+                Err(range(key, v, "a finite number > 0"))
+            }
+        };
+        match source {
+            crate::CameraSource::Render => {}
+            crate::CameraSource::Mjpeg {
+                url,
+                reconnect_ms,
+                max_backoff_ms,
+                timeout_ms,
+                max_part_bytes,
+            } => {
+                if !self.realtime() {
+                    return Err(range(
+                        "camera.source.kind",
+                        "\"mjpeg\"",
+                        "a source of pipeline.mode = \"realtime\" only (a stream does not wait for lock-step)",
+                    ));
+                }
+                let rest = url.strip_prefix("http://").unwrap_or("");
+                let authority = rest.split('/').next().unwrap_or("");
+                if authority.is_empty() || authority.contains('@') {
+                    return Err(range(
+                        "camera.source.url",
+                        format!("{url:?}"),
+                        "http://HOST:PORT/PATH (plain HTTP, no credentials in the URL)",
+                    ));
+                }
+                positive("camera.source.reconnect_ms", *reconnect_ms)?;
+                positive("camera.source.timeout_ms", *timeout_ms)?;
+                if !(max_backoff_ms.is_finite() && max_backoff_ms >= reconnect_ms) {
+                    return Err(range(
+                        "camera.source.max_backoff_ms",
+                        max_backoff_ms,
+                        "a finite number ≥ camera.source.reconnect_ms",
+                    ));
+                }
+                if !(1024..=(1 << 30)).contains(max_part_bytes) {
+                    return Err(range(
+                        "camera.source.max_part_bytes",
+                        max_part_bytes,
+                        "1024 ≤ max_part_bytes ≤ 1073741824",
+                    ));
+                }
+            }
+            crate::CameraSource::Images { dir, fps } => {
+                if dir.as_os_str().is_empty() {
+                    return Err(range(
+                        "camera.source.dir",
+                        "\"\"",
+                        "a folder of PNG or JPEG frames",
+                    ));
+                }
+                if !(*fps > 0.0 && *fps <= 10_000.0) {
+                    return Err(range("camera.source.fps", fps, "0 < fps ≤ 10000"));
+                }
+            }
+            crate::CameraSource::V4l2 { device, fps } => {
+                if !self.realtime() {
+                    return Err(range(
+                        "camera.source.kind",
+                        "\"v4l2\"",
+                        "a source of pipeline.mode = \"realtime\" only",
+                    ));
+                }
+                if device.as_os_str().is_empty() {
+                    return Err(range(
+                        "camera.source.device",
+                        "\"\"",
+                        "a V4L2 device, e.g. /dev/video0",
+                    ));
+                }
+                if !(*fps > 0.0 && *fps <= 1000.0) {
+                    return Err(range("camera.source.fps", fps, "0 < fps ≤ 1000"));
+                }
+            }
         }
         Ok(())
     }
