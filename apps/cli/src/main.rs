@@ -48,6 +48,10 @@ enum Command {
     /// Measure the pipeline (`uvs bench idle`).
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Serve a scenario's rendered scene as an MJPEG stream (a stand-in IP camera for
+    /// `camera.source = { kind = "mjpeg" }`); the scene follows the robot of the pipeline
+    /// running under --prefix.
+    CameraServer(CameraServerArgs),
     /// Run one pipeline service in this process (what `uvs run` starts).
     Service {
         /// odometry, camera, latency, features, estimator or controller.
@@ -81,6 +85,7 @@ fn main() -> ExitCode {
         Command::Sweep(a) => sim::sweep(a),
         Command::Run(a) => run::run(a),
         Command::Bench(b) => bench::bench(b),
+        Command::CameraServer(a) => camera_server(a),
         Command::Probe(a) => match uvs_probe::host::run(&a) {
             Ok(report) => {
                 print!("{}", report.table());
@@ -120,4 +125,32 @@ fn main() -> ExitCode {
             }
         }
     }
+}
+
+#[derive(clap::Args)]
+struct CameraServerArgs {
+    /// The scenario TOML file (its camera, scene and pipeline.camera_period_ms).
+    config: std::path::PathBuf,
+    /// Where to listen, e.g. 127.0.0.1:8081 (port 0: any free port; the address is printed).
+    #[arg(long)]
+    listen: String,
+    /// The iceoryx2 prefix of the pipeline whose robot the scene follows (uvs run --prefix).
+    #[arg(long, default_value = "uvs")]
+    prefix: String,
+    /// JPEG quality, 1-100.
+    #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
+    quality: u8,
+    /// Override a config key (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+}
+
+fn camera_server(a: CameraServerArgs) -> anyhow::Result<()> {
+    let scenario = uvs_config::Scenario::load(&a.config, &a.set)
+        .map_err(|e| args::UsageError(e.to_string()))?;
+    uvs_camera::server::serve(&scenario, &a.prefix, &a.listen, a.quality, |addr| {
+        use std::io::Write;
+        println!("serving http://{addr}/stream");
+        let _ = std::io::stdout().flush();
+    })
 }

@@ -23,6 +23,10 @@ pub struct SimArgs {
     /// Output directory (default: runs/<config name>).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Also write every rendered frame as a PNG, DIR/METHOD-seedS/TICK.png (for
+    /// `camera.source = { kind = "images", dir = ... }`; rendered features only).
+    #[arg(long, value_name = "DIR")]
+    frames: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -44,7 +48,37 @@ pub fn sim_error(e: SimError) -> anyhow::Error {
     match e {
         SimError::Config(c) => UsageError(c.to_string()).into(),
         SimError::Compensator(c) => UsageError(c.to_string()).into(),
+        SimError::Source(c) => UsageError(format!("camera.source: {c}")).into(),
     }
+}
+
+/// Runs each (method, seed) again and writes its rendered frames as PNGs under `dir`.
+fn write_frames(dir: &std::path::Path, scenario: &Scenario, methods: &[Method]) -> Result<u64> {
+    let geometry = scenario.frame_geometry();
+    let mut written = 0;
+    for &method in methods {
+        for i in 0..scenario.run.seeds {
+            let seed = scenario.run.seed + i;
+            let folder = dir.join(format!("{}-seed{seed}", method.name()));
+            std::fs::create_dir_all(&folder)
+                .map_err(|e| UsageError(format!("--frames {}: {e}", folder.display())))?;
+            let mut failed = None;
+            uvs_inprocess::run_lockstep_traced(scenario, method, seed, false, &mut |t| {
+                if let (Some(frame), None) = (t.frame, &failed) {
+                    let path = folder.join(format!("{:06}.png", t.tick));
+                    match uvs_image_dir::write_png(&path, &geometry, frame) {
+                        Ok(()) => written += 1,
+                        Err(e) => failed = Some(e),
+                    }
+                }
+            })
+            .map_err(sim_error)?;
+            if let Some(e) = failed {
+                return Err(UsageError(format!("--frames: {e}")).into());
+            }
+        }
+    }
+    Ok(written)
 }
 
 pub fn sim(args: SimArgs) -> Result<()> {
@@ -53,6 +87,13 @@ pub fn sim(args: SimArgs) -> Result<()> {
     let out = args
         .out
         .unwrap_or_else(|| default_out(&args.common.config, ""));
+    if args.frames.is_some() && scenario.run.features != uvs_config::FeatureSource::Image {
+        return Err(UsageError(
+            "--frames: run.features = \"direct\" renders no frames (set run.features = \"image\")"
+                .into(),
+        )
+        .into());
+    }
     prepare_out(&out)?;
     let records =
         run_batch(&scenario, &methods, true, threads(&args.common), &|| {}).map_err(sim_error)?;
@@ -68,6 +109,10 @@ pub fn sim(args: SimArgs) -> Result<()> {
         "wrote {}/{{steps.csv,summary.json,trajectory.svg,error.svg}}",
         out.display()
     );
+    if let Some(dir) = &args.frames {
+        let n = write_frames(dir, &scenario, &methods)?;
+        println!("wrote {n} frames under {}", dir.display());
+    }
     Ok(())
 }
 

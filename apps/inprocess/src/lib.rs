@@ -12,7 +12,7 @@
 //! The `oracle` method gets undelayed frames and the true Jacobian.
 
 use thiserror::Error;
-use uvs_camera::{DirectCamera, ImageCamera};
+use uvs_camera::{DirectCamera, FrameSource};
 use uvs_config::{ConfigError, FeatureSource, Scenario};
 use uvs_controller::ControllerStage;
 use uvs_core::Vec2;
@@ -35,13 +35,16 @@ pub enum SimError {
     /// The compensator rejected its settings.
     #[error(transparent)]
     Compensator(#[from] CompensatorError),
+    /// The camera source cannot run in process, or cannot be opened.
+    #[error("camera.source: {0}")]
+    Source(String),
 }
 
 enum Eye {
     Direct(Box<DirectCamera>),
     Image {
-        camera: Box<ImageCamera>,
-        extractor: FeatureExtractor,
+        camera: FrameSource,
+        extractor: Box<FeatureExtractor>,
         geometry: FrameGeometry,
         frame: Vec<u8>,
     },
@@ -57,10 +60,16 @@ impl Eye {
                 geometry,
                 frame,
             } => {
-                let seen = camera
-                    .capture(robot, target, frame)
-                    .ok()
-                    .and_then(|()| extractor.extract(geometry, frame).ok());
+                // A recorded frame that cannot be read is black: nothing is found in it, as in
+                // the pipeline.
+                let captured = match camera.capture(k, robot, target, frame) {
+                    Ok(()) => true,
+                    Err(uvs_camera::CaptureError::Folder(_)) => true,
+                    Err(uvs_camera::CaptureError::Frame(_)) => false,
+                };
+                let seen = captured
+                    .then(|| extractor.extract(geometry, frame).ok())
+                    .flatten();
                 FrameFeatures {
                     seq: k,
                     robot: seen.and_then(|d| d.robot.ok()).map(|d| d.centroid),
@@ -145,13 +154,15 @@ pub fn run_lockstep_traced(
             seed,
         ))),
         FeatureSource::Image => Eye::Image {
-            camera: Box::new(ImageCamera::new(
-                camera.clone(),
-                geometry,
-                scenario.render,
-                seed,
-            )),
-            extractor: FeatureExtractor::new(scenario.features),
+            camera: FrameSource::of(scenario, camera.clone(), geometry, seed)
+                .ok_or_else(|| {
+                    SimError::Source(format!(
+                        "kind = \"{}\" runs in the pipeline only (uvs run)",
+                        scenario.camera.source.kind()
+                    ))
+                })?
+                .map_err(|e| SimError::Source(e.to_string()))?,
+            extractor: Box::new(FeatureExtractor::new(scenario.features)),
             frame: vec![
                 0;
                 geometry.byte_len().map_err(|e| ConfigError::Range {

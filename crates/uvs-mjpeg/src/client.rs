@@ -202,6 +202,9 @@ impl MjpegClient {
     /// The next event; `None` once `stop` is set. While the stream is down it retries, waiting
     /// `reconnect`, then twice as long after each failed attempt, up to `max_backoff`.
     pub fn next(&mut self, stop: &AtomicBool) -> Option<ClientEvent<'_>> {
+        if stop.load(Ordering::Relaxed) {
+            return None;
+        }
         while self.stream.is_none() {
             if stop.load(Ordering::Relaxed) {
                 return None;
@@ -213,7 +216,6 @@ impl MjpegClient {
                     let down = self.lost_at.take().map(|t| t.elapsed()).unwrap_or_default();
                     if self.was_up {
                         self.counts.down += down;
-                        self.was_up = true;
                         return Some(ClientEvent::Reconnected { down });
                     }
                     self.was_up = true;

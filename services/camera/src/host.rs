@@ -16,12 +16,12 @@
 //! exposure, clear of that frame's way down the pipeline. An exposure then only draws the
 //! markers on it and sends. The bytes are the same as rendered at once.
 
-use crate::{DirectCamera, ImageCamera};
+use crate::{DirectCamera, FolderCamera, ImageCamera};
 use anyhow::{Context, Result};
 use std::collections::VecDeque;
 use std::time::Duration;
 use uvs_bus::FrameLoan;
-use uvs_config::FeatureSource;
+use uvs_config::{CameraSource, FeatureSource};
 use uvs_core::Vec2;
 use uvs_msg::{FrameHeader, Header, StageId, Truth, monotonic_ns, topic};
 use uvs_service::{Flow, RunEvent, ServiceArgs, Ticker, Wake, millis, start};
@@ -29,6 +29,8 @@ use uvs_service::{Flow, RunEvent, ServiceArgs, Ticker, Wake, millis, start};
 enum Eye {
     Direct(Box<DirectCamera>),
     Image(Box<ImageCamera>),
+    /// Recorded frames, and the next one's index (real time: one per exposure).
+    Folder(Box<FolderCamera>, u64),
 }
 
 struct Run {
@@ -76,6 +78,17 @@ fn tick_ns(t: &Truth) -> Option<u64> {
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
 pub fn run(args: &ServiceArgs) -> Result<()> {
     let svc = start(args, StageId::Camera, "camera")?;
+    match &svc.scenario.camera.source {
+        CameraSource::Mjpeg { .. } => return crate::mjpeg::run(args, svc),
+        CameraSource::V4l2 { device, .. } => {
+            return Err(uvs_service::UsageError(format!(
+                "camera.source.kind = \"v4l2\" ({}): this uvs-camera was built without the v4l2 feature (cargo build -p uvs-camera --features v4l2)",
+                device.display()
+            ))
+            .into());
+        }
+        CameraSource::Render | CameraSource::Images { .. } => {}
+    }
     let s = &svc.scenario;
     let qos = uvs_service::data_qos(s);
     let camera = s.camera_model()?;
@@ -98,8 +111,21 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             ),
         ),
     };
+    // Recorded frames: the folder is listed once, each run reads it from its first image.
+    let folder = match &s.camera.source {
+        CameraSource::Images { dir, .. } => Some(
+            FolderCamera::open(dir, geometry)
+                .map_err(|e| uvs_service::UsageError(format!("camera.source.dir: {e}")))?,
+        ),
+        _ => None,
+    };
+    let mut misses = 0u64;
     let steps = s.run.steps;
-    let period = millis(s.pipeline.camera_period_ms);
+    // Recorded frames are shown at their own rate.
+    let period = match &s.camera.source {
+        CameraSource::Images { fps, .. } => millis(1000.0 / fps),
+        _ => millis(s.pipeline.camera_period_ms),
+    };
     let phase = millis(s.pipeline.camera_phase_ms);
     let robot_period = millis(s.pipeline.period_ms);
     // Real time: a camera behind its clock by more than MAX_BEHIND exposures takes only the
@@ -120,6 +146,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     };
     // The camera's hop runs from the exposure (the capture time) to the publish.
     let capture = |run: u64,
+                   misses: &mut u64,
                    eye: &mut Eye,
                    ahead: Option<FrameLoan>,
                    t: &Truth,
@@ -138,13 +165,38 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     p.send(uvs_msg::Features::from_frame(header, run, Some(&seen)))?;
                 }
             }
-            Eye::Image(cam) => {
+            Eye::Image(_) | Eye::Folder(..) => {
                 let Some(p) = &frames else { return Ok(()) };
-                let mut loan = match ahead {
-                    Some(loan) => loan,
-                    None => draw_ahead(cam)?.context("rendering without a frame topic")?,
+                let mut loan = match (eye, ahead) {
+                    (Eye::Image(cam), Some(mut loan)) => {
+                        cam.expose(&robot, &target, loan.payload_mut())?;
+                        loan
+                    }
+                    (Eye::Image(cam), None) => {
+                        let mut loan =
+                            draw_ahead(cam)?.context("rendering without a frame topic")?;
+                        cam.expose(&robot, &target, loan.payload_mut())?;
+                        loan
+                    }
+                    (Eye::Folder(folder, next), _) => {
+                        // Lock-step: image k is the frame of tick k; real time: the next.
+                        let i = if s.realtime() { *next } else { k };
+                        *next = i + 1;
+                        let mut loan = p.loan(frame_len)?;
+                        if let Err(e) = folder.capture(i, loan.payload_mut()) {
+                            *misses += 1;
+                            if *misses <= 3 {
+                                tracing::warn!(
+                                    image = i,
+                                    misses = *misses,
+                                    "camera: a black frame: {e}"
+                                );
+                            }
+                        }
+                        loan
+                    }
+                    (Eye::Direct(_), _) => return Ok(()),
                 };
-                cam.expose(&robot, &target, loan.payload_mut())?;
                 header.push_hop(StageId::Camera, header.capture_ns, monotonic_ns());
                 *loan.user_header_mut() = FrameHeader {
                     header,
@@ -187,12 +239,15 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                         s.noise.pixel_sigma_px,
                         seed,
                     ))),
-                    FeatureSource::Image => Eye::Image(Box::new(ImageCamera::new(
-                        camera.clone(),
-                        geometry,
-                        s.render,
-                        seed,
-                    ))),
+                    FeatureSource::Image => match &folder {
+                        Some(f) => Eye::Folder(Box::new(f.clone()), 0),
+                        None => Eye::Image(Box::new(ImageCamera::new(
+                            camera.clone(),
+                            geometry,
+                            s.render,
+                            seed,
+                        ))),
+                    },
                 };
                 // The previous run's slice goes back before this run's is loaned.
                 current = None;
@@ -236,7 +291,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 continue;
             }
             if !s.realtime() {
-                capture(r.run, &mut r.eye, None, &t, monotonic_ns())?;
+                capture(r.run, &mut misses, &mut r.eye, None, &t, monotonic_ns())?;
                 continue;
             }
             if r.poses.len() == poses_kept {
@@ -307,7 +362,14 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     now = monotonic_ns(),
                     "exposure"
                 );
-                capture(r.run, &mut r.eye, r.ahead.take(), &t, exposure)?;
+                capture(
+                    r.run,
+                    &mut misses,
+                    &mut r.eye,
+                    r.ahead.take(),
+                    &t,
+                    exposure,
+                )?;
                 if matches!(r.eye, Eye::Image(_)) {
                     r.ahead_ns = Some(exposure + period.as_nanos() as u64 / 2);
                 }

@@ -4,13 +4,19 @@
 //!   slice in the pipeline); the features stage extracts the markers from it.
 //! * [`DirectCamera`] skips the pixels: it projects the markers' centres through the camera and
 //!   adds Gaussian pixel noise, for fast sweeps (`features = "direct"`).
+//! * [`FolderCamera`] reads recorded frames from a folder of PNG or JPEG files
+//!   (`camera.source = { kind = "images" }`); [`FrameSource`] is either that or the renderer.
+//! * [`mjpeg`] hosts an IP camera's MJPEG stream (`camera.source = { kind = "mjpeg" }`).
 
 pub mod host;
+pub mod mjpeg;
+pub mod server;
 
 use uvs_core::Vec2;
 use uvs_core::camera::Camera;
 use uvs_core::delay::FrameFeatures;
 use uvs_core::image::{FrameError, FrameGeometry};
+use uvs_image_dir::{ImageDir, ImageError};
 use uvs_sim::render::{RenderConfig, SceneRenderer};
 use uvs_sim::rng::{SimRng, Stream};
 
@@ -93,4 +99,120 @@ impl ImageCamera {
     ) -> Result<(), FrameError> {
         self.renderer.render(robot, target, out)
     }
+}
+
+/// Recorded frames: image i of a folder (name order) is the i-th frame. A frame that cannot be
+/// read (past the last image, a broken file, another size) is black, so it shows no marker,
+/// and the reason is returned to be counted.
+#[derive(Debug, Clone)]
+pub struct FolderCamera {
+    images: ImageDir,
+    geometry: FrameGeometry,
+}
+
+impl FolderCamera {
+    /// The frames of `dir`, read as frames of `geometry`.
+    pub fn open(dir: &std::path::Path, geometry: FrameGeometry) -> Result<Self, ImageError> {
+        Ok(Self {
+            images: ImageDir::open(dir)?,
+            geometry,
+        })
+    }
+
+    /// The number of images.
+    pub fn len(&self) -> usize {
+        self.images.len()
+    }
+
+    /// Whether there are none (never, once opened).
+    pub fn is_empty(&self) -> bool {
+        self.images.is_empty()
+    }
+
+    /// The frame geometry.
+    pub fn geometry(&self) -> &FrameGeometry {
+        &self.geometry
+    }
+
+    /// Reads frame `i` into `out` (exactly one frame); a frame that cannot be read is black,
+    /// and why is returned.
+    pub fn capture(&mut self, i: u64, out: &mut [u8]) -> Result<(), FolderMiss> {
+        let read = usize::try_from(i)
+            .ok()
+            .and_then(|i| self.images.read_into(i, &self.geometry, out));
+        let miss = match read {
+            Some(Ok(())) => return Ok(()),
+            Some(Err(e)) => FolderMiss::Unreadable(e),
+            None => FolderMiss::PastTheEnd(self.images.len()),
+        };
+        out.fill(0);
+        Err(miss)
+    }
+}
+
+/// Why a [`FolderCamera`] frame is black.
+#[derive(Debug, thiserror::Error)]
+pub enum FolderMiss {
+    /// Past the last image (the folder holds this many).
+    #[error("past the last of the folder's {0} images")]
+    PastTheEnd(usize),
+    /// The image could not be read.
+    #[error(transparent)]
+    Unreadable(#[from] ImageError),
+}
+
+/// Where an image camera's frames come from: the renderer, or recorded frames.
+#[derive(Debug, Clone)]
+pub enum FrameSource {
+    /// The simulated scene, rendered.
+    Render(Box<ImageCamera>),
+    /// A folder of recorded frames.
+    Folder(Box<FolderCamera>),
+}
+
+impl FrameSource {
+    /// The frame source a scenario's `camera.source` names, for frames of `geometry` (the
+    /// renderer seeded with `seed`); `None` for a source that is not a folder or the renderer.
+    pub fn of(
+        scenario: &uvs_config::Scenario,
+        camera: Camera,
+        geometry: FrameGeometry,
+        seed: u64,
+    ) -> Option<Result<FrameSource, ImageError>> {
+        match &scenario.camera.source {
+            uvs_config::CameraSource::Render => Some(Ok(FrameSource::Render(Box::new(
+                ImageCamera::new(camera, geometry, scenario.render, seed),
+            )))),
+            uvs_config::CameraSource::Images { dir, .. } => {
+                Some(FolderCamera::open(dir, geometry).map(|f| FrameSource::Folder(Box::new(f))))
+            }
+            _ => None,
+        }
+    }
+
+    /// Frame `k` into `out`: the scene of the robot and target positions (mm) rendered, or
+    /// image k of the folder. A folder's miss leaves the frame black and says why.
+    pub fn capture(
+        &mut self,
+        k: u64,
+        robot: &Vec2,
+        target: &Vec2,
+        out: &mut [u8],
+    ) -> Result<(), CaptureError> {
+        match self {
+            FrameSource::Render(cam) => Ok(cam.capture(robot, target, out)?),
+            FrameSource::Folder(folder) => Ok(folder.capture(k, out)?),
+        }
+    }
+}
+
+/// Why [`FrameSource::capture`] gave no (or a black) frame.
+#[derive(Debug, thiserror::Error)]
+pub enum CaptureError {
+    /// The buffer does not fit the geometry.
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+    /// The folder's frame is black.
+    #[error(transparent)]
+    Folder(#[from] FolderMiss),
 }
