@@ -173,3 +173,27 @@ fn on_rendered_frames_the_fit_pays() {
         }
     }
 }
+
+/// Markers found by colour (the HSV ranges of `configs/colour-markers.toml`): the paper's
+/// method servos on them as on the channel markers (README: 3.4 mm against 4.3 mm at h = 2,
+/// 20 seeds), and far better than the traditional one.
+#[test]
+fn markers_found_by_colour_servo_as_the_channel_markers_do() {
+    let s = summaries_of(
+        &[Method::Traditional, Method::Paper],
+        &[
+            "run.features=\"image\"",
+            "features.robot={color={kind=\"hsv\",hue_deg=[300,75],saturation=[0.35,1.0],value=[0.35,1.0]}}",
+            "features.target={color={kind=\"hsv\",hue_deg=[45,180],saturation=[0.35,1.0],value=[0.35,1.0]}}",
+        ],
+    );
+    let (trad, paper) = (get(&s, Method::Traditional), get(&s, Method::Paper));
+    assert_eq!(paper.diverged_runs, 0);
+    assert!(steady(paper) < 20.0, "paper {} mm", steady(paper));
+    assert!(
+        steady(paper) < steady(trad) / 5.0,
+        "paper {} mm, traditional {} mm",
+        steady(paper),
+        steady(trad)
+    );
+}

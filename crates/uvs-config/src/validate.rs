@@ -418,6 +418,10 @@ impl Scenario {
         }
         let f = &self.features;
         for (key, m) in [("features.robot", &f.robot), ("features.target", &f.target)] {
+            if let Some(color) = &m.color {
+                validate_color(key, color, self.camera.format)?;
+                continue;
+            }
             if m.channel >= ch {
                 return Err(range(
                     &format!("{key}.channel"),
@@ -646,4 +650,56 @@ impl Scenario {
         }
         Ok(())
     }
+}
+
+/// A colour range: on rgb8 frames, each range from ≤ to within its scale.
+fn validate_color(
+    key: &str,
+    color: &uvs_core::image::ColorRange,
+    format: uvs_core::image::PixelFormat,
+) -> Result<(), ConfigError> {
+    use uvs_core::image::ColorRange;
+    if format != uvs_core::image::PixelFormat::Rgb8 {
+        return Err(range(
+            &format!("{key}.color"),
+            "a colour range",
+            "camera.format = \"rgb8\" (a mono8 frame has no colour)",
+        ));
+    }
+    match color {
+        ColorRange::Hsv {
+            hue_deg,
+            saturation,
+            value,
+        } => {
+            if !hue_deg.iter().all(|h| (0.0..=360.0).contains(h)) {
+                return Err(range(
+                    &format!("{key}.color.hue_deg"),
+                    format!("{hue_deg:?}"),
+                    "[from, to] in 0-360 degrees (from > to wraps through red)",
+                ));
+            }
+            for (name, r) in [("saturation", saturation), ("value", value)] {
+                if !(0.0 <= r[0] && r[0] <= r[1] && r[1] <= 1.0) {
+                    return Err(range(
+                        &format!("{key}.color.{name}"),
+                        format!("{r:?}"),
+                        "[from, to] with 0 ≤ from ≤ to ≤ 1",
+                    ));
+                }
+            }
+        }
+        ColorRange::Rgb { r, g, b } => {
+            for (name, c) in [("r", r), ("g", g), ("b", b)] {
+                if c[0] > c[1] {
+                    return Err(range(
+                        &format!("{key}.color.{name}"),
+                        format!("{c:?}"),
+                        "[from, to] with from ≤ to (0-255)",
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
 }

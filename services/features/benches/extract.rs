@@ -56,6 +56,7 @@ fn bench(c: &mut Criterion) {
             target: MarkerSpec {
                 channel: tch,
                 polarity: tpol,
+                color: None,
             },
             ..Default::default()
         });
@@ -63,6 +64,28 @@ fn bench(c: &mut Criterion) {
         c.bench_function(&format!("extract 640x480 {format:?}"), |b| {
             b.iter(|| black_box(ex.extract(&g, black_box(&frame)).expect("valid")))
         });
+        if format == PixelFormat::Rgb8 {
+            // The same frame, both markers found by colour (HSV ranges).
+            let by_hue = |hue_deg| MarkerSpec {
+                channel: 0,
+                polarity: Polarity::Bright,
+                color: Some(uvs_features::ColorRange::Hsv {
+                    hue_deg,
+                    saturation: [0.35, 1.0],
+                    value: [0.35, 1.0],
+                }),
+            };
+            let mut ex = FeatureExtractor::new(ExtractorConfig {
+                robot: by_hue([300.0, 75.0]),
+                target: by_hue([45.0, 180.0]),
+                ..Default::default()
+            });
+            let d = ex.extract(&g, &frame).expect("valid");
+            assert!(d.robot.is_ok() && d.target.is_ok(), "{d:?}");
+            c.bench_function("extract 640x480 Rgb8 by colour (hsv)", |b| {
+                b.iter(|| black_box(ex.extract(&g, black_box(&frame)).expect("valid")))
+            });
+        }
     }
 }
 

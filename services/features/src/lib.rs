@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use uvs_core::Vec2;
 use uvs_core::image::{FrameError, FrameGeometry};
 
-pub use uvs_core::image::{ExtractorConfig, MarkerSpec, Polarity};
+pub use uvs_core::image::{ColorRange, ExtractorConfig, MarkerSpec, Polarity};
 
 /// Why a marker was not reported.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -153,6 +153,9 @@ impl FeatureExtractor {
         frame: &[u8],
         spec: MarkerSpec,
     ) -> Result<Detection, NotFound> {
+        if let Some(range) = spec.color {
+            return self.find_by_color(g, frame, range);
+        }
         let ch = g.format.channels();
         if spec.channel >= ch {
             return Err(NotFound::NoSuchChannel);
@@ -184,45 +187,20 @@ impl FeatureExtractor {
         let (_, sx, sy) = best.ok_or(NotFound::NoBlob)?;
         // 2. Flood fill over pixels above half the threshold.
         let fill = 0.5 * threshold;
-        self.stack.clear();
         self.filled.clear();
-        self.stack.push((sy * w + sx) as u32);
-        let (mut x0, mut y0, mut x1, mut y1) = (sx, sy, sx, sy);
-        let mut too_large = false;
-        while let Some(i) = self.stack.pop() {
-            let i = i as usize;
-            let (word, bit) = (i / 64, 1u64 << (i % 64));
-            if self.visited[word] & bit != 0 {
-                continue;
-            }
-            let (x, y) = (i % w, i / w);
-            if signal(x, y) <= fill {
-                continue;
-            }
-            self.visited[word] |= bit;
-            if self.filled.len() >= self.config.max_area_px {
-                too_large = true;
-                break;
-            }
-            self.filled.push(i as u32);
-            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
-            if x > 0 {
-                self.stack.push((i - 1) as u32);
-            }
-            if x + 1 < w {
-                self.stack.push((i + 1) as u32);
-            }
-            if y > 0 {
-                self.stack.push((i - w) as u32);
-            }
-            if y + 1 < h {
-                self.stack.push((i + w) as u32);
-            }
-        }
-        let area = self.filled.len();
+        let blob = self.flood(w, h, sy * w + sx, |x, y| signal(x, y) > fill);
         for &i in &self.filled {
             self.visited[i as usize / 64] = 0;
         }
+        let Blob {
+            area,
+            x0,
+            y0,
+            x1,
+            y1,
+            too_large,
+            ..
+        } = blob;
         if too_large {
             return Err(NotFound::TooLarge);
         }
@@ -251,6 +229,152 @@ impl FeatureExtractor {
         Ok(Detection {
             centroid: Vec2::new(sum_x / sum, sum_y / sum),
             area_px: area,
+        })
+    }
+}
+
+/// One connected blob of a flood fill.
+#[derive(Debug, Clone, Copy)]
+struct Blob {
+    area: usize,
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+    /// Sums of the pixels' coordinates.
+    sum_x: f64,
+    sum_y: f64,
+    /// It has more than `max_area_px` pixels (the fill stopped there).
+    too_large: bool,
+}
+
+impl Blob {
+    fn at_border(&self, w: usize, h: usize) -> bool {
+        self.x0 == 0 || self.y0 == 0 || self.x1 + 1 >= w || self.y1 + 1 >= h
+    }
+}
+
+impl FeatureExtractor {
+    /// The 4-connected blob of pixels `inside` around `seed` (a pixel index), not yet visited;
+    /// its pixels are marked visited and appended to `filled` (the caller clears the marks).
+    fn flood(
+        &mut self,
+        w: usize,
+        h: usize,
+        seed: usize,
+        inside: impl Fn(usize, usize) -> bool,
+    ) -> Blob {
+        let start = self.filled.len();
+        self.stack.clear();
+        self.stack.push(seed as u32);
+        let (sx, sy) = (seed % w, seed / w);
+        let mut blob = Blob {
+            area: 0,
+            x0: sx,
+            y0: sy,
+            x1: sx,
+            y1: sy,
+            sum_x: 0.0,
+            sum_y: 0.0,
+            too_large: false,
+        };
+        while let Some(i) = self.stack.pop() {
+            let i = i as usize;
+            let (word, bit) = (i / 64, 1u64 << (i % 64));
+            if self.visited[word] & bit != 0 {
+                continue;
+            }
+            let (x, y) = (i % w, i / w);
+            if !inside(x, y) {
+                continue;
+            }
+            self.visited[word] |= bit;
+            if self.filled.len() - start >= self.config.max_area_px {
+                blob.too_large = true;
+                break;
+            }
+            self.filled.push(i as u32);
+            blob.sum_x += x as f64;
+            blob.sum_y += y as f64;
+            (blob.x0, blob.y0, blob.x1, blob.y1) = (
+                blob.x0.min(x),
+                blob.y0.min(y),
+                blob.x1.max(x),
+                blob.y1.max(y),
+            );
+            if x > 0 {
+                self.stack.push((i - 1) as u32);
+            }
+            if x + 1 < w {
+                self.stack.push((i + 1) as u32);
+            }
+            if y > 0 {
+                self.stack.push((i - w) as u32);
+            }
+            if y + 1 < h {
+                self.stack.push((i + w) as u32);
+            }
+        }
+        blob.area = self.filled.len() - start;
+        blob
+    }
+
+    /// A marker found by colour: of the blobs of in-range pixels that the coarse grid meets, the
+    /// largest that is whole (not at the border) and of an allowed area; its centroid is the
+    /// mean of its pixels. Without one, why the largest blob is not it.
+    fn find_by_color(
+        &mut self,
+        g: &FrameGeometry,
+        frame: &[u8],
+        range: ColorRange,
+    ) -> Result<Detection, NotFound> {
+        if g.format.channels() != 3 {
+            return Err(NotFound::NoSuchChannel);
+        }
+        let (w, h, stride) = (g.width as usize, g.height as usize, g.stride as usize);
+        let inside = |x: usize, y: usize| {
+            let p = y * stride + x * 3;
+            range.contains(frame[p], frame[p + 1], frame[p + 2])
+        };
+        let step = self.config.coarse_step.max(1) as usize;
+        let (min, max) = (self.config.min_area_px, self.config.max_area_px);
+        self.filled.clear();
+        let mut best: Option<Blob> = None;
+        let mut largest: Option<Blob> = None;
+        for y in (0..h).step_by(step) {
+            for x in (0..w).step_by(step) {
+                let i = y * w + x;
+                if self.visited[i / 64] & (1u64 << (i % 64)) != 0 || !inside(x, y) {
+                    continue;
+                }
+                let blob = self.flood(w, h, i, inside);
+                if largest.is_none_or(|l| blob.area > l.area) {
+                    largest = Some(blob);
+                }
+                let whole = !blob.too_large && !blob.at_border(w, h);
+                if whole
+                    && (min..=max).contains(&blob.area)
+                    && best.is_none_or(|b| blob.area > b.area)
+                {
+                    best = Some(blob);
+                }
+            }
+        }
+        for &i in &self.filled {
+            self.visited[i as usize / 64] = 0;
+        }
+        if let Some(b) = best {
+            return Ok(Detection {
+                centroid: Vec2::new(b.sum_x / b.area as f64, b.sum_y / b.area as f64),
+                area_px: b.area,
+            });
+        }
+        Err(match largest {
+            None => NotFound::NoBlob,
+            Some(l) if l.too_large => NotFound::TooLarge,
+            Some(l) if l.at_border(w, h) => NotFound::AtBorder,
+            Some(l) if l.area < min => NotFound::TooSmall,
+            Some(_) => NotFound::TooLarge,
         })
     }
 }
@@ -296,6 +420,7 @@ mod tests {
             robot: MarkerSpec {
                 channel: 0,
                 polarity: Polarity::Bright,
+                color: None,
             },
             ..Default::default()
         });
@@ -315,7 +440,103 @@ mod tests {
         assert_eq!(d.robot, Err(NotFound::AtBorder));
     }
 
+    fn red() -> MarkerSpec {
+        MarkerSpec {
+            channel: 0,
+            polarity: Polarity::Bright,
+            color: Some(ColorRange::Hsv {
+                hue_deg: [330.0, 30.0],
+                saturation: [0.5, 1.0],
+                value: [0.3, 1.0],
+            }),
+        }
+    }
+
+    fn paint(
+        frame: &mut [u8],
+        w: usize,
+        xs: std::ops::Range<usize>,
+        ys: std::ops::Range<usize>,
+        rgb: [u8; 3],
+    ) {
+        for y in ys {
+            for x in xs.clone() {
+                frame[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&rgb);
+            }
+        }
+    }
+
+    #[test]
+    fn a_colour_marker_is_the_largest_whole_blob_of_its_colour() {
+        let g = FrameGeometry::packed(64, 48, PixelFormat::Rgb8);
+        let mut frame = vec![90u8; 64 * 48 * 3];
+        let mut ex = FeatureExtractor::new(ExtractorConfig {
+            robot: red(),
+            target: MarkerSpec {
+                color: Some(ColorRange::Rgb {
+                    r: [0, 80],
+                    g: [150, 255],
+                    b: [0, 80],
+                }),
+                ..red()
+            },
+            ..Default::default()
+        });
+        // A small red speck, a large red square, a larger red blob cut by the border, and a
+        // green square.
+        paint(&mut frame, 64, 2..4, 30..32, [250, 10, 10]);
+        paint(&mut frame, 64, 20..28, 10..16, [200, 30, 20]);
+        paint(&mut frame, 64, 50..64, 30..48, [255, 0, 0]);
+        paint(&mut frame, 64, 40..46, 4..8, [20, 220, 30]);
+        let d = ex.extract(&g, &frame).unwrap();
+        let robot = d.robot.unwrap();
+        assert_eq!(robot.area_px, 48);
+        assert!((robot.centroid - Vec2::new(23.5, 12.5)).norm() < 1e-12);
+        let target = d.target.unwrap();
+        assert!((target.centroid - Vec2::new(42.5, 5.5)).norm() < 1e-12);
+        // Without the square: the largest is cut by the border.
+        paint(&mut frame, 64, 20..28, 10..16, [90, 90, 90]);
+        assert_eq!(
+            ex.extract(&g, &frame).unwrap().robot,
+            Err(NotFound::AtBorder)
+        );
+        // Grey everywhere: nothing; a mono frame has no colour.
+        let grey = vec![90u8; 64 * 48 * 3];
+        assert_eq!(ex.extract(&g, &grey).unwrap().robot, Err(NotFound::NoBlob));
+        let mono = FrameGeometry::packed(64, 48, PixelFormat::Mono8);
+        assert_eq!(
+            ex.extract(&mono, &vec![0u8; 64 * 48]).unwrap().robot,
+            Err(NotFound::NoSuchChannel)
+        );
+    }
+
     proptest! {
+        /// Colour markers on any bytes: a result, never a panic, and a finite centroid.
+        #[test]
+        fn colour_markers_on_any_bytes_never_panic(
+            bytes in prop::collection::vec(any::<u8>(), 0..3000),
+            width in 1u32..40,
+            height in 1u32..30,
+            step in 1u32..5,
+        ) {
+            let g = FrameGeometry::packed(width, height, PixelFormat::Rgb8);
+            let frame: Vec<u8> = (0..g.byte_len().unwrap()).map(|i| bytes.get(i).copied().unwrap_or(200)).collect();
+            let mut ex = FeatureExtractor::new(ExtractorConfig {
+                robot: red(),
+                target: MarkerSpec { color: Some(ColorRange::Rgb { r: [0, 255], g: [100, 255], b: [0, 255] }), ..red() },
+                coarse_step: step,
+                min_area_px: 1,
+                ..Default::default()
+            });
+            let d = ex.extract(&g, &frame).unwrap();
+            for det in [d.robot, d.target].into_iter().flatten() {
+                prop_assert!(det.centroid.iter().all(|v| v.is_finite()));
+                prop_assert!(det.area_px >= 1);
+            }
+            // The scratch memory is left clean: the same frame gives the same result again.
+            prop_assert_eq!(ex.extract(&g, &frame).unwrap(), d);
+        }
+
         #[test]
         fn any_bytes_and_any_size_never_panic(
             bytes in prop::collection::vec(any::<u8>(), 0..4000),

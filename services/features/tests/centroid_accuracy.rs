@@ -5,7 +5,7 @@
 use uvs_core::Vec2;
 use uvs_core::camera::{Camera, Distortion, Intrinsics, Pose};
 use uvs_core::image::{FrameGeometry, PixelFormat};
-use uvs_features::{ExtractorConfig, FeatureExtractor, MarkerSpec, NotFound, Polarity};
+use uvs_features::{ColorRange, ExtractorConfig, FeatureExtractor, MarkerSpec, NotFound, Polarity};
 use uvs_sim::render::{MarkerStyle, RenderConfig, SceneRenderer};
 
 fn camera(k1: f64) -> Camera {
@@ -59,10 +59,12 @@ fn extractor(format: PixelFormat) -> FeatureExtractor {
         PixelFormat::Rgb8 => MarkerSpec {
             channel: 1,
             polarity: Polarity::Bright,
+            color: None,
         },
         PixelFormat::Mono8 => MarkerSpec {
             channel: 0,
             polarity: Polarity::Dark,
+            color: None,
         },
     };
     FeatureExtractor::new(ExtractorConfig {
@@ -78,10 +80,20 @@ fn worst_error(k1: f64, format: PixelFormat) -> f64 {
 /// The worst centroid error over the workspace's five poses; `jpeg`: each frame crosses as a
 /// JPEG of that quality first (encoded and decoded, as on a link between hosts).
 fn worst_error_through(k1: f64, format: PixelFormat, jpeg: Option<u8>) -> f64 {
+    worst_error_of(&mut extractor(format), k1, format, jpeg, 0.0)
+}
+
+/// [`worst_error_through`] with extractor `ex` on renders of image noise σ = `noise`.
+fn worst_error_of(
+    ex: &mut FeatureExtractor,
+    k1: f64,
+    format: PixelFormat,
+    jpeg: Option<u8>,
+    noise: f64,
+) -> f64 {
     let cam = camera(k1);
     let g = FrameGeometry::packed(640, 480, format);
-    let mut renderer = SceneRenderer::new(cam.clone(), g, render_config(format, 0.0), 0);
-    let mut ex = extractor(format);
+    let mut renderer = SceneRenderer::new(cam.clone(), g, render_config(format, noise), 0);
     let mut frame = vec![0u8; g.byte_len().unwrap()];
     let mut worst: f64 = 0.0;
     for &(rx, ry) in &[
@@ -106,8 +118,76 @@ fn worst_error_through(k1: f64, format: PixelFormat, jpeg: Option<u8>) -> f64 {
             worst = worst.max((det.centroid - truth).norm());
         }
     }
-    eprintln!("k1 = {k1}, {format:?}, jpeg {jpeg:?}: worst centroid error {worst:.4} px");
+    eprintln!(
+        "k1 = {k1}, {format:?}, jpeg {jpeg:?}, noise {noise}: worst centroid error {worst:.4} px"
+    );
     worst
+}
+
+/// Colour markers: the rendered robot is red (R 220 on grey 40) and the target green; where
+/// they overlap the pixels are yellow, which both ranges take in.
+fn colour_extractor(hsv: bool) -> FeatureExtractor {
+    let (robot, target) = if hsv {
+        (
+            ColorRange::Hsv {
+                hue_deg: [300.0, 75.0],
+                saturation: [0.35, 1.0],
+                value: [0.35, 1.0],
+            },
+            ColorRange::Hsv {
+                hue_deg: [45.0, 180.0],
+                saturation: [0.35, 1.0],
+                value: [0.35, 1.0],
+            },
+        )
+    } else {
+        (
+            ColorRange::Rgb {
+                r: [130, 255],
+                g: [0, 255],
+                b: [0, 100],
+            },
+            ColorRange::Rgb {
+                r: [0, 255],
+                g: [130, 255],
+                b: [0, 100],
+            },
+        )
+    };
+    let by = |color| MarkerSpec {
+        channel: 0,
+        polarity: Polarity::Bright,
+        color: Some(color),
+    };
+    FeatureExtractor::new(ExtractorConfig {
+        robot: by(robot),
+        target: by(target),
+        ..Default::default()
+    })
+}
+
+/// A colour marker's centroid is the mean of its in-range pixels (a binary mask, as image
+/// moments of a threshold are): the anti-aliased edge counts all or nothing, so these ~12 px
+/// disks sit within 0.2 px (0.15-0.17 measured), not the 0.05 px of the signal-weighted
+/// channel markers.
+#[test]
+fn colour_markers_by_hsv_or_channel_ranges_find_the_rendered_disks() {
+    for hsv in [false, true] {
+        // Noise-free, noisy, and noisy through JPEG at the default quality.
+        for (noise, jpeg, bound) in [(0.0, None, 0.2), (2.0, None, 0.2), (2.0, Some(90), 0.3)] {
+            let e = worst_error_of(
+                &mut colour_extractor(hsv),
+                0.0,
+                PixelFormat::Rgb8,
+                jpeg,
+                noise,
+            );
+            assert!(
+                e < bound,
+                "hsv {hsv}, noise {noise}, jpeg {jpeg:?}: worst centroid error {e} px"
+            );
+        }
+    }
 }
 
 #[test]
