@@ -534,7 +534,7 @@ fn garbage_on_the_stream_is_counted_and_skipped_never_a_crash() {
         "bytes that belong to no part",
         "a part over the size limit",
         "a part that is not a JPEG (Content-Type text/html)",
-        "a JPEG skipped",
+        "a frame skipped",
     ] {
         assert!(
             r.stderr.contains(said),
@@ -558,4 +558,33 @@ fn garbage_on_the_stream_is_counted_and_skipped_never_a_crash() {
     assert!(field("parts_skipped") >= 10, "{counts}");
     assert!(field("undecodable") >= 3, "{counts}");
     assert!(field("frames_sent") >= 50, "{counts}");
+}
+
+/// This machine has no video device: a V4L2 source is refused with its path (or, in a build
+/// without the `v4l2` feature, with how to build it), and no run starts.
+#[test]
+fn a_v4l2_source_without_its_device_is_refused_naming_it() {
+    let out = tmp("v4l2");
+    let o = uvs(&[
+        "run",
+        REALTIME,
+        "--seeds",
+        "1",
+        "--method",
+        "paper",
+        "--set",
+        "run.features=\"image\"",
+        "--set",
+        "camera.source={kind=\"v4l2\",device=\"/dev/uvs-no-such-video\"}",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = strip_ansi(&String::from_utf8_lossy(&o.stderr));
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("built without the v4l2 feature")
+            || err.contains("/dev/uvs-no-such-video: cannot open"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&out);
 }

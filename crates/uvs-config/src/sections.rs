@@ -126,6 +126,9 @@ pub enum CameraSource {
         /// Frames per second asked of the device. Default 30.
         #[serde(default = "default_v4l2_fps")]
         fps: f64,
+        /// The pixel format asked of the device: "YUYV" (default), "MJPG", "RGB3" or "GREY".
+        #[serde(default = "default_fourcc")]
+        fourcc: String,
     },
 }
 
@@ -169,6 +172,13 @@ fn default_fps() -> f64 {
 fn default_v4l2_fps() -> f64 {
     30.0
 }
+
+fn default_fourcc() -> String {
+    "YUYV".into()
+}
+
+/// The V4L2 pixel formats the camera service decodes.
+pub const V4L2_FOURCCS: [&str; 4] = ["YUYV", "MJPG", "RGB3", "GREY"];
 
 /// `[robot]`: plant, start and odometry noise.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

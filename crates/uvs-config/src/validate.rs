@@ -523,7 +523,18 @@ impl Scenario {
                     return Err(range("camera.source.fps", fps, "0 < fps ≤ 10000"));
                 }
             }
-            crate::CameraSource::V4l2 { device, fps } => {
+            crate::CameraSource::V4l2 {
+                device,
+                fps,
+                fourcc,
+            } => {
+                if !crate::V4L2_FOURCCS.contains(&fourcc.as_str()) {
+                    return Err(range(
+                        "camera.source.fourcc",
+                        format!("{fourcc:?}"),
+                        &crate::V4L2_FOURCCS.join(", "),
+                    ));
+                }
                 if !self.realtime() {
                     return Err(range(
                         "camera.source.kind",

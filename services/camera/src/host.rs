@@ -79,13 +79,8 @@ fn tick_ns(t: &Truth) -> Option<u64> {
 pub fn run(args: &ServiceArgs) -> Result<()> {
     let svc = start(args, StageId::Camera, "camera")?;
     match &svc.scenario.camera.source {
-        CameraSource::Mjpeg { .. } => return crate::mjpeg::run(args, svc),
-        CameraSource::V4l2 { device, .. } => {
-            return Err(uvs_service::UsageError(format!(
-                "camera.source.kind = \"v4l2\" ({}): this uvs-camera was built without the v4l2 feature (cargo build -p uvs-camera --features v4l2)",
-                device.display()
-            ))
-            .into());
+        CameraSource::Mjpeg { .. } | CameraSource::V4l2 { .. } => {
+            return crate::live::run(args, svc);
         }
         CameraSource::Render | CameraSource::Images { .. } => {}
     }

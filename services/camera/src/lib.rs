@@ -6,11 +6,13 @@
 //!   adds Gaussian pixel noise, for fast sweeps (`features = "direct"`).
 //! * [`FolderCamera`] reads recorded frames from a folder of PNG or JPEG files
 //!   (`camera.source = { kind = "images" }`); [`FrameSource`] is either that or the renderer.
-//! * [`mjpeg`] hosts an IP camera's MJPEG stream (`camera.source = { kind = "mjpeg" }`).
+//! * [`live`] hosts a live source: an IP camera's MJPEG stream or a V4L2 device.
 
 pub mod host;
-pub mod mjpeg;
+pub mod live;
 pub mod server;
+#[cfg(feature = "v4l2")]
+pub mod v4l2;
 
 use uvs_core::Vec2;
 use uvs_core::camera::Camera;
