@@ -32,6 +32,14 @@ pub enum BenchCommand {
         #[arg(long)]
         no_pin: bool,
     },
+    /// What crossing hosts costs: one-way latency over Zenoh and TCP, on loopback and across
+    /// two network namespaces, beside uvs-bus; JPEG per frame. Runs `uvs-bridge-bench`, built
+    /// beside `uvs` (cargo build --release -p uvs-bridge), so that `uvs` does not link Zenoh.
+    Bridge {
+        /// Its arguments (--samples N, --json FILE, --no-namespaces, --config FILE).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// The receiving side of `uvs bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer {
@@ -247,6 +255,28 @@ pub fn bench(cmd: BenchCommand) -> Result<()> {
                 exe,
             })?;
             print_report(&report.table(), &report, json.as_deref())
+        }
+        BenchCommand::Bridge { args } => {
+            let (_, dir) = current_exe()?;
+            let exe = dir.join("uvs-bridge-bench");
+            if !exe.exists() {
+                return Err(UsageError(format!(
+                    "{} not found: uvs bench bridge runs the bridge's bench (cargo build --release -p uvs-bridge)",
+                    exe.display()
+                ))
+                .into());
+            }
+            let status = std::process::Command::new(&exe)
+                .args(&args)
+                .status()
+                .with_context(|| format!("cannot run {}", exe.display()))?;
+            match status.code() {
+                Some(0) => Ok(()),
+                Some(2) => {
+                    Err(UsageError(format!("uvs-bridge-bench {}: refused", args.join(" "))).into())
+                }
+                _ => anyhow::bail!("uvs-bridge-bench ended: {status}"),
+            }
         }
         BenchCommand::Wakeup {
             interval_us,

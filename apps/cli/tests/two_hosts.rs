@@ -15,117 +15,12 @@ use std::time::{Duration, Instant};
 
 const TWO_HOSTS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/two-hosts.toml");
 
-/// Runs `ip ARGS`; the error says what failed.
-fn ip(args: &[&str]) -> Result<(), String> {
-    let o = Command::new("ip")
-        .args(args)
-        .output()
-        .map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
-    if o.status.success() {
-        Ok(())
-    } else {
-        Err(format!(
-            "ip {}: {}",
-            args.join(" "),
-            String::from_utf8_lossy(&o.stderr).trim()
-        ))
-    }
-}
-
-/// Two namespaces, `main` (10.77.0.1/24) and `cam` (10.77.0.2/24), joined by a veth pair;
-/// deleted on drop (which deletes the pair too).
-struct Hosts {
-    main: String,
-    cam: String,
-    /// The camera host's end of the veth pair.
-    cam_link: String,
-}
-
-impl Hosts {
-    fn create(tag: &str) -> Result<Self, String> {
-        let id = format!("{tag}{}", std::process::id());
-        let (vm, vc) = (format!("uvm{id}"), format!("uvc{id}"));
-        let hosts = Hosts {
-            main: format!("uvsmain{id}"),
-            cam: format!("uvscam{id}"),
-            cam_link: vc.clone(),
-        };
-        // Every step after the first is undone by the drop, whichever fails.
-        ip(&["netns", "add", &hosts.main])?;
-        ip(&["netns", "add", &hosts.cam])?;
-        ip(&["link", "add", &vm, "type", "veth", "peer", "name", &vc])?;
-        ip(&["link", "set", &vm, "netns", &hosts.main])?;
-        ip(&["link", "set", &vc, "netns", &hosts.cam])?;
-        for (ns, dev, addr) in [
-            (&hosts.main, &vm, "10.77.0.1/24"),
-            (&hosts.cam, &vc, "10.77.0.2/24"),
-        ] {
-            ip(&["-n", ns, "addr", "add", addr, "dev", dev])?;
-            ip(&["-n", ns, "link", "set", dev, "up"])?;
-            ip(&["-n", ns, "link", "set", "lo", "up"])?;
-        }
-        Ok(hosts)
-    }
-}
-
-impl Hosts {
-    /// Narrows what the camera host sends to `rate` (tc's token bucket on its end of the link)
-    /// and loses `loss_percent` % of its packets to the main host at random (nftables): the
-    /// kernel here has no netem, so a fixed delay stays with the latency stage.
-    fn limit(&self, rate: &str, loss_percent: u32) -> Result<(), String> {
-        ip(&[
-            "netns",
-            "exec",
-            &self.cam,
-            "tc",
-            "qdisc",
-            "add",
-            "dev",
-            &self.cam_link,
-            "root",
-            "tbf",
-            "rate",
-            rate,
-            "burst",
-            "64kb",
-            "latency",
-            "200ms",
-        ])?;
-        let rules = format!(
-            "table inet uvsloss {{\n  chain out {{\n    type filter hook output priority 0; policy accept;\n    ip daddr 10.77.0.1 numgen random mod 100 < {loss_percent} drop\n  }}\n}}\n"
-        );
-        let mut nft = Command::new("ip")
-            .args(["netns", "exec", &self.cam, "nft", "-f", "-"])
-            .stdin(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .map_err(|e| format!("nft: {e}"))?;
-        std::io::Write::write_all(&mut nft.stdin.take().expect("stdin"), rules.as_bytes())
-            .map_err(|e| format!("nft: {e}"))?;
-        let o = nft.wait_with_output().map_err(|e| format!("nft: {e}"))?;
-        if !o.status.success() {
-            return Err(format!(
-                "nft: {}",
-                String::from_utf8_lossy(&o.stderr).trim()
-            ));
-        }
-        Ok(())
-    }
-}
-
-impl Drop for Hosts {
-    fn drop(&mut self) {
-        for ns in [&self.main, &self.cam] {
-            let _ = ip(&["netns", "del", ns]);
-        }
-    }
-}
+/// The main host (`a`, 10.77.0.1) and the camera host (`b`, 10.77.0.2).
+type Hosts = uvs_netns::NetnsPair;
 
 /// `uvs` inside namespace `ns`.
 fn uvs_in(ns: &str) -> Command {
-    let mut c = Command::new("ip");
-    c.args(["netns", "exec", ns, env!("CARGO_BIN_EXE_uvs")]);
-    c
+    Hosts::command(ns, env!("CARGO_BIN_EXE_uvs"))
 }
 
 /// One two-host run (`args`: the main host's further arguments, `skew_ns`: how far the camera
@@ -140,7 +35,7 @@ fn run_once(
 ) -> (serde_json::Value, serde_json::Value) {
     let (cam_prefix, main_prefix) = (format!("thc{tag}"), format!("thm{tag}"));
     let sets: Vec<&str> = set.iter().flat_map(|s| ["--set", s]).collect();
-    let mut cam = uvs_in(&hosts.cam)
+    let mut cam = uvs_in(&hosts.b)
         .args(["run", TWO_HOSTS, "--host", "cam", "--prefix", &cam_prefix])
         .args(&sets)
         .env(uvs_msg::CLOCK_SKEW_VAR, skew_ns.to_string())
@@ -148,7 +43,7 @@ fn run_once(
         .stderr(Stdio::piped())
         .spawn()
         .expect("the camera host's part starts");
-    let main = uvs_in(&hosts.main)
+    let main = uvs_in(&hosts.a)
         .args(["run", TWO_HOSTS, "--prefix", &main_prefix, "--probe"])
         .args(&sets)
         .args(args)
@@ -205,7 +100,7 @@ fn hosts(tag: &str) -> Option<Hosts> {
         );
         return None;
     }
-    match Hosts::create(tag) {
+    match Hosts::create(tag, ("main", "10.77.0.1/24"), ("cam", "10.77.0.2/24")) {
         Ok(h) => Some(h),
         Err(why) => {
             eprintln!("SKIPPED: cannot create network namespaces here: {why}");

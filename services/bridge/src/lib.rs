@@ -8,6 +8,7 @@
 //! Zenoh is a large dependency; it lives in this crate alone, so the `uvs` binary never builds
 //! it.
 
+pub mod bench;
 pub mod clock;
 pub mod host;
 pub mod wire;
