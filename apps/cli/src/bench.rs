@@ -272,10 +272,9 @@ pub fn bench(cmd: BenchCommand) -> Result<()> {
                 .with_context(|| format!("cannot run {}", exe.display()))?;
             match status.code() {
                 Some(0) => Ok(()),
-                Some(2) => {
-                    Err(UsageError(format!("uvs-bridge-bench {}: refused", args.join(" "))).into())
-                }
-                _ => anyhow::bail!("uvs-bridge-bench ended: {status}"),
+                // It said why itself: its status is this command's.
+                Some(code) => std::process::exit(code),
+                None => anyhow::bail!("uvs-bridge-bench ended: {status}"),
             }
         }
         BenchCommand::Wakeup {

@@ -93,3 +93,10 @@ fn bad_arguments_get_one_line_and_status_2() {
         assert_usage_error(&args);
     }
 }
+
+/// `uvs bench bridge` hands its arguments to `uvs-bridge-bench` (or, where that is not built,
+/// says so) and exits with its status: a bad argument is one line and status 2.
+#[test]
+fn the_bridge_bench_is_run_beside_uvs_and_refuses_bad_arguments() {
+    assert_usage_error(&["bench", "bridge", "--samples", "3"]);
+}
