@@ -311,6 +311,15 @@ impl Header {
         &self.hops[..(self.hop_count as usize).min(MAX_HOPS)]
     }
 
+    /// When `stage` received the sample's input, if the path records that stage (for the
+    /// odometry's hop: when the robot's tick began).
+    pub fn received_at(&self, stage: StageId) -> Option<u64> {
+        self.hops()
+            .iter()
+            .find(|h| h.stage == stage as u32)
+            .map(|h| h.recv_ns)
+    }
+
     /// Appends a hop (the oldest is dropped when the path is full).
     pub fn push_hop(&mut self, stage: StageId, recv_ns: u64, publish_ns: u64) {
         let hop = Hop {
@@ -589,6 +598,20 @@ pub struct FrameHeader {
 }
 
 impl FrameHeader {
+    /// The header of a valid frame of `geometry` in run `run`.
+    pub fn of(header: Header, run: u64, geometry: &uvs_core::image::FrameGeometry) -> Self {
+        Self {
+            header,
+            run,
+            width: geometry.width,
+            height: geometry.height,
+            stride: geometry.stride,
+            format: Self::format_code(geometry.format),
+            valid: 1,
+            reserved: 0,
+        }
+    }
+
     /// The geometry the header claims, if its format is known.
     pub fn geometry(&self) -> Option<uvs_core::image::FrameGeometry> {
         let format = match self.format {

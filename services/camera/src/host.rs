@@ -68,11 +68,7 @@ const MIN_POSES: usize = 16;
 /// When the robot's tick of `t` happened: its odometry hop's receive time (the odometry's
 /// clock tick).
 fn tick_ns(t: &Truth) -> Option<u64> {
-    t.header
-        .hops()
-        .iter()
-        .find(|h| h.stage == StageId::Odometry as u32)
-        .map(|h| h.recv_ns)
+    t.header.received_at(StageId::Odometry)
 }
 
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
@@ -193,16 +189,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     (Eye::Direct(_), _) => return Ok(()),
                 };
                 header.push_hop(StageId::Camera, header.capture_ns, monotonic_ns());
-                *loan.user_header_mut() = FrameHeader {
-                    header,
-                    run,
-                    width: geometry.width,
-                    height: geometry.height,
-                    stride: geometry.stride,
-                    format: FrameHeader::format_code(geometry.format),
-                    valid: 1,
-                    reserved: 0,
-                };
+                *loan.user_header_mut() = FrameHeader::of(header, run, &geometry);
                 p.send(loan)?;
             }
         }

@@ -516,13 +516,7 @@ fn read_live(
             if o.run != current {
                 continue;
             }
-            if let Some(ns) = o
-                .header
-                .hops()
-                .iter()
-                .find(|h| h.stage == StageId::Odometry as u32)
-                .map(|h| h.recv_ns)
-            {
+            if let Some(ns) = o.header.received_at(StageId::Odometry) {
                 clock.push(o.header.tick, ns);
             }
         }
@@ -556,16 +550,7 @@ fn read_live(
         header.frame_seq = seq;
         header.capture_ns = captured;
         header.push_hop(StageId::Camera, captured, monotonic_ns());
-        *loan.user_header_mut() = FrameHeader {
-            header,
-            run: current,
-            width: geometry.width,
-            height: geometry.height,
-            stride: geometry.stride,
-            format: FrameHeader::format_code(geometry.format),
-            valid: 1,
-            reserved: 0,
-        };
+        *loan.user_header_mut() = FrameHeader::of(header, current, &geometry);
         frames.send(loan)?;
         last_seq = Some(seq);
         counts.sent += 1;

@@ -27,11 +27,7 @@ const POSES_KEPT: usize = 32;
 
 /// When the robot's tick of `t` began (its odometry hop's receive time).
 fn tick_ns(t: &Truth) -> Option<u64> {
-    t.header
-        .hops()
-        .iter()
-        .find(|h| h.stage == StageId::Odometry as u32)
-        .map(|h| h.recv_ns)
+    t.header.received_at(StageId::Odometry)
 }
 
 /// The monotonic time `ns` on the wall clock.
