@@ -206,8 +206,11 @@ fn a_camera_on_another_host_servos_over_zenoh_tcp() {
 /// With the camera host's clock 37 ms ahead, the bridge measures the offset within 1 ms, and
 /// the ages of the frames the estimator took (read on the main host's clock) are within 1 ms of
 /// those of the same run without the offset: every stamp that crossed was moved onto this
-/// host's clock (the latency stage releases each frame 40 ms after its capture, so a stamp
-/// 37 ms off would move every age by 37 ms).
+/// host's clock. The youngest age is compared: it is the latency stage's 40 ms plus the least
+/// the machine added, which one undisturbed frame sets, where the median of two runs differs
+/// by the load (3 ms apart under two busy loops, 0.2 ms idle). As the latency stage releases
+/// a frame 40 ms after its stamp, the ages alone would not see a stamp left 37 ms ahead; the
+/// probe's `camera → bridge` hop would (it would be negative, read as 0).
 #[test]
 fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_hosts_clock() {
     let Some(hosts) = hosts("o") else { return };
@@ -222,16 +225,25 @@ fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_host
             c["bound_ms"].as_f64().expect("bound"),
         )
     };
-    let age = |s: &serde_json::Value| {
-        s["measured_delay"]["paper"]["age_ms_p50"]
+    let age = |s: &serde_json::Value, which: &str| {
+        s["measured_delay"]["paper"][which]
             .as_f64()
             .unwrap_or_else(|| panic!("no measured delay: {s}"))
     };
     let ((o0, b0), (o37, b37)) = (offset(&plain), offset(&skewed));
+    let hop = probe["latencies"]
+        .as_array()
+        .expect("latencies")
+        .iter()
+        .find(|r| r["what"] == "camera → bridge")
+        .and_then(|r| r["p50_us"].as_f64())
+        .unwrap_or_else(|| panic!("no bridge hop in the probe: {probe}"));
     eprintln!(
-        "offset {o0:+.3} ± {b0:.3} ms and {o37:+.3} ± {b37:.3} ms; frame age p50 {:.3} ms and {:.3} ms",
-        age(&plain),
-        age(&skewed)
+        "offset {o0:+.3} ± {b0:.3} ms and {o37:+.3} ± {b37:.3} ms; frame age min {:.3} ms and {:.3} ms, p50 {:.3} ms and {:.3} ms; camera → bridge p50 {hop:.0} µs with the offset",
+        age(&plain, "age_ms_min"),
+        age(&skewed, "age_ms_min"),
+        age(&plain, "age_ms_p50"),
+        age(&skewed, "age_ms_p50"),
     );
     assert!(o0.abs() < 1.0, "no offset: {o0} ms");
     assert!((o37 - 37.0).abs() < 1.0, "37 ms offset: {o37} ms");
@@ -240,12 +252,13 @@ fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_host
     assert_eq!(c["host"], "cam", "{probe}");
     let probed = c["offset_ms"].as_f64().expect("offset");
     assert!((probed - 37.0).abs() < 1.0, "the probe: {probed} ms");
+    let (min0, min37) = (age(&plain, "age_ms_min"), age(&skewed, "age_ms_min"));
     assert!(
-        (age(&skewed) - age(&plain)).abs() < 1.0,
-        "frame ages {} ms with the offset, {} ms without",
-        age(&skewed),
-        age(&plain)
+        min0 >= 40.0 && (min37 - min0).abs() < 1.0,
+        "youngest frame ages {min37} ms with the offset, {min0} ms without"
     );
+    // A frame crosses the link in no time at all only if its stamp were read 37 ms ahead.
+    assert!(hop > 0.0, "camera → bridge p50 {hop} µs with the offset");
 }
 
 /// The camera host's uplink narrowed to 20 Mbit/s, with 5 % of its packets lost at random: raw
