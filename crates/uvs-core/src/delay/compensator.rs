@@ -69,7 +69,9 @@ pub enum CompensatorError {
 /// State of the exploratory initialisation.
 #[derive(Debug, Clone)]
 enum Init<const M: usize, const N: usize> {
-    /// Exploring since tick `start`; `frames[i]` holds the robot in frame start + i.
+    /// Exploring since tick `start`; `frames[i]` holds the robot in frame start + i, for the
+    /// N + 1 frames of the moves and the one after them (which stands in for the moves' last if
+    /// that one is lost: the robot holds still after its moves).
     Exploring {
         start: Option<u64>,
         frames: Vec<Option<SVector<f64, M>>>,
@@ -122,7 +124,7 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
                     SMatrix::zeros(),
                     Init::Exploring {
                         start: None,
-                        frames: vec![None; N + 1],
+                        frames: vec![None; N + 2],
                     },
                 )
             }
@@ -257,17 +259,24 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         if i < N {
             return Phase::Explore(moves.column(i).into_owned());
         }
-        if frames.iter().all(Option::is_some) {
+        // The frames of the moves: start + 0 … N, or, the last of them lost (a camera that
+        // skipped that exposure), the one after it, where the robot stands as it did (its
+        // odometry says where it was, so the pair is aligned all the same). A lost frame
+        // before the last would merge two moves into one: that plan cannot be solved.
+        let first_n = frames[..N].iter().all(Option::is_some);
+        let last = if frames[N].is_some() { N } else { N + 1 };
+        let at = |c: usize| if c < N { c } else { last };
+        if first_n && frames[last].is_some() {
             let mut df = SMatrix::<f64, M, N>::zeros();
             let mut dp = SMatrix::<f64, N, N>::zeros();
             let mut ok = true;
             for c in 0..N {
-                let (a, b) = (start + c as u64, start + c as u64 + 1);
+                let (a, b) = (at(c), at(c + 1));
                 match (
-                    self.odometry.get(a),
-                    self.odometry.get(b),
-                    frames[c],
-                    frames[c + 1],
+                    self.odometry.get(start + a as u64),
+                    self.odometry.get(start + b as u64),
+                    frames[a],
+                    frames[b],
                 ) {
                     (Some(pa), Some(pb), Some(fa), Some(fb)) => {
                         dp.set_column(c, &(pb - pa));
@@ -311,9 +320,13 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             }
         }
         // Frames of the moves still in flight. Give up and restart if they never come: once a
-        // frame newer than the moves' last is in while one of theirs is missing (frames come in
-        // order: a lost frame, or one without the robot), or after the longest delay.
-        let lost = self.last_seq.is_some_and(|s| s > start + N as u64);
+        // frame newer than the moves' last is in while one of the others is missing, or one
+        // newer than the frame after them while the last is missing too (frames come in order:
+        // a lost frame, or one without the robot), or after the longest delay.
+        let newest_useful = if first_n { N + 1 } else { N };
+        let lost = self
+            .last_seq
+            .is_some_and(|s| s > start + newest_useful as u64);
         if lost || i > N + self.config.max_delay_ticks + 1 {
             return self.restart_exploration(k, &moves);
         }
@@ -322,7 +335,7 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
 
     /// Starts the exploratory moves again at tick `k` (whose frame may already be in).
     fn restart_exploration(&mut self, k: u64, moves: &SMatrix<f64, N, N>) -> Phase<N> {
-        let mut frames = vec![None; N + 1];
+        let mut frames = vec![None; N + 2];
         if let Some((s, f)) = self.last_robot.filter(|(s, _)| *s == k) {
             debug_assert_eq!(s, k);
             frames[0] = Some(f);

@@ -428,16 +428,21 @@ fn explore_with(
     frames_arrive: bool,
     execute: impl FnMut(u64, Vector2<f64>) -> Vector2<f64>,
 ) -> Vec<Phase<2>> {
-    explore_losing(ticks, |_| !frames_arrive, execute)
+    explore_losing(ticks, |_| !frames_arrive, execute).0
 }
 
-/// [`explore_with`], the frames of the seqs for which `lost` holds never delivered.
+/// The true Jacobian of [`explore_losing`]'s camera.
+const EXPLORED_J: Matrix2<f64> = Matrix2::new(0.5, 0.1, -0.05, -0.4);
+
+/// [`explore_with`], the frames of the seqs for which `lost` holds never delivered; also
+/// returns Ĵ₀, the base Jacobian of the first tick that servos.
 fn explore_losing(
     ticks: u64,
     lost: impl Fn(u64) -> bool,
     mut execute: impl FnMut(u64, Vector2<f64>) -> Vector2<f64>,
-) -> Vec<Phase<2>> {
-    let j = Matrix2::new(0.5, 0.1, -0.05, -0.4);
+) -> (Vec<Phase<2>>, Option<Matrix2<f64>>) {
+    let j = EXPLORED_J;
+    let mut j0 = None;
     let mut comp = DelayCompensator::new(config(Method::Paper)).unwrap();
     let mut p = Vector2::zeros();
     let mut frames = Vec::new();
@@ -463,9 +468,12 @@ fn explore_losing(
         if let Phase::Explore(dp) = e.phase {
             p += execute(k, dp);
         }
+        if e.phase == Phase::Servo && j0.is_none() {
+            j0 = Some(e.base_jacobian);
+        }
         phases.push(e.phase);
     }
-    phases
+    (phases, j0)
 }
 
 /// The moves actually made must span the plane with σ_min/σ_max of ΔP at least 1/10: moves of
@@ -515,7 +523,7 @@ fn exploration_restarts_when_its_frames_never_come() {
 /// and the robot servos once its last is in (frame 7 at tick 9).
 #[test]
 fn exploration_restarts_as_soon_as_one_of_its_frames_is_known_lost() {
-    let phases = explore_losing(12, |s| s == 1, |_, dp| dp);
+    let (phases, _) = explore_losing(12, |s| s == 1, |_, dp| dp);
     assert!(matches!(phases[0], Phase::Explore(_)));
     assert!(matches!(phases[1], Phase::Explore(_)));
     for (k, phase) in phases.iter().enumerate().take(5).skip(2) {
@@ -525,6 +533,23 @@ fn exploration_restarts_as_soon_as_one_of_its_frames_is_known_lost() {
     assert!(matches!(phases[6], Phase::Explore(_)), "{:?}", phases[6]);
     assert_eq!(&phases[7..9], &[Phase::Hold, Phase::Hold], "{phases:?}");
     assert_eq!(phases[9], Phase::Servo, "{phases:?}");
+}
+
+/// The frame of the moves' last tick lost (frame 2, of ticks 0 … 2; a camera that skipped that
+/// exposure): the robot holds still after its moves, so the frame after it (frame 3, in at
+/// tick 5) shows it where frame 2 would have, and with the odometry of tick 3 it completes the
+/// pair: the robot servos at tick 5 with the exact Ĵ₀, without exploring again. Frames 2 and 3
+/// both lost: explored again once frame 4 is in (tick 6).
+#[test]
+fn the_moves_last_frame_lost_is_stood_in_for_by_the_next() {
+    let (phases, j0) = explore_losing(12, |s| s == 2, |_, dp| dp);
+    assert_eq!(&phases[2..5], &[Phase::Hold; 3], "{phases:?}");
+    assert_eq!(phases[5], Phase::Servo, "{phases:?}");
+    let j0 = j0.expect("a Ĵ₀");
+    assert!((j0 - EXPLORED_J).norm() < 1e-12, "{j0} vs {EXPLORED_J}");
+    let (phases, _) = explore_losing(12, |s| s == 2 || s == 3, |_, dp| dp);
+    assert_eq!(&phases[2..6], &[Phase::Hold; 4], "{phases:?}");
+    assert!(matches!(phases[6], Phase::Explore(_)), "{phases:?}");
 }
 
 /// The traditional method pairs Δf_s (the frame's change) with the newest motion over as many
