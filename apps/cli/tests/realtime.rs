@@ -98,9 +98,12 @@ fn real_time_keeps_the_papers_ordering_and_measures_the_injected_delay() {
         assert!(min >= 40.0, "{m}: a frame taken {min} ms after capture");
         let lag = num(d, &["lag_ticks_mean"]);
         assert!(lag >= 1.5, "{m}: lag {lag} ticks on average, not 2 or more");
+        // A tick handled late takes the frames of the ticks before it at once, so fewer ticks
+        // take one on a busy machine (119–146 of 200 beside busy loops, 191–194 idle); at least
+        // half do, or frames were not flowing.
         let frames = num(d, &["frames"]);
         assert!(
-            (150.0..=200.0).contains(&frames),
+            (100.0..=200.0).contains(&frames),
             "{m}: {frames} ticks took a frame in 2 x 100"
         );
     }
