@@ -255,10 +255,14 @@ fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_host
     assert_eq!(c["host"], "cam", "{probe}");
     let probed = c["offset_ms"].as_f64().expect("offset");
     assert!((probed - 37.0).abs() < 1.0, "the probe: {probed} ms");
+    // Each host's estimate is only known within its bound, and the camera host's sets the phase
+    // of its exposures against the robot's ticks, so the youngest ages can differ by the
+    // bounds too: idle, with bounds of 0.3 ms, they agree within 0.22 ms; in a CI run with
+    // bounds of 0.85 and 1.0 ms they were 1.04 ms apart. A stamp left 37 ms off is far outside.
     let (min0, min37) = (age(&plain, "age_ms_min"), age(&skewed, "age_ms_min"));
     assert!(
-        min0 >= 40.0 && (min37 - min0).abs() < 1.0,
-        "youngest frame ages {min37} ms with the offset, {min0} ms without"
+        min0 >= 40.0 && (min37 - min0).abs() < 1.0 + b0 + b37,
+        "youngest frame ages {min37} ms with the offset, {min0} ms without (bounds {b0}, {b37} ms)"
     );
     // A frame crosses the link in no time at all only if its stamp were read 37 ms ahead.
     assert!(hop > 0.0, "camera → bridge p50 {hop} µs with the offset");
