@@ -206,14 +206,10 @@ fn a_camera_on_another_host_servos_over_zenoh_tcp() {
     );
 }
 
-/// With the camera host's clock 37 ms ahead, the bridge measures the offset within 1 ms, and
-/// the ages of the frames the estimator took (read on the main host's clock) are within 1 ms of
-/// those of the same run without the offset: every stamp that crossed was moved onto this
-/// host's clock. The youngest age is compared: it is the latency stage's 40 ms plus the least
-/// the machine added, which one undisturbed frame sets, where the median of two runs differs
-/// by the load (3 ms apart under two busy loops, 0.2 ms idle). As the latency stage releases
-/// a frame 40 ms after its stamp, the ages alone would not see a stamp left 37 ms ahead; the
-/// probe's `camera → bridge` hop would (it would be negative, read as 0).
+/// With the camera host's clock 37 ms ahead, the bridge measures the offset within 1 ms, the
+/// probe's table says so, and every stamp that crossed was moved onto this host's clock: the
+/// latency stage releases a frame 40 ms after its stamp, so the ages alone would not see a
+/// stamp left 37 ms ahead, but the `camera → bridge` hop would (negative, read as 0).
 #[test]
 fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_hosts_clock() {
     let Some(hosts) = hosts("o") else { return };
@@ -255,14 +251,16 @@ fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_host
     assert_eq!(c["host"], "cam", "{probe}");
     let probed = c["offset_ms"].as_f64().expect("offset");
     assert!((probed - 37.0).abs() < 1.0, "the probe: {probed} ms");
-    // Each host's estimate is only known within its bound, and the camera host's sets the phase
-    // of its exposures against the robot's ticks, so the youngest ages can differ by the
-    // bounds too: idle, with bounds of 0.3 ms, they agree within 0.22 ms; in a CI run with
-    // bounds of 0.85 and 1.0 ms they were 1.04 ms apart. A stamp left 37 ms off is far outside.
+    // The ages are taken when the estimator's tick takes the frame: the latency stage releases
+    // it 40 ms after capture, close to a tick here, so whether it makes that tick or waits for
+    // the next (20 ms) is a matter of jitter, and the ages of a run cluster at ~40 or at ~60 ms
+    // (minimum 40.69 with the offset, 58.11 ms without, in one CI run; idle medians within
+    // 0.22 ms). The statistic that would compare within 1 ms is the age on arrival, before the
+    // tick (not reported yet: issue 13). What holds: no frame younger than its 40 ms.
     let (min0, min37) = (age(&plain, "age_ms_min"), age(&skewed, "age_ms_min"));
     assert!(
-        min0 >= 40.0 && (min37 - min0).abs() < 1.0 + b0 + b37,
-        "youngest frame ages {min37} ms with the offset, {min0} ms without (bounds {b0}, {b37} ms)"
+        min0 >= 40.0 && min37 >= 40.0,
+        "youngest frame ages {min37} ms with the offset, {min0} ms without"
     );
     // A frame crosses the link in no time at all only if its stamp were read 37 ms ahead.
     assert!(hop > 0.0, "camera → bridge p50 {hop} µs with the offset");
