@@ -207,9 +207,10 @@ fn a_camera_on_another_host_servos_over_zenoh_tcp() {
 }
 
 /// With the camera host's clock 37 ms ahead, the bridge measures the offset within 1 ms, the
-/// probe's table says so, and every stamp that crossed was moved onto this host's clock: the
-/// latency stage releases a frame 40 ms after its stamp, so the ages alone would not see a
-/// stamp left 37 ms ahead, but the `camera → bridge` hop would (negative, read as 0).
+/// probe's table says so, and the frames' ages on arrival are within 1 ms of those of the run
+/// without the offset. The latency stage releases a frame 40 ms after its stamp, so the ages
+/// alone would not see a stamp left 37 ms ahead; the `camera → bridge` hop would (negative,
+/// read as 0), so it is checked too.
 #[test]
 fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_hosts_clock() {
     let Some(hosts) = hosts("o") else { return };
@@ -238,7 +239,9 @@ fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_host
         .and_then(|r| r["p50_us"].as_f64())
         .unwrap_or_else(|| panic!("no bridge hop in the probe: {probe}"));
     eprintln!(
-        "offset {o0:+.3} ± {b0:.3} ms and {o37:+.3} ± {b37:.3} ms; frame age min {:.3} ms and {:.3} ms, p50 {:.3} ms and {:.3} ms; camera → bridge p50 {hop:.0} µs with the offset",
+        "offset {o0:+.3} ± {b0:.3} ms and {o37:+.3} ± {b37:.3} ms; age on arrival p50 {:.3} ms and {:.3} ms; frame age min {:.3} ms and {:.3} ms, p50 {:.3} ms and {:.3} ms; camera → bridge p50 {hop:.0} µs with the offset",
+        age(&plain, "arrival_ms_p50"),
+        age(&skewed, "arrival_ms_p50"),
         age(&plain, "age_ms_min"),
         age(&skewed, "age_ms_min"),
         age(&plain, "age_ms_p50"),
@@ -251,16 +254,22 @@ fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_host
     assert_eq!(c["host"], "cam", "{probe}");
     let probed = c["offset_ms"].as_f64().expect("offset");
     assert!((probed - 37.0).abs() < 1.0, "the probe: {probed} ms");
-    // The ages are taken when the estimator's tick takes the frame: the latency stage releases
-    // it 40 ms after capture, close to a tick here, so whether it makes that tick or waits for
-    // the next (20 ms) is a matter of jitter, and the ages of a run cluster at ~40 or at ~60 ms
-    // (minimum 40.69 with the offset, 58.11 ms without, in one CI run; idle medians within
-    // 0.22 ms). The statistic that would compare within 1 ms is the age on arrival, before the
-    // tick (not reported yet: issue 13). What holds: no frame younger than its 40 ms.
+    // The ages taken at the estimator's tick cluster at ~40 or ~60 ms by whether a frame,
+    // released 40 ms after capture close to a tick, makes it (youngest 40.69 ms with the
+    // offset, 58.11 ms without, in one CI run): no frame may be younger than its 40 ms. The
+    // age on arrival (capture → its features published), before that wait, is compared.
     let (min0, min37) = (age(&plain, "age_ms_min"), age(&skewed, "age_ms_min"));
     assert!(
         min0 >= 40.0 && min37 >= 40.0,
         "youngest frame ages {min37} ms with the offset, {min0} ms without"
+    );
+    let (a0, a37) = (
+        age(&plain, "arrival_ms_p50"),
+        age(&skewed, "arrival_ms_p50"),
+    );
+    assert!(
+        (a37 - a0).abs() < 1.0,
+        "ages on arrival p50 {a37} ms with the offset, {a0} ms without"
     );
     // A frame crosses the link in no time at all only if its stamp were read 37 ms ahead.
     assert!(hop > 0.0, "camera → bridge p50 {hop} µs with the offset");

@@ -6,7 +6,8 @@ use crate::plot::{PlotError, series_svg, trajectory_svg};
 use crate::record::RunRecord;
 use crate::steps::write_steps_csv;
 use crate::summary::{
-    FrameDelaySummary, MethodSummary, summarize_frame_delays, summarize_runs, summary_table,
+    FrameDelaySummary, MethodSummary, median_ms, summarize_frame_delays, summarize_runs,
+    summary_table,
 };
 use serde::Serialize;
 use std::fs::File;
@@ -112,12 +113,14 @@ pub fn measured_delays(
     methods
         .iter()
         .filter_map(|&m| {
-            let d = summarize_frame_delays(
+            let frames = || {
                 records
                     .iter()
-                    .filter(|r| r.method == m)
-                    .flat_map(|r| r.frames.iter().map(|f| (f.lag_ticks, f.age_ns))),
-            )?;
+                    .filter(move |r| r.method == m)
+                    .flat_map(|r| r.frames.iter())
+            };
+            let mut d = summarize_frame_delays(frames().map(|f| (f.lag_ticks, f.age_ns)))?;
+            d.arrival_ms_p50 = median_ms(frames().filter_map(|f| f.arrival_ns));
             Some((m.name().to_owned(), d))
         })
         .collect()

@@ -24,7 +24,7 @@ pub use outcome::{BatchOutcome, BatchStatus, ClockRecord, FaultRecord, Gaps, rec
 pub use record::{FrameDelay, RunRecord, StepInputs, record_step};
 pub use steps::{STEPS_HEADER, StepRow, write_steps_csv};
 pub use summary::{
-    FrameDelaySummary, MethodSummary, cell, summarize_frame_delays, summarize_methods,
+    FrameDelaySummary, MethodSummary, cell, median_ms, summarize_frame_delays, summarize_methods,
     summarize_runs, summary_table,
 };
 
@@ -47,6 +47,14 @@ mod tests {
         assert_eq!(d.age_ms_p99, 99.0);
         assert_eq!(d.age_ms_max, 100.0);
         assert!((d.age_ms_mean - 50.5).abs() < 1e-12);
+        // The age on arrival is set by the caller: the lower median, in ms.
+        assert_eq!(d.arrival_ms_p50, None);
+        assert_eq!(median_ms([]), None);
+        assert_eq!(median_ms([3_000_000, 1_000_000, 2_000_000]), Some(2.0));
+        assert_eq!(
+            median_ms([4_000_000, 1_000_000, 2_000_000, 3_000_000]),
+            Some(2.0)
+        );
     }
 
     fn run(rms: f64, reach: Option<usize>, diverged: bool) -> RunSummary {

@@ -41,6 +41,9 @@ pub struct FrameDelay {
     pub lag_ticks: i64,
     /// From its capture to the estimator's receipt of the tick that took it, ns.
     pub age_ns: u64,
+    /// From its capture to its features' publication (the frame ready for the estimator,
+    /// before it waits for a tick), ns; `None` without a features hop.
+    pub arrival_ns: Option<u64>,
 }
 
 fn arr(v: Vec2) -> [f64; 2] {

@@ -118,6 +118,9 @@ pub struct FrameDelaySummary {
     pub age_ms_mean: f64,
     /// Largest, ms.
     pub age_ms_max: f64,
+    /// From capture to the frame's features being published, median, ms: the age on arrival,
+    /// before the frame waits for the estimator's tick (`None` where no stage stamped it).
+    pub arrival_ms_p50: Option<f64>,
 }
 
 /// Summarises (lag in ticks, age in ns) pairs; `None` when there are none.
@@ -144,5 +147,16 @@ pub fn summarize_frame_delays(
         age_ms_p99: rank(0.99),
         age_ms_mean: ages.iter().sum::<f64>() / n as f64,
         age_ms_max: ages[n - 1],
+        arrival_ms_p50: None,
     })
+}
+
+/// The median of ages in ns, in ms; `None` when there are none.
+pub fn median_ms(ages_ns: impl IntoIterator<Item = u64>) -> Option<f64> {
+    let mut v: Vec<u64> = ages_ns.into_iter().collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_unstable();
+    Some(v[(v.len() - 1) / 2] as f64 / 1e6)
 }

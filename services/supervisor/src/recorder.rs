@@ -364,6 +364,13 @@ impl RunState {
                 p.features
             };
             let delivered = features.and_then(|f| f.to_frame());
+            let arrival_ns = p.estimate.and_then(|e| {
+                e.header
+                    .hops()
+                    .iter()
+                    .find(|h| h.stage == StageId::Features as u32)
+                    .map(|h| h.publish_ns.saturating_sub(e.header.capture_ns))
+            });
             if let (Some(seq), Some(hop)) = (
                 delivered.as_ref().map(|d| d.seq),
                 p.estimate.and_then(|e| {
@@ -377,6 +384,7 @@ impl RunState {
                 frames.push(FrameDelay {
                     lag_ticks: k as i64 - seq as i64,
                     age_ns: hop.1.recv_ns.saturating_sub(hop.0),
+                    arrival_ns,
                 })
             }
             let estimate = p.estimate.map(|e| e.unpack());
