@@ -194,7 +194,9 @@ fn iceoryx2_prints_nothing_with_the_probe_nor_when_it_cleans_up_a_dead_node() {
     let iceoryx2_lines = |stderr: &[u8]| -> Vec<String> {
         String::from_utf8_lossy(stderr)
             .lines()
-            .filter(|l| l.contains("WARN") || l.contains("iceoryx2"))
+            // Not the project's own warnings (targets uvs_*): a loaded machine may make the
+            // camera warn that it skipped an exposure behind its clock (seen in CI).
+            .filter(|l| l.contains("iceoryx2") || (l.contains("WARN") && !l.contains("uvs_")))
             .map(|l| l.chars().take(200).collect())
             .collect()
     };
