@@ -11,7 +11,7 @@
 
 mod common;
 
-use common::{CONFIG, REALTIME, late, tmp, uvs};
+use common::{CONFIG, REALTIME, late, off_band, tmp, uvs};
 use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -317,15 +317,8 @@ fn the_stand_in_ip_camera_servos_as_the_renderer_does() {
             server = Some(camera_server(prefix, port));
         });
         drop(server);
-        // Beside two busy loops, one CI run's paper error was 24.6 mm over 5 seeds (8.4 mm in
-        // a run by hand the same way; the cause not found: frames lost to the load make the
-        // exploratory moves begin again, which is one). Such a run is named and run again, as
-        // one that missed its ticks; the last try is asserted.
-        let off_band = || {
-            let paper = r.summary["methods"]["paper"]["steady_rms_mm"].as_f64()?;
-            (paper >= 20.0).then(|| format!("paper's steady error {paper:.1} mm"))
-        };
-        match late(&r.summary).or_else(off_band) {
+        // A run off band is named and run again, as one that missed its ticks (`off_band`).
+        match late(&r.summary).or_else(|| off_band(&r.summary)) {
             Some(why) if attempt < 3 => {
                 eprintln!("this run does not count ({why}); once more");
                 attempt += 1;

@@ -8,7 +8,7 @@
 
 mod common;
 
-use common::{late, tmp};
+use common::{late, off_band, tmp};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -127,18 +127,6 @@ fn starved(probe: &serde_json::Value) -> Option<String> {
             seen + lost
         )
     })
-}
-
-/// A paper run that did not servo. Across hosts in debug builds, now and then a whole run's
-/// paper error was near 57 mm instead of 6–9 mm (3 times in about 12 runs, idle), and under
-/// load up to 128 mm. One cause was found under load: a camera behind the robot's clock shows
-/// a tick's pose on none of its exposures, and when that was the last frame of the exploratory
-/// moves, the exploration began again, three or four times in a 100-tick run (now the next
-/// frame stands in for it: `uvs_core::delay`). Whether the idle cases were that is not known:
-/// such a run is still named and run again, and the last try is asserted.
-fn off_band(summary: &serde_json::Value) -> Option<String> {
-    let paper = summary["methods"]["paper"]["steady_rms_mm"].as_f64()?;
-    (paper >= 20.0).then(|| format!("paper's steady error {paper:.1} mm"))
 }
 
 /// A two-host run that kept its timing, kept up and servoed (at most three tries, each reason
