@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::{REALTIME, late, tmp, uvs};
+use common::{REALTIME, late, off_band, tmp, uvs};
 
 /// One real-time pipeline at a time: these test binaries are debug builds, and three pipelines
 /// of seven to nine processes on two cores miss their periods.
@@ -20,7 +20,9 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 fn run(prefix: &str, extra: &[&str]) -> serde_json::Value {
     for attempt in 1..=3 {
         let s = run_once(prefix, extra);
-        match late(&s) {
+        // A run that kept its timing but whose paper did not servo (`off_band`: seen once in CI
+        // with 20 % of the frames dropped, 76 mm) is run again too.
+        match late(&s).or_else(|| off_band(&s)) {
             None => return s,
             Some(why) if attempt < 3 => {
                 eprintln!(
