@@ -1,7 +1,8 @@
 //! The fault matrix, end to end through the supervisor in real time
 //! (`configs/paper-ring-realtime.toml`, `pipeline.restart = "on-failure"`): each of the six
 //! services SIGKILLed mid-run is restarted once and rejoins the run, the robot executes nothing
-//! while the loop is open, the tracking recovers within 10 ticks of the rejoin, and a warm
+//! while the loop is open, the tracking recovers within 10 ticks of the rejoin (or as many as
+//! the loop was open, when a busy machine kept it open longer), and a warm
 //! estimator does not explore again; a 2 s SIGSTOP of the estimator or the controller is ridden
 //! out; with `restart = "never"` the kill ends the run `failed` with its outputs up to the kill.
 //!
@@ -188,13 +189,19 @@ fn killed_and_restarted(service: &str) {
                 "{what}: Ĵ changed by {change} over the restart"
             );
         }
+        // Within 10 ticks of the rejoin, or as many as the loop was open: a robot that stood
+        // still while the target went on has that many ticks of its path to make up (down 5-6
+        // ticks idle, recovered 4 after; one CI run was down 15-16, recovered 11-12 after).
+        let allowed = 10.max(rejoined - at);
         let recovered = o.fault()["recovered_tick"].as_u64();
         match recovered {
-            Some(r) if r <= rejoined + 10 => return,
+            Some(r) if r <= rejoined + allowed => return,
             _ if tries < 2 => eprintln!(
-                "{what}: recovered at {recovered:?}, more than 10 ticks after the rejoin at {rejoined} (a busy machine?); once more"
+                "{what}: recovered at {recovered:?}, more than {allowed} ticks after the rejoin at {rejoined} (a busy machine?); once more"
             ),
-            _ => panic!("{what}: recovered at {recovered:?}, rejoined at {rejoined}"),
+            _ => {
+                panic!("{what}: recovered at {recovered:?}, rejoined at {rejoined}, down from {at}")
+            }
         }
     }
 }
