@@ -16,7 +16,9 @@ use thiserror::Error;
 #[derive(Debug, Clone, PartialEq)]
 pub enum InitialJacobian<const M: usize, const N: usize> {
     /// N exploratory moves (the columns of the matrix, mm); Ĵ₀ = ΔF·ΔP⁻¹ from the frames and the
-    /// odometry they align with.
+    /// odometry they align with. A round whose frames were lost, or whose moves did not spread,
+    /// is made again with a turned plan, and Ĵ₀ is then the least-squares fit of every pair the
+    /// rounds saw.
     Explore(SMatrix<f64, N, N>),
     /// A given guess.
     Guess(SMatrix<f64, M, N>),
@@ -66,17 +68,123 @@ pub enum CompensatorError {
     SingularMoves(usize),
 }
 
+/// The most (Δp, Δf) pairs of earlier rounds of exploratory moves kept for Ĵ₀, per motion
+/// dimension.
+const CARRIED_PAIRS_PER_DIM: usize = 4;
+
 /// State of the exploratory initialisation.
 #[derive(Debug, Clone)]
 enum Init<const M: usize, const N: usize> {
-    /// Exploring since tick `start`; `frames[i]` holds the robot in frame start + i, for the
-    /// N + 1 frames of the moves and the one after them (which stands in for the moves' last if
-    /// that one is lost: the robot holds still after its moves).
+    /// A round of moves since tick `start`. `seen` holds the frames of it that showed the
+    /// robot, as (frame seq − start, robot), oldest first: those of the moves (0 … N) and the
+    /// first one after them, which stands in for the moves' last if that one is lost (the robot
+    /// holds still after its moves, and its odometry says where it was). `carried` holds the
+    /// (Δp, Δf) pairs that earlier rounds saw but that did not span the motion space (a frame
+    /// lost merges two moves into one pair); they join this round's in a least-squares Ĵ₀.
     Exploring {
         start: Option<u64>,
-        frames: Vec<Option<SVector<f64, M>>>,
+        seen: Vec<(usize, SVector<f64, M>)>,
+        carried: Vec<Pair<M, N>>,
     },
     Done,
+}
+
+/// One (Δp, Δf) pair of the exploration: the odometry's and the image's change between two
+/// frames.
+type Pair<const M: usize, const N: usize> = (SVector<f64, N>, SVector<f64, M>);
+
+/// Whether a Gram matrix of moves (ΔPᵀΔP or ΔPΔPᵀ) spreads well enough for a Ĵ₀ that is not
+/// noise: σ_min/σ_max of ΔP at least 1/10.
+fn spreads<const N: usize>(gram: &SMatrix<f64, N, N>) -> bool {
+    let lo = min_symmetric_eigenvalue(gram);
+    let hi = -min_symmetric_eigenvalue(&(-gram));
+    lo >= hi / 100.0 && hi > 0.0
+}
+
+/// Ĵ₀ = ΔF·ΔPᵀ(ΔP·ΔPᵀ)⁻¹, the least-squares Jacobian of any number of (Δp, Δf) pairs (the
+/// paper's ΔF·ΔP⁻¹ when they are N independent moves), if they spread (see [`spreads`]).
+fn least_squares_jacobian<const M: usize, const N: usize>(
+    pairs: &[Pair<M, N>],
+) -> Option<SMatrix<f64, M, N>> {
+    let mut pp = SMatrix::<f64, N, N>::zeros();
+    let mut fp = SMatrix::<f64, M, N>::zeros();
+    for (dp, df) in pairs {
+        pp += dp * dp.transpose();
+        fp += df * dp.transpose();
+    }
+    if !spreads(&pp) {
+        return None;
+    }
+    pp.try_inverse()
+        .map(|inv| fp * inv)
+        .filter(crate::all_finite)
+}
+
+/// `plan` turned by `eighths` × 45° in the plane of its first two coordinates.
+fn turned<const N: usize>(plan: &SMatrix<f64, N, N>, eighths: usize) -> SMatrix<f64, N, N> {
+    use std::f64::consts::FRAC_1_SQRT_2 as H;
+    let (c, s) = [(1.0, 0.0), (H, H), (0.0, 1.0), (-H, H)][eighths % 4];
+    let mut out = *plan;
+    if N >= 2 {
+        for col in 0..N {
+            let (x, y) = (plan[(0, col)], plan[(1, col)]);
+            out[(0, col)] = c * x - s * y;
+            out[(1, col)] = s * x + c * y;
+        }
+    }
+    out
+}
+
+/// How well a round of `plan`'s moves would spread together with the `carried` pairs should
+/// one of its frames before the last be lost: the least σ_min²/σ_max² of them all over which
+/// one (frame 0 lost drops the first move's pair; frame c > 0 merges moves c − 1 and c).
+fn spread_if_one_lost<const M: usize, const N: usize>(
+    plan: &SMatrix<f64, N, N>,
+    carried: &[Pair<M, N>],
+) -> f64 {
+    let base: SMatrix<f64, N, N> = carried.iter().map(|(dp, _)| dp * dp.transpose()).sum();
+    (0..N)
+        .map(|lost| {
+            let mut gram = base;
+            let mut merged = SVector::<f64, N>::zeros();
+            for c in 0..N {
+                let m = plan.column(c);
+                match c {
+                    _ if lost == 0 && c == 0 => continue,
+                    _ if lost > 0 && c == lost - 1 => merged = m.into_owned(),
+                    _ if lost > 0 && c == lost => gram += (merged + m) * (merged + m).transpose(),
+                    _ => gram += m * m.transpose(),
+                }
+            }
+            let hi = -min_symmetric_eigenvalue(&(-gram));
+            if hi > 0.0 {
+                min_symmetric_eigenvalue(&gram) / hi
+            } else {
+                0.0
+            }
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// The plan of the next round of exploratory moves: `plan` turned by 45°, 90° or 135°,
+/// whichever spreads best with the `carried` pairs should one of the round's frames be lost
+/// ([`spread_if_one_lost`]; 45° when none is better, as with nothing carried).
+fn next_plan<const M: usize, const N: usize>(
+    plan: &SMatrix<f64, N, N>,
+    carried: &[Pair<M, N>],
+) -> SMatrix<f64, N, N> {
+    let mut best = (
+        turned(plan, 1),
+        spread_if_one_lost(&turned(plan, 1), carried),
+    );
+    for eighths in 2..4 {
+        let candidate = turned(plan, eighths);
+        let spread = spread_if_one_lost(&candidate, carried);
+        if spread > best.1 {
+            best = (candidate, spread);
+        }
+    }
+    best.0
 }
 
 /// The paper's delay compensation wrapped around a base estimator (see the module docs).
@@ -124,7 +232,8 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
                     SMatrix::zeros(),
                     Init::Exploring {
                         start: None,
-                        frames: vec![None; N + 2],
+                        seen: Vec::with_capacity(N + 2),
+                        carried: Vec::new(),
                     },
                 )
             }
@@ -211,14 +320,13 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         };
         if let Init::Exploring {
             start: Some(start),
-            frames,
+            seen,
+            ..
         } = &mut self.init
-            && let Some(slot) = frame
-                .seq
-                .checked_sub(*start)
-                .and_then(|i| frames.get_mut(i as usize))
+            && let Some(i) = frame.seq.checked_sub(*start).map(|i| i as usize)
+            && (i <= N || seen.last().is_none_or(|(last, _)| *last <= N))
         {
-            *slot = Some(f);
+            seen.push((i, f));
         }
         if let (Init::Done, Some((s_prev, f_prev))) = (&self.init, self.last_robot) {
             let gap = frame.seq - s_prev;
@@ -251,7 +359,12 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             return Phase::Servo;
         }
         let moves = self.moves;
-        let Init::Exploring { start, frames } = &mut self.init else {
+        let Init::Exploring {
+            start,
+            seen,
+            carried,
+        } = &mut self.init
+        else {
             return Phase::Servo;
         };
         let start = *start.get_or_insert(k);
@@ -260,91 +373,80 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             return Phase::Explore(moves.column(i).into_owned());
         }
         // The frames of the moves: start + 0 … N, or, the last of them lost (a camera that
-        // skipped that exposure), the one after it, where the robot stands as it did (its
-        // odometry says where it was, so the pair is aligned all the same). A lost frame
-        // before the last would merge two moves into one: that plan cannot be solved.
-        let first_n = frames[..N].iter().all(Option::is_some);
-        let last = if frames[N].is_some() { N } else { N + 1 };
-        let at = |c: usize| if c < N { c } else { last };
-        if first_n && frames[last].is_some() {
+        // skipped that exposure), the first one after it. Frames come in order, so those of the
+        // first N are seen[..N] if all came.
+        let complete = seen.len() > N && seen[N - 1].0 == N - 1;
+        // Or the round is over without them: a frame missing once a newer one is in never
+        // comes (lost, or it did not show the robot). Over once the moves' last or one after it
+        // is in, or once nothing came within the longest delay. The pairs the round did see
+        // (two moves merged into one across a lost frame) are kept.
+        let over = seen.last().is_some_and(|(last, _)| *last >= N)
+            || i > N + self.config.max_delay_ticks + 1;
+        if !complete && !over {
+            return Phase::Hold;
+        }
+        // Every pair of consecutive frames the round saw, aligned by their odometry.
+        let odometry = &self.odometry;
+        let round: Vec<Pair<M, N>> = seen
+            .windows(2)
+            .filter_map(|w| {
+                let pa = odometry.get(start + w[0].0 as u64)?;
+                let pb = odometry.get(start + w[1].0 as u64)?;
+                Some((pb - pa, w[1].1 - w[0].1))
+            })
+            .collect();
+        let aligned = round.len() + 1 == seen.len();
+        let j0 = if complete && aligned && carried.is_empty() {
+            // The paper's Ĵ₀ = ΔF·ΔP⁻¹ of the N moves.
             let mut df = SMatrix::<f64, M, N>::zeros();
             let mut dp = SMatrix::<f64, N, N>::zeros();
-            let mut ok = true;
-            for c in 0..N {
-                let (a, b) = (at(c), at(c + 1));
-                match (
-                    self.odometry.get(start + a as u64),
-                    self.odometry.get(start + b as u64),
-                    frames[a],
-                    frames[b],
-                ) {
-                    (Some(pa), Some(pb), Some(fa), Some(fb)) => {
-                        dp.set_column(c, &(pb - pa));
-                        df.set_column(c, &(fb - fa));
-                    }
-                    _ => ok = false,
-                }
+            for (c, (p, f)) in round.iter().take(N).enumerate() {
+                dp.set_column(c, p);
+                df.set_column(c, f);
             }
-            // The moves actually made (a unicycle, say, cannot move sideways) must span the
-            // motion space well, or Ĵ₀ would be noise: σ_min/σ_max of ΔP at least 1/10.
-            let gram = dp.transpose() * dp;
-            let lo = min_symmetric_eigenvalue(&gram);
-            let hi = -min_symmetric_eigenvalue(&(-gram));
-            let spread = lo >= hi / 100.0 && hi > 0.0;
-            let j0 = dp.try_inverse().map(|inv| df * inv);
-            match j0.filter(|j| ok && spread && crate::all_finite(j)) {
-                Some(j0) => {
-                    self.base.reset(j0);
-                    self.init = Init::Done;
-                    return Phase::Servo;
-                }
-                None => {
-                    // The moves were not seen or did not span: explore again from now, with the
-                    // plan turned by 45° so that a robot that could not make it gets another.
-                    if N >= 2 {
-                        let (c, s) = (
-                            std::f64::consts::FRAC_1_SQRT_2,
-                            std::f64::consts::FRAC_1_SQRT_2,
-                        );
-                        let mut turned = self.moves;
-                        for col in 0..N {
-                            let (x, y) = (self.moves[(0, col)], self.moves[(1, col)]);
-                            turned[(0, col)] = c * x - s * y;
-                            turned[(1, col)] = s * x + c * y;
-                        }
-                        self.moves = turned;
-                    }
-                    let moves = self.moves;
-                    return self.restart_exploration(k, &moves);
-                }
+            // The moves actually made (a unicycle, say, cannot move sideways) must spread.
+            let spread = spreads(&(dp.transpose() * dp));
+            dp.try_inverse()
+                .map(|inv| df * inv)
+                .filter(|j| spread && crate::all_finite(j))
+        } else {
+            None
+        };
+        // Otherwise every pair the rounds saw, in least squares.
+        let mut pairs = std::mem::take(carried);
+        if j0.is_none() {
+            pairs.extend(round);
+        }
+        match j0.or_else(|| least_squares_jacobian(&pairs)) {
+            Some(j0) => {
+                self.base.reset(j0);
+                self.init = Init::Done;
+                Phase::Servo
+            }
+            None => {
+                // The moves were not seen or did not span: another round from now, with the
+                // plan turned (so that a robot that could not make a move gets another).
+                self.moves = next_plan(&self.moves, &pairs);
+                let keep = CARRIED_PAIRS_PER_DIM * N;
+                pairs.drain(..pairs.len().saturating_sub(keep));
+                self.restart_exploration(k, pairs)
             }
         }
-        // Frames of the moves still in flight. Give up and restart if they never come: once a
-        // frame newer than the moves' last is in while one of the others is missing, or one
-        // newer than the frame after them while the last is missing too (frames come in order:
-        // a lost frame, or one without the robot), or after the longest delay.
-        let newest_useful = if first_n { N + 1 } else { N };
-        let lost = self
-            .last_seq
-            .is_some_and(|s| s > start + newest_useful as u64);
-        if lost || i > N + self.config.max_delay_ticks + 1 {
-            return self.restart_exploration(k, &moves);
-        }
-        Phase::Hold
     }
 
-    /// Starts the exploratory moves again at tick `k` (whose frame may already be in).
-    fn restart_exploration(&mut self, k: u64, moves: &SMatrix<f64, N, N>) -> Phase<N> {
-        let mut frames = vec![None; N + 2];
-        if let Some((s, f)) = self.last_robot.filter(|(s, _)| *s == k) {
-            debug_assert_eq!(s, k);
-            frames[0] = Some(f);
+    /// Starts a round of exploratory moves at tick `k` (whose frame may already be in),
+    /// carrying the pairs earlier rounds saw.
+    fn restart_exploration(&mut self, k: u64, carried: Vec<Pair<M, N>>) -> Phase<N> {
+        let mut seen = Vec::with_capacity(N + 2);
+        if let Some((_, f)) = self.last_robot.filter(|(s, _)| *s == k) {
+            seen.push((0, f));
         }
         self.init = Init::Exploring {
             start: Some(k),
-            frames,
+            seen,
+            carried,
         };
-        Phase::Explore(moves.column(0).into_owned())
+        Phase::Explore(self.moves.column(0).into_owned())
     }
 
     fn estimate(

@@ -517,29 +517,30 @@ fn exploration_restarts_when_its_frames_never_come() {
     assert!(matches!(phases[12], Phase::Explore(_)), "{:?}", phases[12]);
 }
 
-/// A frame of the exploratory moves lost (frame 1, of ticks 0 … 2): once a newer frame than
-/// the moves' last is in (frame 3, at tick 5), the lost one can never come, and the moves start
-/// again at once rather than after the longest delay (tick 12); the second try's frames come,
-/// and the robot servos once its last is in (frame 7 at tick 9).
+/// A frame of the exploratory moves lost (frame 1, of ticks 0 … 2): once the moves' last is in
+/// (frame 2, at tick 4), the lost one can never come (frames come in order), and a round of
+/// moves starts at once rather than after the longest delay (tick 12); its frames come, and the
+/// robot servos once its last is in (frame 6 at tick 8).
 #[test]
 fn exploration_restarts_as_soon_as_one_of_its_frames_is_known_lost() {
     let (phases, _) = explore_losing(12, |s| s == 1, |_, dp| dp);
     assert!(matches!(phases[0], Phase::Explore(_)));
     assert!(matches!(phases[1], Phase::Explore(_)));
-    for (k, phase) in phases.iter().enumerate().take(5).skip(2) {
+    for (k, phase) in phases.iter().enumerate().take(4).skip(2) {
         assert_eq!(*phase, Phase::Hold, "tick {k}");
     }
+    assert!(matches!(phases[4], Phase::Explore(_)), "{:?}", phases[4]);
     assert!(matches!(phases[5], Phase::Explore(_)), "{:?}", phases[5]);
-    assert!(matches!(phases[6], Phase::Explore(_)), "{:?}", phases[6]);
-    assert_eq!(&phases[7..9], &[Phase::Hold, Phase::Hold], "{phases:?}");
-    assert_eq!(phases[9], Phase::Servo, "{phases:?}");
+    assert_eq!(&phases[6..8], &[Phase::Hold, Phase::Hold], "{phases:?}");
+    assert_eq!(phases[8], Phase::Servo, "{phases:?}");
 }
 
 /// The frame of the moves' last tick lost (frame 2, of ticks 0 … 2; a camera that skipped that
-/// exposure): the robot holds still after its moves, so the frame after it (frame 3, in at
-/// tick 5) shows it where frame 2 would have, and with the odometry of tick 3 it completes the
-/// pair: the robot servos at tick 5 with the exact Ĵ₀, without exploring again. Frames 2 and 3
-/// both lost: explored again once frame 4 is in (tick 6).
+/// exposure): the robot holds still after its moves, so the first frame after it (frame 3, in
+/// at tick 5) shows it where frame 2 would have, and with the odometry of tick 3 it completes
+/// the pair: the robot servos at tick 5 with the exact Ĵ₀, without exploring again. Frames 2
+/// and 3 both lost: frame 4 stands in (tick 6). Every frame from 2 on lost: explored again once
+/// the longest delay is over (N + max_delay_ticks + 1 = 11 ticks after the start, tick 12).
 #[test]
 fn the_moves_last_frame_lost_is_stood_in_for_by_the_next() {
     let (phases, j0) = explore_losing(12, |s| s == 2, |_, dp| dp);
@@ -547,9 +548,65 @@ fn the_moves_last_frame_lost_is_stood_in_for_by_the_next() {
     assert_eq!(phases[5], Phase::Servo, "{phases:?}");
     let j0 = j0.expect("a Ĵ₀");
     assert!((j0 - EXPLORED_J).norm() < 1e-12, "{j0} vs {EXPLORED_J}");
-    let (phases, _) = explore_losing(12, |s| s == 2 || s == 3, |_, dp| dp);
+    let (phases, j0) = explore_losing(12, |s| s == 2 || s == 3, |_, dp| dp);
     assert_eq!(&phases[2..6], &[Phase::Hold; 4], "{phases:?}");
-    assert!(matches!(phases[6], Phase::Explore(_)), "{phases:?}");
+    assert_eq!(phases[6], Phase::Servo, "{phases:?}");
+    let j0 = j0.expect("a Ĵ₀");
+    assert!((j0 - EXPLORED_J).norm() < 1e-12, "{j0} vs {EXPLORED_J}");
+    let (phases, _) = explore_losing(14, |s| s >= 2, |_, dp| dp);
+    assert_eq!(&phases[2..12], &[Phase::Hold; 10], "{phases:?}");
+    assert!(matches!(phases[12], Phase::Explore(_)), "{phases:?}");
+}
+
+/// A lost frame before the moves' last merges two moves into one pair, which alone does not
+/// span the plane: a round of moves starts again, and the pairs the first one did see join the
+/// next one's, whose plan is turned so that losing any one of its frames still leaves pairs
+/// that span. Frame 0 lost: round 1 sees (1→2) = m₁ = (0, 20) only, is over once frame 2 is in
+/// (tick 4), and round 2 (ticks 4, 5; turned by 135°, as 45° would move along m₁ should its
+/// frame 1 be lost) completes at tick 8 with the least-squares Ĵ₀ of both rounds' pairs, exact
+/// for this linear camera. Frames 1 and 5 lost, one in each round: round 1 sees (0→2) = m₀ + m₁,
+/// round 2 (4→6) = m₀' + m₁': together they span, and the robot servos at tick 8 rather than
+/// exploring a third time.
+#[test]
+fn a_round_with_a_lost_frame_carries_its_pairs_into_the_next() {
+    let (phases, j0) = explore_losing(14, |s| s == 0, |_, dp| dp);
+    let r = 20.0 * std::f64::consts::FRAC_1_SQRT_2;
+    assert_eq!(&phases[2..4], &[Phase::Hold; 2], "{phases:?}");
+    assert!(
+        matches!(phases[4], Phase::Explore(dp) if (dp - Vector2::new(-r, r)).norm() < 1e-12),
+        "{phases:?}"
+    );
+    assert!(matches!(phases[5], Phase::Explore(_)), "{phases:?}");
+    assert_eq!(&phases[6..8], &[Phase::Hold; 2], "{phases:?}");
+    assert_eq!(phases[8], Phase::Servo, "{phases:?}");
+    let j0 = j0.expect("a Ĵ₀");
+    assert!((j0 - EXPLORED_J).norm() < 1e-12, "{j0} vs {EXPLORED_J}");
+
+    let (phases, j0) = explore_losing(14, |s| s == 1 || s == 5, |_, dp| dp);
+    assert!(matches!(phases[4], Phase::Explore(_)), "{phases:?}");
+    assert!(matches!(phases[5], Phase::Explore(_)), "{phases:?}");
+    assert_eq!(&phases[6..8], &[Phase::Hold; 2], "{phases:?}");
+    assert_eq!(phases[8], Phase::Servo, "{phases:?}");
+    let j0 = j0.expect("a Ĵ₀");
+    assert!((j0 - EXPLORED_J).norm() < 1e-12, "{j0} vs {EXPLORED_J}");
+}
+
+proptest::proptest! {
+    /// Whatever frames of the first 20 are lost, the exploration ends (by tick 60, every later
+    /// round seeing all its frames), with the exact Ĵ₀ of this linear camera, and never
+    /// explores again once it servos.
+    #[test]
+    fn any_lost_exploration_frames_still_give_the_exact_initial_jacobian(
+        lost in proptest::collection::vec(proptest::bool::weighted(0.3), 20),
+    ) {
+        let (phases, j0) = explore_losing(60, |s| lost.get(s as usize) == Some(&true), |_, dp| dp);
+        let servo = phases.iter().position(|p| *p == Phase::Servo);
+        proptest::prop_assert!(servo.is_some(), "never servoed: {phases:?}");
+        let servo = servo.unwrap_or_default();
+        proptest::prop_assert!(phases[servo..].iter().all(|p| *p == Phase::Servo), "{phases:?}");
+        let j0 = j0.unwrap_or_default();
+        proptest::prop_assert!((j0 - EXPLORED_J).norm() < 1e-9 * EXPLORED_J.norm(), "{j0}");
+    }
 }
 
 /// The traditional method pairs Δf_s (the frame's change) with the newest motion over as many
