@@ -252,13 +252,18 @@ struct StreamRun {
 
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
+/// The run prefix of [`stream_run`]'s run `tag`.
+fn stream_prefix(tag: &str) -> String {
+    format!("mj{tag}{}", std::process::id())
+}
+
 /// `uvs run` (real time, rendered frames, `camera.source = mjpeg` on loopback `port`) with
-/// `args`; `beside` runs while it does (it starts the stream's server).
+/// `args`; `beside` runs while it does (it may start the stream's server).
 fn stream_run(tag: &str, port: u16, args: &[&str], beside: impl FnOnce(&str)) -> StreamRun {
     // One real-time pipeline (and its camera) at a time: on 2 cores, more would each be late.
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = tmp(&format!("mjpeg-{tag}"));
-    let prefix = format!("mj{tag}{}", std::process::id());
+    let prefix = stream_prefix(tag);
     let source = format!(
         "camera.source={{kind=\"mjpeg\",url=\"http://127.0.0.1:{port}/stream\",reconnect_ms=50,max_backoff_ms=400}}"
     );
@@ -312,10 +317,10 @@ fn the_stand_in_ip_camera_servos_as_the_renderer_does() {
     let mut attempt = 1;
     let r = loop {
         let port = free_port();
-        let mut server = None;
-        let r = stream_run(&format!("servo{attempt}"), port, &args, |prefix| {
-            server = Some(camera_server(prefix, port));
-        });
+        // The camera first, as an IP camera is: it attaches once the run is up.
+        let tag = format!("servo{attempt}");
+        let server = camera_server(&stream_prefix(&tag), port);
+        let r = stream_run(&tag, port, &args, |_| {});
         drop(server);
         // A run off band is named and run again, as one that missed its ticks (`off_band`).
         match late(&r.summary).or_else(|| off_band(&r.summary)) {

@@ -22,6 +22,9 @@ use uvs_service::{Ticker, millis};
 /// The longest an exposure waits for the pose of a tick that is due but has not arrived.
 pub const POSE_WAIT: Duration = Duration::from_millis(5);
 
+/// How often the server looks for its run before it attaches.
+const RUN_POLL: Duration = Duration::from_millis(20);
+
 /// Poses kept to pick an exposure's from.
 const POSES_KEPT: usize = 32;
 
@@ -37,7 +40,8 @@ fn wall_of(ns: u64) -> SystemTime {
 }
 
 /// Serves the scene of `scenario` under the bus `prefix` on `listen` until SIGINT/SIGTERM;
-/// `on_listening` is told the address once the server is up.
+/// `on_listening` is told the address once the server listens. It attaches to the bus once the
+/// run under `prefix` is up (its supervisor's node alive), so it may be started before its run.
 pub fn serve(
     scenario: &Scenario,
     prefix: &str,
@@ -53,10 +57,26 @@ pub fn serve(
         scenario.render,
         scenario.run.seed,
     );
-    let bus = Bus::open(prefix, "camera-server")?;
-    let truth = bus.subscriber::<Truth>(topic::TRUTH, &uvs_service::data_qos(scenario))?;
     let server = MjpegServer::bind(listen).with_context(|| format!("cannot listen on {listen}"))?;
     on_listening(server.local_addr());
+    // Attach only once the run holds its prefix (its supervisor is up): a run refuses a prefix
+    // another process already uses, and a camera server is started beside its run.
+    let mut waiting = false;
+    while !uvs_bus::live_nodes(prefix)?
+        .iter()
+        .any(|(name, _)| name == "supervisor")
+    {
+        if uvs_bus::termination_requested() {
+            return Ok(());
+        }
+        if !waiting {
+            tracing::info!(prefix, "camera-server: waiting for a run under its prefix");
+            waiting = true;
+        }
+        std::thread::sleep(RUN_POLL);
+    }
+    let bus = Bus::open(prefix, "camera-server")?;
+    let truth = bus.subscriber::<Truth>(topic::TRUTH, &uvs_service::data_qos(scenario))?;
     let period = millis(scenario.pipeline.camera_period_ms);
     let robot_period = millis(scenario.pipeline.period_ms).as_nanos() as u64;
     let mut clock = Ticker::new(monotonic_ns() + period.as_nanos() as u64, period);
