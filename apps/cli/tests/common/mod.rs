@@ -76,12 +76,13 @@ pub fn late(s: &serde_json::Value) -> Option<String> {
 /// A paper run that did not servo: its steady error 20 mm or more, where it servos at 6–11 mm
 /// here. Across hosts in debug builds, now and then a whole run's paper error was near 57 mm
 /// (3 times in about 12 runs, idle), and under load up to 128 mm; an MJPEG run beside busy
-/// loops 24.6 and 75.9 mm (8.4–11.9 mm in others). One cause was found under load: a camera
-/// behind the robot's clock shows a tick's pose on none of its exposures, and when that was
-/// the last frame of the exploratory moves, the exploration began again, three or four times
-/// in a 100-tick run (now the next frame stands in for it: `uvs_core::delay`). Whether the
-/// other cases were that is not known: the tests run such a run again, naming why, and assert
-/// the last try.
+/// loops 24.6 and 75.9 mm (8.4–11.9 mm in others). The cause found: frames of the exploratory
+/// moves lost (a camera behind the robot's clock, a dropped frame) made the exploration begin
+/// again from nothing, up to four times in a 100-tick run. `uvs_core::delay` now keeps what a
+/// round saw and fits Ĵ₀ over the rounds; in the suite beside two busy loops since, no run was
+/// off band (MJPEG 9.48 mm, two hosts 8.93 mm, the lossy link 10.15 mm).
+/// The tests still run such a run again, naming why, and assert the last try: a busy machine
+/// can lose more frames than any exploration can ride out.
 pub fn off_band(s: &serde_json::Value) -> Option<String> {
     let paper = s["methods"]["paper"]["steady_rms_mm"].as_f64()?;
     (paper >= 20.0).then(|| format!("paper's steady error {paper:.1} mm"))
