@@ -7,6 +7,8 @@
 //! * [`polyfit`]: stable weighted least-squares polynomial fits (paper eq. 9–12).
 //! * [`delay`]: the paper's time-delay compensation as a wrapper around any base estimator.
 //! * [`control`]: the image-based control law with a damped pseudo-inverse.
+//! * [`drive`]: the point-tracking law that turns a displacement command into a
+//!   differential-drive base's step (v, ω over a tick).
 //! * [`linalg`]: the small linear algebra both of them share.
 //! * [`image`]: 8-bit frame geometry shared by the renderer and the feature extractor.
 //! * [`metrics`]: per-step errors and per-run summary figures.
@@ -17,6 +19,7 @@
 pub mod camera;
 pub mod control;
 pub mod delay;
+pub mod drive;
 pub mod estimator;
 pub mod image;
 pub mod linalg;

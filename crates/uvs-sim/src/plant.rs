@@ -7,6 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 use uvs_core::Vec2;
+use uvs_core::drive::{UnicycleLimits, unicycle_step, wrap_angle};
 
 /// The robot's pose on the plane.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -119,17 +120,12 @@ impl Plant for HolonomicPlant {
     }
 }
 
-/// A unicycle (differential drive) with speed and turn-rate limits.
+/// A unicycle (differential drive) with speed and turn-rate limits, driven by
+/// [`uvs_core::drive::unicycle_step`] (the law a real base's driver sends too).
 #[derive(Debug, Clone, PartialEq)]
 pub struct UnicyclePlant {
     pose: Pose2,
-    max_speed: f64,
-    max_turn: f64,
-}
-
-fn wrap(angle: f64) -> f64 {
-    let a = (angle + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU);
-    a - std::f64::consts::PI
+    limits: UnicycleLimits,
 }
 
 impl UnicyclePlant {
@@ -137,8 +133,10 @@ impl UnicyclePlant {
     pub fn new(pose: Pose2, max_speed: f64, max_turn: f64) -> Self {
         Self {
             pose,
-            max_speed,
-            max_turn,
+            limits: UnicycleLimits {
+                max_speed_mm: max_speed,
+                max_turn_rad: max_turn,
+            },
         }
     }
 }
@@ -149,24 +147,11 @@ impl Plant for UnicyclePlant {
     }
 
     fn apply(&mut self, dp: &Vec2) -> Pose2 {
-        let dist = dp.norm();
-        if !dist.is_finite() || dist < 1e-9 {
+        let Some(step) = unicycle_step(self.pose.heading, dp, &self.limits) else {
             return self.pose;
-        }
-        let want = dp.y.atan2(dp.x);
-        // Drive forward or backward, whichever needs less turning.
-        let fwd = wrap(want - self.pose.heading);
-        let back = wrap(want + std::f64::consts::PI - self.pose.heading);
-        let (err, dir) = if fwd.abs() <= back.abs() {
-            (fwd, 1.0)
-        } else {
-            (back, -1.0)
         };
-        let turn = err.clamp(-self.max_turn, self.max_turn);
-        let mid = self.pose.heading + 0.5 * turn;
-        let along = (dist * (err - turn).cos()).clamp(0.0, self.max_speed);
-        self.pose.position += Vec2::new(mid.cos(), mid.sin()) * (dir * along);
-        self.pose.heading = wrap(self.pose.heading + turn);
+        self.pose.position += step.displacement(self.pose.heading);
+        self.pose.heading = wrap_angle(self.pose.heading + step.turn_rad);
         self.pose
     }
 }
