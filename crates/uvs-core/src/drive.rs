@@ -5,6 +5,15 @@
 
 use crate::Vec2;
 
+/// A robot's pose on the plane.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Pose2 {
+    /// Position, mm.
+    pub position: Vec2,
+    /// Heading, rad (0 along +x, counter-clockwise).
+    pub heading: f64,
+}
+
 /// A differential-drive base's limits, per tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct UnicycleLimits {

@@ -9,14 +9,7 @@ use serde::{Deserialize, Serialize};
 use uvs_core::Vec2;
 use uvs_core::drive::{UnicycleLimits, unicycle_step, wrap_angle};
 
-/// The robot's pose on the plane.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Pose2 {
-    /// Position, mm.
-    pub position: Vec2,
-    /// Heading, rad (0 along +x, counter-clockwise).
-    pub heading: f64,
-}
+pub use uvs_core::drive::Pose2;
 
 /// A robot that executes displacement commands. A real driver implements the same trait.
 pub trait Plant {
