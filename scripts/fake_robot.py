@@ -1,15 +1,29 @@
 #!/usr/bin/env python3
 """A fake ROS 2 robot on Eclipse Cyclone DDS (its Python binding), independent of uvs's Rust
 DDS stack: the ROS 2 message types uvs speaks, declared here from their .msg definitions with
-ROS 2's DDS type names.
+ROS 2's DDS type names, and a differential-drive base that drives by them.
 
     fake_robot.py encode    print the CDR bytes (hex, one line each) of the known Twist and
                             Odometry that crates/uvs-ros/tests/cdr_interop.rs builds in Rust
+    fake_robot.py drive [options]
+                            a differential-drive base: integrates the newest Twist on rt/cmd_vel
+                            each period within its limits (mid-point, as uvs's unicycle), and
+                            publishes nav_msgs/Odometry on rt/odom (odometry that drifts) and
+                            the exact pose on rt/ground_truth; logs every Twist it receives as
+                            a JSON line (its receive time on CLOCK_MONOTONIC); stops by itself
+                            when no Twist came within --watchdog-ms, as a real base's driver
+                            does; ends on SIGTERM/SIGINT or after --seconds
 
 Needs `pip install cyclonedds` (scripts/test installs it when missing).
 """
 
+import argparse
+import json
+import math
+import random
+import signal
 import sys
+import time
 from dataclasses import dataclass
 
 from cyclonedds.idl import IdlStruct
@@ -114,11 +128,112 @@ def known_odometry():
     )
 
 
+def yaw_quaternion(yaw):
+    """The quaternion of a rotation by yaw about z."""
+    return Quaternion(0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
+
+
+def stamp(ns):
+    """builtin_interfaces/Time of a CLOCK_REALTIME in nanoseconds."""
+    return Time(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def odometry(ns, frame, child, x, y, yaw, v, w, sigma):
+    """An Odometry of the pose (x, y, yaw) and body twist (v, w), with its covariance."""
+    cov = [0.0] * 36
+    cov[0] = cov[7] = sigma * sigma
+    cov[35] = (sigma * 10.0) ** 2
+    twist_cov = [0.0] * 36
+    return Odometry(
+        Header(stamp(ns), frame),
+        child,
+        PoseWithCovariance(Pose(Point(x, y, 0.0), yaw_quaternion(yaw)), cov),
+        TwistWithCovariance(Twist(Vector3(v, 0.0, 0.0), Vector3(0.0, 0.0, w)), twist_cov),
+    )
+
+
+def drive(args):
+    """The differential-drive base (see the module's doc)."""
+    from cyclonedds.core import Policy, Qos
+    from cyclonedds.domain import DomainParticipant
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+    from cyclonedds.util import duration
+
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    participant = DomainParticipant(args.domain)
+    qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(10))
+    twists = DataReader(participant, Topic(participant, "rt" + args.cmd_vel, Twist), qos=qos)
+    odom = DataWriter(participant, Topic(participant, "rt" + args.odom, Odometry), qos=qos)
+    truth = DataWriter(participant, Topic(participant, "rt" + args.truth, Odometry), qos=qos)
+    rng = random.Random(args.seed)
+    dt = args.period_ms / 1000.0
+    x, y, yaw = args.start
+    ox, oy, oyaw = x, y, yaw
+    v = w = 0.0
+    last_twist = None
+    log = open(args.log, "w", buffering=1) if args.log else None
+    began = time.monotonic()
+    next_tick = began
+    while not stop and (args.seconds is None or time.monotonic() - began < args.seconds):
+        for t in twists.take(N=1000):
+            if not isinstance(t, Twist):
+                continue  # a writer gone (Cyclone's InvalidSample): no command in it
+            now = time.monotonic()
+            last_twist = now
+            v = max(-args.max_speed, min(args.max_speed, t.linear.x))
+            w = max(-args.max_turn, min(args.max_turn, t.angular.z))
+            if log:
+                log.write(json.dumps({"t": now, "vx": t.linear.x, "vy": t.linear.y, "wz": t.angular.z}) + "\n")
+        if last_twist is None or time.monotonic() - last_twist > args.watchdog_ms / 1000.0:
+            v = w = 0.0
+        # One period of (v, w), mid-point, exactly and as odometry sees it (drifting).
+        mid = yaw + 0.5 * w * dt
+        x += v * math.cos(mid) * dt
+        y += v * math.sin(mid) * dt
+        yaw += w * dt
+        moved = abs(v) * dt
+        sigma = args.noise_m + args.noise_frac * moved
+        omid = oyaw + 0.5 * w * dt
+        nx, ny = (rng.gauss(0.0, sigma), rng.gauss(0.0, sigma)) if sigma > 0 else (0.0, 0.0)
+        ox += v * math.cos(omid) * dt + nx
+        oy += v * math.sin(omid) * dt + ny
+        oyaw += w * dt
+        ns = time.time_ns()
+        truth.write(odometry(ns, "odom", "base_link", x, y, yaw, v, w, 0.0))
+        odom.write(odometry(ns, "odom", "base_link", ox, oy, oyaw, v, w, max(sigma, 1e-6)))
+        next_tick += dt
+        time.sleep(max(0.0, next_tick - time.monotonic()))
+    if log:
+        log.close()
+    return 0
+
+
 def main(argv):
     if argv[1:] == ["encode"]:
         print(known_twist().serialize().hex())
         print(known_odometry().serialize().hex())
         return 0
+    if argv[1:2] == ["drive"]:
+        p = argparse.ArgumentParser(prog="fake_robot.py drive")
+        p.add_argument("--domain", type=int, default=0)
+        p.add_argument("--cmd-vel", default="/cmd_vel")
+        p.add_argument("--odom", default="/odom")
+        p.add_argument("--truth", default="/ground_truth")
+        p.add_argument("--period-ms", type=float, default=20.0)
+        p.add_argument("--max-speed", type=float, default=4.0, help="m/s")
+        p.add_argument("--max-turn", type=float, default=39.27, help="rad/s")
+        p.add_argument("--start", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar=("X", "Y", "YAW"))
+        p.add_argument("--noise-m", type=float, default=0.0, help="odometry sigma per axis and period, m")
+        p.add_argument("--noise-frac", type=float, default=0.0, help="odometry sigma per m travelled")
+        p.add_argument("--watchdog-ms", type=float, default=500.0)
+        p.add_argument("--seconds", type=float, default=None)
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--log", default=None, help="a JSON line per Twist received")
+        return drive(p.parse_args(argv[2:]))
     print(__doc__, file=sys.stderr)
     return 2
 
