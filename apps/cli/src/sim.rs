@@ -49,6 +49,7 @@ pub fn sim_error(e: SimError) -> anyhow::Error {
         SimError::Config(c) => UsageError(c.to_string()).into(),
         SimError::Compensator(c) => UsageError(c.to_string()).into(),
         SimError::Source(c) => UsageError(format!("camera.source: {c}")).into(),
+        e @ SimError::RealRobot => UsageError(e.to_string()).into(),
     }
 }
 

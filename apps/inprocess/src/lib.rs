@@ -38,6 +38,11 @@ pub enum SimError {
     /// The camera source cannot run in process, or cannot be opened.
     #[error("camera.source: {0}")]
     Source(String),
+    /// The robot is a real one, which only a real-time pipeline (`uvs run`) drives.
+    #[error(
+        "robot.plant: kind = \"ros2\" is a real robot: `uvs run` with pipeline.mode = \"realtime\" drives it, `uvs sim` cannot"
+    )]
+    RealRobot,
 }
 
 enum Eye {
@@ -134,7 +139,11 @@ pub fn run_lockstep_traced(
 ) -> Result<RunRecord, SimError> {
     let camera = scenario.camera_model()?;
     let path = scenario.target_path();
-    let plant: AnyPlant = scenario.robot.plant.build(scenario.robot_start());
+    let plant: AnyPlant = scenario
+        .robot
+        .plant
+        .build(scenario.robot_start())
+        .ok_or(SimError::RealRobot)?;
     let mut odometry = OdometryStage::new(plant, scenario.odometry_noise(), seed);
     let delay = if method.is_oracle() {
         0

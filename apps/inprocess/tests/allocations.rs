@@ -35,7 +35,10 @@ fn steady_state_ticks_allocate_nothing() {
         {
             let seed = 4;
             let mut odo = OdometryStage::new(
-                s.robot.plant.build(s.robot_start()),
+                s.robot
+                    .plant
+                    .build(s.robot_start())
+                    .expect("a simulated plant"),
                 s.odometry_noise(),
                 seed,
             );

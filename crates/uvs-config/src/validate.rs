@@ -105,6 +105,18 @@ impl Scenario {
                 ));
             }
         }
+        if let PlantSpec::Ros2(link) = &self.robot.plant {
+            link.check().map_err(|(key, value, allowed)| {
+                range(&format!("robot.plant.{key}"), value, allowed)
+            })?;
+            if !self.realtime() {
+                return Err(range(
+                    "robot.plant.kind",
+                    "\"ros2\"",
+                    "a real robot runs in real time only: pipeline.mode = \"realtime\"",
+                ));
+            }
+        }
         self.validate_path()?;
         self.validate_pipeline()?;
         self.validate_image()?;

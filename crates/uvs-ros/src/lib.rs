@@ -6,6 +6,8 @@
 //! * [`frame`]: where the robot's odometry frame lies on uvs's plane, and the conversions
 //!   between ROS's conventions (x forward, y left, metres, radians, quaternions) and the plane's
 //!   (mm, heading counter-clockwise from +x).
+//! * [`link`]: how uvs reaches a robot (`robot.plant = { kind = "ros2", … }`): topics, QoS,
+//!   domain, base, limits, frame.
 //! * [`command`]: a tick's displacement command as the `Twist` a differential-drive or a
 //!   holonomic base takes, within its limits.
 //!
@@ -13,8 +15,10 @@
 
 pub mod command;
 pub mod frame;
+pub mod link;
 pub mod msg;
 
 pub use command::{Base, twist_for};
 pub use frame::PlaneFrame;
+pub use link::RobotLink;
 pub use msg::{Odometry, RosMessage, Twist};

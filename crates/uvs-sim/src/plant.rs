@@ -20,7 +20,7 @@ pub trait Plant {
 }
 
 /// Which plant to simulate (the `[robot]` config section's `plant` key).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum PlantSpec {
     /// A point that moves exactly as commanded.
@@ -34,42 +34,44 @@ pub enum PlantSpec {
         /// Initial heading, degrees.
         heading_deg: f64,
     },
+    /// A real robot over ROS 2 (`cmd_vel` out, `odom` in): not simulated; the ROS 2 robot
+    /// bridge drives it.
+    Ros2(uvs_ros::RobotLink),
 }
 
 impl PlantSpec {
-    /// Builds the plant at `pose` (a holonomic plant has no heading).
-    pub fn build_at(&self, pose: Pose2) -> AnyPlant {
+    /// Builds the plant at `pose` (a holonomic plant has no heading); `None` for a real robot.
+    pub fn build_at(&self, pose: Pose2) -> Option<AnyPlant> {
         match *self {
-            PlantSpec::Holonomic => AnyPlant::Holonomic(HolonomicPlant::new(pose.position)),
+            PlantSpec::Holonomic => Some(AnyPlant::Holonomic(HolonomicPlant::new(pose.position))),
             PlantSpec::Unicycle {
                 max_speed_mm,
                 max_turn_deg,
                 ..
-            } => AnyPlant::Unicycle(UnicyclePlant::new(
+            } => Some(AnyPlant::Unicycle(UnicyclePlant::new(
                 pose,
                 max_speed_mm,
                 max_turn_deg.to_radians(),
-            )),
+            ))),
+            PlantSpec::Ros2(_) => None,
         }
     }
 
-    /// Builds the plant at `start`.
-    pub fn build(&self, start: Vec2) -> AnyPlant {
-        match *self {
-            PlantSpec::Holonomic => AnyPlant::Holonomic(HolonomicPlant::new(start)),
-            PlantSpec::Unicycle {
-                max_speed_mm,
-                max_turn_deg,
-                heading_deg,
-            } => AnyPlant::Unicycle(UnicyclePlant::new(
-                Pose2 {
-                    position: start,
-                    heading: heading_deg.to_radians(),
-                },
-                max_speed_mm,
-                max_turn_deg.to_radians(),
-            )),
-        }
+    /// Builds the plant at `start`; `None` for a real robot.
+    pub fn build(&self, start: Vec2) -> Option<AnyPlant> {
+        let heading = match *self {
+            PlantSpec::Unicycle { heading_deg, .. } => heading_deg.to_radians(),
+            _ => 0.0,
+        };
+        self.build_at(Pose2 {
+            position: start,
+            heading,
+        })
+    }
+
+    /// Whether it is simulated (not a real robot).
+    pub fn is_simulated(&self) -> bool {
+        !matches!(self, PlantSpec::Ros2(_))
     }
 }
 

@@ -34,7 +34,10 @@ fn estimates_equal_the_in_process_stage() {
         let seed = 3;
         h.begin(run, method, seed);
         let mut odo = OdometryStage::new(
-            s.robot.plant.build(s.robot_start()),
+            s.robot
+                .plant
+                .build(s.robot_start())
+                .expect("a simulated plant"),
             s.odometry_noise(),
             seed,
         );

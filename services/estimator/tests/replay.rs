@@ -26,8 +26,14 @@ type Input = (Vec<FrameFeatures<2>>, OdometryReading<2>);
 fn closed_loop(s: &Scenario, ticks: u64) -> (Vec<Input>, Vec<Estimate<2, 2>>) {
     let mut stage =
         EstimatorStage::new(s.compensator(Method::Paper).expect("config")).expect("stage");
-    let mut odometry =
-        OdometryStage::new(s.robot.plant.build(s.robot_start()), s.odometry_noise(), 1);
+    let mut odometry = OdometryStage::new(
+        s.robot
+            .plant
+            .build(s.robot_start())
+            .expect("a simulated plant"),
+        s.odometry_noise(),
+        1,
+    );
     let mut camera = DirectCamera::new(
         s.camera_model().expect("camera"),
         s.camera.width,

@@ -72,6 +72,13 @@ struct Run {
     executed: Executed,
 }
 
+/// Why this service cannot host the configured robot.
+fn not_simulated() -> anyhow::Error {
+    anyhow::anyhow!(
+        "robot.plant: kind = \"ros2\" is a real robot, driven by the ROS 2 robot bridge, not by the odometry service"
+    )
+}
+
 /// Hosts the stage on the bus until the supervisor says `EXIT` or a signal arrives.
 pub fn run(args: &ServiceArgs) -> Result<()> {
     let svc = start(args, StageId::Odometry, "odometry")?;
@@ -144,11 +151,16 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                                 position: position.into(),
                                 heading,
                             };
-                            let plant = s.robot.plant.build_at(pose);
+                            let plant = s.robot.plant.build_at(pose).ok_or_else(not_simulated)?;
                             OdometryStage::resume(plant, noise, seed, tick, measured.into())
                         }
                         None => {
-                            OdometryStage::new(s.robot.plant.build(s.robot_start()), noise, seed)
+                            let plant = s
+                                .robot
+                                .plant
+                                .build(s.robot_start())
+                                .ok_or_else(not_simulated)?;
+                            OdometryStage::new(plant, noise, seed)
                         }
                     };
                     current = Some(Run {

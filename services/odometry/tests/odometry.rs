@@ -28,7 +28,10 @@ fn odometry_and_truth_equal_the_in_process_stage() {
     h.begin(0, Method::Paper, seed);
     let s = &h.scenario;
     let mut stage = OdometryStage::new(
-        s.robot.plant.build(s.robot_start()),
+        s.robot
+            .plant
+            .build(s.robot_start())
+            .expect("a simulated plant"),
         s.odometry_noise(),
         seed,
     );
