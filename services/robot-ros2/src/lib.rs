@@ -45,20 +45,20 @@ impl RobotDriver {
         }
     }
 
-    /// Takes the robot's odometry.
-    pub fn on_odometry(&mut self, msg: &Odometry) {
+    /// `msg`'s pose on the plane, if it is finite.
+    fn on_plane(&self, msg: &Odometry) -> Option<Pose2> {
         let pose = self.frame.to_plane(&msg.pose.pose);
-        if pose.position.iter().all(|v| v.is_finite()) && pose.heading.is_finite() {
-            self.odometry = Some(pose);
-        }
+        (pose.position.iter().all(|v| v.is_finite()) && pose.heading.is_finite()).then_some(pose)
     }
 
-    /// Takes the robot's exact pose (a simulator's ground truth).
+    /// Takes the robot's odometry (a non-finite one is dropped).
+    pub fn on_odometry(&mut self, msg: &Odometry) {
+        self.odometry = self.on_plane(msg).or(self.odometry);
+    }
+
+    /// Takes the robot's exact pose (a simulator's ground truth; a non-finite one is dropped).
     pub fn on_truth(&mut self, msg: &Odometry) {
-        let pose = self.frame.to_plane(&msg.pose.pose);
-        if pose.position.iter().all(|v| v.is_finite()) && pose.heading.is_finite() {
-            self.truth = Some(pose);
-        }
+        self.truth = self.on_plane(msg).or(self.truth);
     }
 
     /// The newest odometry, on the plane (`None` before the robot's first).

@@ -93,12 +93,21 @@ enum Init<const M: usize, const N: usize> {
 /// frames.
 type Pair<const M: usize, const N: usize> = (SVector<f64, N>, SVector<f64, M>);
 
-/// Whether a Gram matrix of moves (ΔPᵀΔP or ΔPΔPᵀ) spreads well enough for a Ĵ₀ that is not
-/// noise: σ_min/σ_max of ΔP at least 1/10.
-fn spreads<const N: usize>(gram: &SMatrix<f64, N, N>) -> bool {
-    let lo = min_symmetric_eigenvalue(gram);
+/// σ_min²/σ_max² of the moves ΔP whose Gram matrix (ΔPᵀΔP or ΔPΔPᵀ) this is; 0 when there
+/// are none.
+fn spread<const N: usize>(gram: &SMatrix<f64, N, N>) -> f64 {
     let hi = -min_symmetric_eigenvalue(&(-gram));
-    lo >= hi / 100.0 && hi > 0.0
+    if hi > 0.0 {
+        min_symmetric_eigenvalue(gram) / hi
+    } else {
+        0.0
+    }
+}
+
+/// Whether a Gram matrix of moves spreads well enough for a Ĵ₀ that is not noise: σ_min/σ_max
+/// of ΔP at least 1/10.
+fn spreads<const N: usize>(gram: &SMatrix<f64, N, N>) -> bool {
+    spread(gram) >= 1.0 / 100.0
 }
 
 /// Ĵ₀ = ΔF·ΔPᵀ(ΔP·ΔPᵀ)⁻¹, the least-squares Jacobian of any number of (Δp, Δf) pairs (the
@@ -156,12 +165,7 @@ fn spread_if_one_lost<const M: usize, const N: usize>(
                     _ => gram += m * m.transpose(),
                 }
             }
-            let hi = -min_symmetric_eigenvalue(&(-gram));
-            if hi > 0.0 {
-                min_symmetric_eigenvalue(&gram) / hi
-            } else {
-                0.0
-            }
+            spread(&gram)
         })
         .fold(f64::INFINITY, f64::min)
 }
@@ -173,18 +177,11 @@ fn next_plan<const M: usize, const N: usize>(
     plan: &SMatrix<f64, N, N>,
     carried: &[Pair<M, N>],
 ) -> SMatrix<f64, N, N> {
-    let mut best = (
-        turned(plan, 1),
-        spread_if_one_lost(&turned(plan, 1), carried),
-    );
-    for eighths in 2..4 {
-        let candidate = turned(plan, eighths);
-        let spread = spread_if_one_lost(&candidate, carried);
-        if spread > best.1 {
-            best = (candidate, spread);
-        }
-    }
-    best.0
+    (1..4)
+        .map(|eighths| turned(plan, eighths))
+        .map(|candidate| (spread_if_one_lost(&candidate, carried), candidate))
+        .reduce(|best, next| if next.0 > best.0 { next } else { best })
+        .map_or(*plan, |(_, plan)| plan)
 }
 
 /// The paper's delay compensation wrapped around a base estimator (see the module docs).
