@@ -322,6 +322,9 @@ fn the_stand_in_ip_camera_servos_as_the_renderer_does() {
         let server = camera_server(&stream_prefix(&tag), port);
         let r = stream_run(&tag, port, &args, |_| {});
         drop(server);
+        // The server outlived the run, looking for the next one: what it made under the
+        // prefix goes.
+        let _ = uvs_bus::remove_run_files(&stream_prefix(&tag));
         // A run off band is named and run again, as one that missed its ticks (`off_band`).
         match late(&r.summary).or_else(|| off_band(&r.summary)) {
             Some(why) if attempt < 3 => {
@@ -373,6 +376,7 @@ fn a_stream_dropped_and_restored_mid_run_is_reconnected_and_the_run_completes() 
                 // It stays until the run is over.
                 std::thread::sleep(Duration::from_secs(6));
                 drop(server);
+                let _ = uvs_bus::remove_run_files(prefix);
             },
         );
         // The robot stands still through the stream's gap (no fresh frame, no fresh command):

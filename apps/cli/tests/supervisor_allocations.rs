@@ -67,9 +67,10 @@ fn the_supervisor_allocates_nothing_per_tick_outside_iceoryx2() {
     eprintln!("{}", profile.summary());
     // A place that allocated once per tick of either run would hold about 1000 blocks (a
     // place's backtrace differs between the two runs), once per sample more. The most any
-    // place holds is what a run costs once, whatever its length: removing the prefix's files
-    // (about 300 blocks a call: a name per file), the processes started, the record's rows and
-    // doubling vectors, the report.
+    // place holds is what a run costs once, whatever its length: parsing the config (about 60
+    // blocks), removing the prefix's files (a path per file of the run, none per other file on
+    // the machine: a crowded /dev/shm once made 502 here), the processes started, the record's
+    // rows and doubling vectors, the report.
     let most = profile.most_outside();
     assert!(
         most < LOCKSTEP.min(REALTIME_TICKS) / 2,

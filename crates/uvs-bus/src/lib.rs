@@ -859,64 +859,85 @@ pub fn live_nodes(prefix: &str) -> Result<Vec<(String, u32)>, BusError> {
     Ok(live)
 }
 
-/// Removes every file the run prefix `prefix` left in /dev/shm and below /tmp/iceoryx2. Call it
-/// only when no process of the run is alive. Returns how many files were removed.
+/// Removes every file the run prefix `prefix` left in /dev/shm and below /tmp/iceoryx2, and
+/// each node directory below /tmp/iceoryx2 this leaves empty. Call it only when no process of
+/// the run is alive. Returns how many files were removed.
 pub fn remove_run_files(prefix: &str) -> std::io::Result<usize> {
     check_prefix(prefix)
         .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e.to_string()))?;
-    let needle = run_file_prefix(prefix);
     let mut removed = 0;
-    let mut stack = vec![
-        std::path::PathBuf::from("/dev/shm"),
-        std::path::PathBuf::from("/tmp/iceoryx2"),
-    ];
-    while let Some(dir) = stack.pop() {
-        let Ok(entries) = std::fs::read_dir(&dir) else {
-            continue;
-        };
-        for entry in entries.flatten() {
-            let path = entry.path();
-            let name = entry.file_name();
-            let matches = name.to_string_lossy().starts_with(&needle);
-            let is_dir = entry.file_type().map(|t| t.is_dir()).unwrap_or(false);
-            if matches {
-                let r = if is_dir {
-                    std::fs::remove_dir_all(&path)
-                } else {
-                    std::fs::remove_file(&path)
-                };
-                if r.is_ok() {
-                    removed += 1;
-                }
-            } else if is_dir && dir.starts_with("/tmp/iceoryx2") {
-                stack.push(path);
-            }
+    walk_run_files(&run_file_prefix(prefix), |path, is_dir| {
+        let gone = if is_dir {
+            std::fs::remove_dir_all(path)
+        } else {
+            std::fs::remove_file(path)
         }
-    }
+        .is_ok();
+        removed += usize::from(gone);
+        gone
+    });
     Ok(removed)
 }
 
 /// Lists the files the run prefix `prefix` has in /dev/shm and below /tmp/iceoryx2.
 pub fn run_files(prefix: &str) -> Vec<std::path::PathBuf> {
-    let needle = run_file_prefix(prefix);
     let mut found = Vec::new();
-    let mut stack = vec![
-        std::path::PathBuf::from("/dev/shm"),
-        std::path::PathBuf::from("/tmp/iceoryx2"),
+    walk_run_files(&run_file_prefix(prefix), |path, _| {
+        found.push(path.to_path_buf());
+        false
+    });
+    found
+}
+
+/// Calls `visit(path, is_dir)` on each entry of /dev/shm and of the tree below /tmp/iceoryx2
+/// whose name begins with `needle`; `visit` says whether it removed it. A directory below
+/// /tmp/iceoryx2's own (a node's) that `visit` emptied is removed too. An entry that does not
+/// match costs no allocation (the walk reads names in place), so the cost of a call is the
+/// run's own files, not everything else on the machine.
+fn walk_run_files(needle: &str, mut visit: impl FnMut(&std::path::Path, bool) -> bool) {
+    use rustix::fs::{FileType, Mode, OFlags, RawDir};
+    use std::mem::MaybeUninit;
+    use std::os::unix::ffi::OsStrExt;
+    use std::path::PathBuf;
+    const TREE: &str = "/tmp/iceoryx2";
+    // (directory, its depth below TREE; None for /dev/shm, which is flat)
+    let mut stack: Vec<(PathBuf, Option<usize>)> = vec![
+        (PathBuf::from("/dev/shm"), None),
+        (PathBuf::from(TREE), Some(0)),
     ];
-    while let Some(dir) = stack.pop() {
-        let Ok(entries) = std::fs::read_dir(&dir) else {
+    let flags = OFlags::RDONLY | OFlags::DIRECTORY | OFlags::CLOEXEC;
+    // getdents64 into this buffer: names are read where the kernel put them.
+    let mut buf = [MaybeUninit::<u8>::uninit(); 4096];
+    while let Some((dir, depth)) = stack.pop() {
+        let Ok(fd) = rustix::fs::open(dir.as_path(), flags, Mode::empty()) else {
             continue;
         };
-        for entry in entries.flatten() {
-            let path = entry.path();
-            if entry.file_name().to_string_lossy().starts_with(&needle) {
-                found.push(path.clone());
+        let mut entries = RawDir::new(fd, &mut buf);
+        let mut emptied = false;
+        while let Some(Ok(entry)) = entries.next() {
+            let name = entry.file_name().to_bytes();
+            let matches = name.starts_with(needle.as_bytes());
+            if !matches && (depth.is_none() || name == b"." || name == b"..") {
+                continue;
             }
-            if entry.file_type().map(|t| t.is_dir()).unwrap_or(false) {
-                stack.push(path);
+            let path = || dir.join(std::ffi::OsStr::from_bytes(name));
+            let is_dir = match entry.file_type() {
+                FileType::Unknown => path().symlink_metadata().is_ok_and(|m| m.is_dir()),
+                t => t == FileType::Directory,
+            };
+            if !matches && !is_dir {
+                continue;
+            }
+            let path = path();
+            if matches {
+                emptied |= visit(&path, is_dir);
+            } else {
+                stack.push((path, depth.map(|d| d + 1)));
             }
         }
+        if emptied && depth.is_some_and(|d| d >= 2) {
+            // Fails, as it should, while the directory holds another run's files.
+            let _ = std::fs::remove_dir(&dir);
+        }
     }
-    found
 }

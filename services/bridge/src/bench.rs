@@ -304,7 +304,10 @@ pub fn run(exe: &Path, config: &Path, samples: usize, namespaces: bool) -> Resul
         let prefix = format!("bb{}p{i}", std::process::id());
         let lat = measure(
             exe, "uvs-bus", &here, 0, &prefix, &files[i], spec.pace, count,
-        )?;
+        );
+        // Both peers are gone: what their prefix left (iceoryx2's global management file) goes.
+        let _ = uvs_bus::remove_run_files(&prefix);
+        let lat = lat?;
         record("uvs-bus", here.name, spec, &lat);
     }
     for place in &places {
