@@ -9,8 +9,8 @@ ROS 2's DDS type names, and a differential-drive base that drives by them.
                             a differential-drive base: integrates the newest Twist on rt/cmd_vel
                             each period within its limits (mid-point, as uvs's unicycle), and
                             publishes nav_msgs/Odometry on rt/odom (odometry that drifts) and
-                            the exact pose on rt/ground_truth; logs every Twist it receives as
-                            a JSON line (its receive time on CLOCK_MONOTONIC); stops by itself
+                            the exact pose on rt/ground_truth; logs every Twist as it arrives,
+                            a JSON line (its arrival on CLOCK_MONOTONIC); stops by itself
                             when no Twist came within --watchdog-ms, as a real base's driver
                             does; ends on SIGTERM/SIGINT or after --seconds
 
@@ -154,7 +154,7 @@ def odometry(ns, frame, child, x, y, yaw, v, w, sigma):
 
 def drive(args):
     """The differential-drive base (see the module's doc)."""
-    from cyclonedds.core import Policy, Qos
+    from cyclonedds.core import InstanceState, Policy, Qos, ReadCondition, SampleState, ViewState, WaitSet
     from cyclonedds.domain import DomainParticipant
     from cyclonedds.pub import DataWriter
     from cyclonedds.sub import DataReader
@@ -171,42 +171,69 @@ def drive(args):
     truth = DataWriter(participant, Topic(participant, "rt" + args.truth, Odometry), qos=qos)
     rng = random.Random(args.seed)
     dt = args.period_ms / 1000.0
-    x, y, yaw = args.start
-    ox, oy, oyaw = x, y, yaw
+    # The exact pose and odometry's (which drifts), integrated up to `until`.
+    pose = list(args.start)
+    odo = list(args.start)
     v = w = 0.0
     last_twist = None
     log = open(args.log, "w", buffering=1) if args.log else None
+
+    def advance(to):
+        """Drives (v, w) from `until` to `to` (mid-point, as uvs's unicycle); returns the
+        distance travelled."""
+        nonlocal until
+        span = max(0.0, to - until)
+        until = to
+        for p in (pose, odo):
+            mid = p[2] + 0.5 * w * span
+            p[0] += v * math.cos(mid) * span
+            p[1] += v * math.sin(mid) * span
+            p[2] += w * span
+        return abs(v) * span
+
+    # Twists are taken as they arrive (a wait set on the reader) and drive the base from then
+    # on, as a real base's controller does; each is logged at its arrival. Odometry and the
+    # exact pose are published at each period.
+    waitset = WaitSet(participant)
+    waitset.attach(ReadCondition(twists, SampleState.Any | ViewState.Any | InstanceState.Any))
     began = time.monotonic()
+    until = began
     next_tick = began
+    moved = 0.0
     while not stop and (args.seconds is None or time.monotonic() - began < args.seconds):
-        for t in twists.take(N=1000):
-            if not isinstance(t, Twist):
-                continue  # a writer gone (Cyclone's InvalidSample): no command in it
-            now = time.monotonic()
-            last_twist = now
-            v = max(-args.max_speed, min(args.max_speed, t.linear.x))
-            w = max(-args.max_turn, min(args.max_turn, t.angular.z))
-            if log:
-                log.write(json.dumps({"t": now, "vx": t.linear.x, "vy": t.linear.y, "wz": t.angular.z}) + "\n")
-        if last_twist is None or time.monotonic() - last_twist > args.watchdog_ms / 1000.0:
+        while not stop:
+            left = next_tick - time.monotonic()
+            if left <= 0:
+                break
+            if waitset.wait(int(left * 1e9)) <= 0:
+                continue
+            for t in twists.take(N=1000):
+                if not isinstance(t, Twist):
+                    continue  # a writer gone (Cyclone's InvalidSample): no command in it
+                now = time.monotonic()
+                moved += advance(now)
+                last_twist = now
+                v = max(-args.max_speed, min(args.max_speed, t.linear.x))
+                w = max(-args.max_turn, min(args.max_turn, t.angular.z))
+                if log:
+                    log.write(json.dumps({"t": now, "vx": t.linear.x, "vy": t.linear.y, "wz": t.angular.z}) + "\n")
+        now = time.monotonic()
+        if last_twist is not None and now - last_twist > args.watchdog_ms / 1000.0:
+            moved += advance(last_twist + args.watchdog_ms / 1000.0)
             v = w = 0.0
-        # One period of (v, w), mid-point, exactly and as odometry sees it (drifting).
-        mid = yaw + 0.5 * w * dt
-        x += v * math.cos(mid) * dt
-        y += v * math.sin(mid) * dt
-        yaw += w * dt
-        moved = abs(v) * dt
+        moved += advance(now)
+        # Odometry's drift over the period: per axis, sigma = noise_m + noise_frac × distance.
         sigma = args.noise_m + args.noise_frac * moved
-        omid = oyaw + 0.5 * w * dt
-        nx, ny = (rng.gauss(0.0, sigma), rng.gauss(0.0, sigma)) if sigma > 0 else (0.0, 0.0)
-        ox += v * math.cos(omid) * dt + nx
-        oy += v * math.sin(omid) * dt + ny
-        oyaw += w * dt
+        moved = 0.0
+        if sigma > 0:
+            odo[0] += rng.gauss(0.0, sigma)
+            odo[1] += rng.gauss(0.0, sigma)
+        x, y, yaw = pose
+        ox, oy, oyaw = odo
         ns = time.time_ns()
         truth.write(odometry(ns, "odom", "base_link", x, y, yaw, v, w, 0.0))
         odom.write(odometry(ns, "odom", "base_link", ox, oy, oyaw, v, w, max(sigma, 1e-6)))
         next_tick += dt
-        time.sleep(max(0.0, next_tick - time.monotonic()))
     if log:
         log.close()
     return 0

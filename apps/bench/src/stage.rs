@@ -388,6 +388,7 @@ fn drive(
         stage: id,
         instance: 0,
         link: None,
+        binary: None,
     }];
     let mut children: Children = spawn(launch, &specs)?;
     wait_ready(

@@ -52,6 +52,8 @@ pub mod topic {
     pub const ESTIMATOR_INPUT: &str = "uvs/estimator_input";
     /// [`crate::ClockOffset`]: a bridge's measured offset to another host's clock.
     pub const CLOCK_OFFSET: &str = "uvs/clock_offset";
+    /// ROS 2 robot bridge → probe: each [`crate::RobotTwist`] it sent the robot.
+    pub const ROBOT_TWIST: &str = "uvs/robot_twist";
 }
 
 /// A sample with a [`Header`] and a run index: what a latency stage can hold back.
@@ -86,7 +88,8 @@ stamped!(
     EstimateMsg,
     CommandMsg,
     Truth,
-    EstimatorInput
+    EstimatorInput,
+    RobotTwist
 );
 
 /// A sample the bus numbers as it publishes it ([`Header::seq`]); control samples, which carry
@@ -195,11 +198,17 @@ pub enum StageId {
     /// A bridge decoding a frame that crossed as JPEG (its hop: received from the link,
     /// decoded into this host's frame and published).
     JpegDecode = 11,
+    /// The ROS 2 robot bridge sending a Twist (its hop: the command received from the bus,
+    /// the Twist written to DDS).
+    RobotBridge = 12,
+    /// A ROS 2 robot (its hop: its odometry's stamp, on this host's clock; the robot's clock
+    /// must be this host's or synchronised with it).
+    Robot = 13,
 }
 
 impl StageId {
     /// Every stage.
-    pub const ALL: [StageId; 11] = [
+    pub const ALL: [StageId; 13] = [
         StageId::Supervisor,
         StageId::Odometry,
         StageId::Camera,
@@ -211,6 +220,8 @@ impl StageId {
         StageId::Bridge,
         StageId::JpegEncode,
         StageId::JpegDecode,
+        StageId::RobotBridge,
+        StageId::Robot,
     ];
 
     /// The stage of a [`Hop::stage`] code.
@@ -232,6 +243,8 @@ impl StageId {
             StageId::Bridge => "bridge",
             StageId::JpegEncode => "jpeg encode",
             StageId::JpegDecode => "jpeg decode",
+            StageId::RobotBridge => "robot bridge",
+            StageId::Robot => "robot",
         }
     }
 }
@@ -807,6 +820,26 @@ pub struct CommandMsg {
     pub run: u64,
     /// Desired displacement, mm.
     pub dp: [f64; 2],
+}
+
+/// A Twist the ROS 2 robot bridge sent the robot: the header of the command it comes from (a
+/// stop the bridge decided on its own: a header of its own) with the bridge's hop.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bincode::Encode, bincode::Decode)]
+#[repr(C)]
+#[type_name("uvs::RobotTwist")]
+pub struct RobotTwist {
+    /// The header.
+    pub header: Header,
+    /// The run.
+    pub run: u64,
+    /// `linear.x`, `linear.y`, m/s (ROS 2 conventions: x forward, y left).
+    pub linear: [f64; 2],
+    /// `angular.z`, rad/s (counter-clockwise).
+    pub angular: f64,
+    /// 1 for a stop (a zero Twist), 0 otherwise.
+    pub stop: u32,
+    /// Padding.
+    pub reserved: u32,
 }
 
 /// The most frames one [`EstimatorInput`] holds (the estimator takes no more in one tick).

@@ -1,4 +1,6 @@
-//! Two hosts on one machine: two network namespaces, `a` and `b`, joined by a veth pair whose
+//! A network of its own on one machine, for tests and benches: [`Netns`], one namespace whose
+//! only network is its loopback, with multicast on (DDS discovery stays inside it); and
+//! [`NetnsPair`], two hosts: two network namespaces, `a` and `b`, joined by a veth pair whose
 //! ends have the addresses given (they exist only inside the namespaces, so nothing outside
 //! them is ever talked to). The link can be narrowed by `tc` (token bucket) and made lossy by
 //! nftables; the kernel here has no `netem`, so a fixed delay is not among them. Everything is
@@ -135,5 +137,40 @@ impl Drop for NetnsPair {
         for ns in [&self.a, &self.b] {
             let _ = ip(&["netns", "del", ns]);
         }
+    }
+}
+
+/// One network namespace, `uvs{tag}{pid}`, whose only network is its loopback, up and with
+/// multicast on (a route for 224.0.0.0/4 on it): DDS's discovery reaches every process inside
+/// and nothing outside. Removed when dropped.
+#[derive(Debug)]
+pub struct Netns {
+    /// Its name.
+    pub name: String,
+}
+
+impl Netns {
+    /// Creates it (see the type's docs).
+    pub fn create(tag: &str) -> Result<Self, String> {
+        let ns = Netns {
+            name: format!("uvs{tag}{}", std::process::id()),
+        };
+        ip(&["netns", "add", &ns.name])?;
+        // Undone by the drop from here on, whichever step fails.
+        ip(&["-n", &ns.name, "link", "set", "lo", "up"])?;
+        ip(&["-n", &ns.name, "link", "set", "lo", "multicast", "on"])?;
+        ip(&["-n", &ns.name, "route", "add", "224.0.0.0/4", "dev", "lo"])?;
+        Ok(ns)
+    }
+
+    /// `program` run inside it.
+    pub fn command(&self, program: &str) -> Command {
+        NetnsPair::command(&self.name, program)
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        let _ = ip(&["netns", "del", &self.name]);
     }
 }

@@ -5,7 +5,7 @@
 //! rad counter-clockwise from +x. Both are right-handed with z up, so the odom frame is placed
 //! on the plane by an origin and a yaw; nothing is mirrored.
 
-use crate::msg::{Point, Pose, Quaternion};
+use crate::msg::{Point, Pose, Quaternion, Twist};
 use uvs_core::Vec2;
 use uvs_core::drive::{Pose2, wrap_angle};
 
@@ -45,6 +45,22 @@ impl PlaneFrame {
             },
             orientation: Quaternion::from_yaw(wrap_angle(pose.heading - self.yaw_rad)),
         }
+    }
+}
+
+/// Where a base at `pose` (on the plane) is after driving the body twist `twist` (ROS: in the
+/// base's own frame, x forward, y left, m/s and rad/s, as `nav_msgs/Odometry` reports it) for
+/// `dt_s` seconds: the mid-point rule, as uvs's unicycle steps.
+pub fn drive_for(pose: &Pose2, twist: &Twist, dt_s: f64) -> Pose2 {
+    let turn = twist.angular.z * dt_s;
+    let (s, c) = (pose.heading + 0.5 * turn).sin_cos();
+    let (fwd, left) = (
+        twist.linear.x * dt_s * MM_PER_M,
+        twist.linear.y * dt_s * MM_PER_M,
+    );
+    Pose2 {
+        position: pose.position + Vec2::new(c * fwd - s * left, s * fwd + c * left),
+        heading: wrap_angle(pose.heading + turn),
     }
 }
 
@@ -95,5 +111,35 @@ mod tests {
             prop_assert!((back.position - p.position).norm() < 1e-9);
             prop_assert!(wrap_angle(back.heading - heading).abs() < 1e-9);
         }
+    }
+
+    #[test]
+    fn a_body_twist_drives_along_the_heading() {
+        use crate::msg::Vector3;
+        let pose = Pose2 {
+            position: Vec2::new(100.0, 0.0),
+            heading: FRAC_PI_2,
+        };
+        let twist = |x, y, z| Twist {
+            linear: Vector3 { x, y, z: 0.0 },
+            angular: Vector3 { x: 0.0, y: 0.0, z },
+        };
+        // Facing +y at 0.5 m/s for 20 ms: 10 mm along +y; y (left) is −x on the plane.
+        let p = drive_for(&pose, &twist(0.5, 0.0, 0.0), 0.02);
+        assert!((p.position - Vec2::new(100.0, 10.0)).norm() < 1e-9, "{p:?}");
+        let p = drive_for(&pose, &twist(0.0, 0.5, 0.0), 0.02);
+        assert!((p.position - Vec2::new(90.0, 0.0)).norm() < 1e-9, "{p:?}");
+        // Turning π/2 while driving: the mid-point heading is 3π/4.
+        let p = drive_for(&pose, &twist(1.0, 0.0, FRAC_PI_2 / 0.02), 0.02);
+        let d = 20.0 * std::f64::consts::FRAC_1_SQRT_2;
+        assert!(
+            (p.position - Vec2::new(100.0 - d, d)).norm() < 1e-9,
+            "{p:?}"
+        );
+        assert!(
+            (p.heading - std::f64::consts::PI).abs() < 1e-9
+                || (p.heading + std::f64::consts::PI).abs() < 1e-9
+        );
+        assert_eq!(drive_for(&pose, &Twist::STOP, 1.0), pose);
     }
 }

@@ -69,6 +69,15 @@ impl PlantSpec {
         })
     }
 
+    /// Its `kind` key.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            PlantSpec::Holonomic => "holonomic",
+            PlantSpec::Unicycle { .. } => "unicycle",
+            PlantSpec::Ros2(_) => "ros2",
+        }
+    }
+
     /// Whether it is simulated (not a real robot).
     pub fn is_simulated(&self) -> bool {
         !matches!(self, PlantSpec::Ros2(_))

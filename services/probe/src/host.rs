@@ -14,7 +14,9 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use uvs_bus::{Bus, Flow, FrameTap, Tap, WaitMode, serve};
-use uvs_msg::{CommandMsg, EstimateMsg, Features, Odometry, StageId, Stamped, Truth, topic};
+use uvs_msg::{
+    CommandMsg, EstimateMsg, Features, Odometry, RobotTwist, StageId, Stamped, Truth, topic,
+};
 
 /// The probe's command line.
 #[derive(Debug, Clone, clap::Args)]
@@ -238,7 +240,7 @@ fn open<T: Stamped + std::fmt::Debug + Copy + uvs_msg::ZeroCopySend + 'static>(
 
 fn wanted() -> Vec<Wanted> {
     use TopicRole::{CountOnly, EndToEnd, Hops};
-    let table: [(&'static str, TopicRole, Opener); 13] = [
+    let table: [(&'static str, TopicRole, Opener); 14] = [
         (topic::TRUTH, CountOnly, open::<Truth>),
         (topic::ODOMETRY, Hops, open::<Odometry>),
         (topic::FRAME, Hops, open_frames),
@@ -252,6 +254,7 @@ fn wanted() -> Vec<Wanted> {
         (topic::ODOMETRY_DELAYED, Hops, open::<Odometry>),
         (topic::ESTIMATE_DELAYED, Hops, open::<EstimateMsg>),
         (topic::COMMAND_DELAYED, Hops, open::<CommandMsg>),
+        (topic::ROBOT_TWIST, Hops, open::<RobotTwist>),
     ];
     table
         .into_iter()

@@ -9,13 +9,29 @@
 //!   ([`RobotDriver::on_tick`]); every early end stops it too ([`RobotDriver::stop`]).
 //! * The robot's odometry and (where a simulator gives it) its exact pose are taken into uvs's
 //!   plane as they arrive; each tick reports the newest ([`RobotDriver::odometry`]).
+//!
+//! [`dds`] is the robot's side on DDS (`ros2-client`), [`host`] the service that joins the two
+//! (binary `uvs-robot-ros2`, which the supervisor starts as the `odometry` service of a
+//! pipeline with `robot.plant.kind = "ros2"`).
+
+pub mod dds;
+pub mod host;
 
 use uvs_core::Vec2;
 use uvs_core::drive::Pose2;
 use uvs_ros::command::{Base, twist_for};
-use uvs_ros::frame::PlaneFrame;
+use uvs_ros::frame::{PlaneFrame, drive_for};
 use uvs_ros::link::RobotLink;
 use uvs_ros::msg::{Odometry, Twist};
+
+/// A pose the robot reported, on the plane, with its body twist and when it held
+/// (CLOCK_MONOTONIC ns on this host).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Reading {
+    pose: Pose2,
+    twist: Twist,
+    at_ns: u64,
+}
 
 /// The stage (see the module docs).
 #[derive(Debug, Clone)]
@@ -24,8 +40,8 @@ pub struct RobotDriver {
     frame: PlaneFrame,
     period_s: f64,
     timeout_ns: u64,
-    odometry: Option<Pose2>,
-    truth: Option<Pose2>,
+    odometry: Option<Reading>,
+    truth: Option<Reading>,
     /// When the newest Twist that was not a stop was sent.
     driving_since: Option<u64>,
 }
@@ -45,30 +61,58 @@ impl RobotDriver {
         }
     }
 
-    /// `msg`'s pose on the plane, if it is finite.
-    fn on_plane(&self, msg: &Odometry) -> Option<Pose2> {
+    /// The longest a reading is carried forward by its twist ([`RobotDriver::odometry_at`]):
+    /// two periods. An older one is taken as it is (the robot has stopped reporting; its
+    /// twist says nothing about the present).
+    pub fn max_extrapolation_ns(&self) -> u64 {
+        (2.0 * self.period_s * 1e9) as u64
+    }
+
+    /// `msg` (which held at `at_ns`) on the plane, if it is finite.
+    fn reading(&self, msg: &Odometry, at_ns: u64) -> Option<Reading> {
         let pose = self.frame.to_plane(&msg.pose.pose);
-        (pose.position.iter().all(|v| v.is_finite()) && pose.heading.is_finite()).then_some(pose)
+        let twist = msg.twist.twist;
+        let finite = pose.position.iter().all(|v| v.is_finite())
+            && pose.heading.is_finite()
+            && [twist.linear.x, twist.linear.y, twist.angular.z]
+                .iter()
+                .all(|v| v.is_finite());
+        finite.then_some(Reading { pose, twist, at_ns })
     }
 
-    /// Takes the robot's odometry (a non-finite one is dropped).
-    pub fn on_odometry(&mut self, msg: &Odometry) {
-        self.odometry = self.on_plane(msg).or(self.odometry);
+    /// `r` carried forward to `now_ns` by its twist, for at most
+    /// [`RobotDriver::max_extrapolation_ns`].
+    fn at(&self, r: &Reading, now_ns: u64) -> Pose2 {
+        let dt = now_ns.saturating_sub(r.at_ns);
+        if dt > self.max_extrapolation_ns() {
+            return r.pose;
+        }
+        drive_for(&r.pose, &r.twist, dt as f64 * 1e-9)
     }
 
-    /// Takes the robot's exact pose (a simulator's ground truth; a non-finite one is dropped).
-    pub fn on_truth(&mut self, msg: &Odometry) {
-        self.truth = self.on_plane(msg).or(self.truth);
+    /// Takes the robot's odometry, which held at `at_ns` (its stamp on this host's clock, or
+    /// its arrival); a non-finite one is dropped.
+    pub fn on_odometry(&mut self, msg: &Odometry, at_ns: u64) {
+        self.odometry = self.reading(msg, at_ns).or(self.odometry);
     }
 
-    /// The newest odometry, on the plane (`None` before the robot's first).
-    pub fn odometry(&self) -> Option<Pose2> {
-        self.odometry
+    /// Takes the robot's exact pose (a simulator's ground truth), as
+    /// [`RobotDriver::on_odometry`].
+    pub fn on_truth(&mut self, msg: &Odometry, at_ns: u64) {
+        self.truth = self.reading(msg, at_ns).or(self.truth);
     }
 
-    /// The newest exact pose, on the plane (`None` without a ground-truth topic).
-    pub fn truth(&self) -> Option<Pose2> {
-        self.truth
+    /// The robot's odometry at `now_ns`: the newest, carried forward by the twist it reported
+    /// (`None` before the robot's first). A tick's odometry is the robot's pose at the tick,
+    /// not at whenever in the period the robot last reported.
+    pub fn odometry_at(&self, now_ns: u64) -> Option<Pose2> {
+        self.odometry.as_ref().map(|r| self.at(r, now_ns))
+    }
+
+    /// The robot's exact pose at `now_ns`, as [`RobotDriver::odometry_at`] (`None` without a
+    /// ground-truth topic).
+    pub fn truth_at(&self, now_ns: u64) -> Option<Pose2> {
+        self.truth.as_ref().map(|r| self.at(r, now_ns))
     }
 
     /// A command Δp (mm) computed for the tick that began at `tick_ns`, arrived at `now_ns`:
@@ -78,7 +122,7 @@ impl RobotDriver {
         if now_ns.saturating_sub(tick_ns) > self.timeout_ns {
             return None;
         }
-        let heading = self.odometry?.heading;
+        let heading = self.odometry_at(now_ns)?.heading;
         let twist = twist_for(dp, heading, &self.base, self.period_s);
         self.driving_since = (twist != Twist::STOP).then_some(now_ns);
         Some(twist)
@@ -149,8 +193,8 @@ mod tests {
             None,
             "no heading yet"
         );
-        d.on_odometry(&odometry_at(0.5, std::f64::consts::PI));
-        let pose = d.odometry().expect("odometry");
+        d.on_odometry(&odometry_at(0.5, std::f64::consts::PI), 0);
+        let pose = d.odometry_at(MS).expect("odometry");
         assert!(
             (pose.position - Vec2::new(600.0, 0.0)).norm() < 1e-9,
             "{pose:?}"
@@ -166,7 +210,7 @@ mod tests {
     #[test]
     fn a_stale_command_is_refused_and_a_robot_without_commands_is_stopped() {
         let mut d = RobotDriver::new(&link(), 20.0, 100.0);
-        d.on_odometry(&odometry_at(0.0, 0.0));
+        d.on_odometry(&odometry_at(0.0, 0.0), 0);
         assert_eq!(d.on_tick(0), Some(Twist::STOP), "never commanded");
         assert!(
             d.on_command(&Vec2::new(10.0, 0.0), 0, 100 * MS).is_some(),
@@ -207,10 +251,28 @@ mod tests {
     #[test]
     fn non_finite_poses_are_not_taken() {
         let mut d = RobotDriver::new(&link(), 20.0, 100.0);
-        d.on_odometry(&odometry_at(f64::NAN, 0.0));
-        d.on_truth(&odometry_at(f64::INFINITY, 0.0));
-        assert_eq!((d.odometry(), d.truth()), (None, None));
-        d.on_truth(&odometry_at(1.0, 0.0));
-        assert!((d.truth().expect("truth").position.x - 1100.0).abs() < 1e-9);
+        d.on_odometry(&odometry_at(f64::NAN, 0.0), 0);
+        d.on_truth(&odometry_at(f64::INFINITY, 0.0), 0);
+        assert_eq!((d.odometry_at(0), d.truth_at(0)), (None, None));
+        d.on_truth(&odometry_at(1.0, 0.0), 0);
+        assert!((d.truth_at(0).expect("truth").position.x - 1100.0).abs() < 1e-9);
+        let mut moving = odometry_at(1.0, 0.0);
+        moving.twist.twist.linear.x = f64::NAN;
+        d.on_truth(&moving, MS);
+        assert!((d.truth_at(MS).expect("the last finite").position.x - 1100.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_reading_is_carried_to_the_tick_by_its_twist_for_at_most_two_periods() {
+        let mut d = RobotDriver::new(&link(), 20.0, 100.0);
+        let mut msg = odometry_at(0.0, 0.0);
+        msg.twist.twist.linear.x = 0.5; // 0.5 m/s forward, along +x on the plane
+        d.on_odometry(&msg, 10 * MS);
+        let x = |t| d.odometry_at(t).expect("odometry").position.x;
+        assert!((x(10 * MS) - 100.0).abs() < 1e-9, "as reported");
+        assert!((x(25 * MS) - 107.5).abs() < 1e-9, "15 ms later: 7.5 mm on");
+        assert!((x(50 * MS) - 120.0).abs() < 1e-9, "two periods on: 20 mm");
+        assert!((x(51 * MS) - 100.0).abs() < 1e-9, "older: as reported");
+        assert!((x(MS) - 100.0).abs() < 1e-9, "never carried backward");
     }
 }

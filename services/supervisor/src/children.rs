@@ -10,7 +10,7 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use std::collections::BTreeMap;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 use uvs_bus::{Flow, Stopped, Subscriber, WaitMode, serve};
@@ -215,6 +215,12 @@ fn command(launch: &Launch, spec: &ServiceSpec) -> Result<Command> {
     };
     let mut cmd = if spec.stage == StageId::Bridge {
         bridge_command(launch)?
+    } else if let Some(binary) = spec.binary {
+        Command::new(beside_uvs(
+            launch,
+            binary,
+            &format!("a ROS 2 robot needs its bridge (cargo build --release -p {binary})"),
+        )?)
     } else {
         match &launch.services {
             ServiceExe::SelfExe(exe) => {
@@ -253,21 +259,28 @@ fn command(launch: &Launch, spec: &ServiceSpec) -> Result<Command> {
 /// The bridge of this host: `uvs-bridge --host HOST` beside the `uvs` executable (its own
 /// binary, so that `uvs` never builds Zenoh).
 fn bridge_command(launch: &Launch) -> Result<Command> {
+    let exe = beside_uvs(
+        launch,
+        "uvs-bridge",
+        "a pipeline across hosts needs the bridge (cargo build --release -p uvs-bridge)",
+    )?;
+    let mut cmd = Command::new(exe);
+    cmd.args(["--host", launch.host.as_deref().unwrap_or_default()]);
+    Ok(cmd)
+}
+
+/// The binary `name` beside the `uvs` executable (or in the binaries' directory), or a usage
+/// error that says `why` it is needed and how to build it.
+fn beside_uvs(launch: &Launch, name: &str, why: &str) -> Result<PathBuf> {
     let dir = match &launch.services {
         ServiceExe::SelfExe(exe) => exe.parent().map(Path::to_path_buf).unwrap_or_default(),
         ServiceExe::Binaries(dir) => dir.clone(),
     };
-    let exe = dir.join("uvs-bridge");
+    let exe = dir.join(name);
     if !exe.exists() {
-        return Err(PipelineError::Usage(format!(
-            "{} not found: a pipeline across hosts needs the bridge (cargo build --release -p uvs-bridge)",
-            exe.display()
-        ))
-        .into());
+        return Err(PipelineError::Usage(format!("{} not found: {why}", exe.display())).into());
     }
-    let mut cmd = Command::new(exe);
-    cmd.args(["--host", launch.host.as_deref().unwrap_or_default()]);
-    Ok(cmd)
+    Ok(exe)
 }
 
 /// Starts the services of `specs` under the launch's prefix.

@@ -36,7 +36,13 @@ pub struct ServiceSpec {
     pub instance: u32,
     /// The link it delays (a further latency stage).
     pub link: Option<Link>,
+    /// Its own binary beside `uvs`, run instead of `uvs service NAME`: `uvs-robot-ros2` for
+    /// the odometry of a ROS 2 robot (so that `uvs` never builds a DDS stack).
+    pub binary: Option<&'static str>,
 }
+
+/// The ROS 2 robot bridge's binary: the odometry service of `robot.plant.kind = "ros2"`.
+pub const ROBOT_BRIDGE_BINARY: &str = "uvs-robot-ros2";
 
 /// The services `scenario` runs, in start order ([`Scenario::service_names`]): the six stages,
 /// then a latency stage for each of `pipeline.links`.
@@ -56,6 +62,8 @@ pub fn services(scenario: &Scenario) -> Vec<ServiceSpec> {
             stage,
             instance: link.map_or(0, Link::code),
             link,
+            binary: (stage == StageId::Odometry && !scenario.robot.plant.is_simulated())
+                .then_some(ROBOT_BRIDGE_BINARY),
         })
         .collect()
 }
@@ -71,6 +79,7 @@ pub fn local_services(scenario: &Scenario, host: Option<&str>) -> Vec<ServiceSpe
         stage: StageId::Bridge,
         instance: 0,
         link: None,
+        binary: None,
     };
     std::iter::once(bridge)
         .chain(
