@@ -13,6 +13,11 @@ ROS 2's DDS type names, and a differential-drive base that drives by them.
                             a JSON line (its arrival on CLOCK_MONOTONIC); stops by itself
                             when no Twist came within --watchdog-ms, as a real base's driver
                             does; ends on SIGTERM/SIGINT or after --seconds
+    fake_robot.py echo [--domain N] [--seconds S]
+                            the DDS round trip's far end (uvs-robot-ros2-bench): answers each
+                            Twist on rt/cmd_vel at once with an Odometry on rt/odom whose twist
+                            is that Twist, and prints its arrival (CLOCK_MONOTONIC) as a JSON
+                            line on stdout
 
 Needs `pip install cyclonedds` (scripts/test installs it when missing).
 """
@@ -239,6 +244,37 @@ def drive(args):
     return 0
 
 
+def echo(args):
+    """The round trip's far end (see the module's doc)."""
+    from cyclonedds.core import InstanceState, Policy, Qos, ReadCondition, SampleState, ViewState, WaitSet
+    from cyclonedds.domain import DomainParticipant
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+    from cyclonedds.util import duration
+
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    participant = DomainParticipant(args.domain)
+    qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(10))
+    twists = DataReader(participant, Topic(participant, "rt/cmd_vel", Twist), qos=qos)
+    odom = DataWriter(participant, Topic(participant, "rt/odom", Odometry), qos=qos)
+    waitset = WaitSet(participant)
+    waitset.attach(ReadCondition(twists, SampleState.Any | ViewState.Any | InstanceState.Any))
+    print(json.dumps({"ready": True}), flush=True)
+    began = time.monotonic()
+    while not stop and time.monotonic() - began < args.seconds:
+        if waitset.wait(int(0.1 * 1e9)) <= 0:
+            continue
+        for t in twists.take(N=1000):
+            if not isinstance(t, Twist):
+                continue
+            now = time.monotonic()
+            odom.write(odometry(time.time_ns(), "odom", "base_link", 0.0, 0.0, 0.0, t.linear.x, t.angular.z, 0.0))
+            print(json.dumps({"t": now, "vx": t.linear.x}), flush=True)
+    return 0
+
+
 def main(argv):
     if argv[1:] == ["encode"]:
         print(known_twist().serialize().hex())
@@ -261,6 +297,11 @@ def main(argv):
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--log", default=None, help="a JSON line per Twist received")
         return drive(p.parse_args(argv[2:]))
+    if argv[1:2] == ["echo"]:
+        p = argparse.ArgumentParser(prog="fake_robot.py echo")
+        p.add_argument("--domain", type=int, default=0)
+        p.add_argument("--seconds", type=float, default=60.0)
+        return echo(p.parse_args(argv[2:]))
     print(__doc__, file=sys.stderr)
     return 2
 

@@ -40,6 +40,15 @@ pub enum BenchCommand {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// The DDS round trip between the ROS 2 robot bridge (ros2-client on RustDDS) and Cyclone
+    /// DDS (Python) in a network namespace: Twist out, Odometry back. Runs
+    /// `uvs-robot-ros2-bench`, built beside `uvs` (cargo build --release -p uvs-robot-ros2),
+    /// so that `uvs` does not link a DDS stack.
+    Ros2 {
+        /// Its arguments (--samples N, --pace-ms MS, --python PY, --json FILE).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// The receiving side of `uvs bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer {
@@ -256,27 +265,8 @@ pub fn bench(cmd: BenchCommand) -> Result<()> {
             })?;
             print_report(&report.table(), &report, json.as_deref())
         }
-        BenchCommand::Bridge { args } => {
-            let (_, dir) = current_exe()?;
-            let exe = dir.join("uvs-bridge-bench");
-            if !exe.exists() {
-                return Err(UsageError(format!(
-                    "{} not found: uvs bench bridge runs the bridge's bench (cargo build --release -p uvs-bridge)",
-                    exe.display()
-                ))
-                .into());
-            }
-            let status = std::process::Command::new(&exe)
-                .args(&args)
-                .status()
-                .with_context(|| format!("cannot run {}", exe.display()))?;
-            match status.code() {
-                Some(0) => Ok(()),
-                // It said why itself: its status is this command's.
-                Some(code) => std::process::exit(code),
-                None => anyhow::bail!("uvs-bridge-bench ended: {status}"),
-            }
-        }
+        BenchCommand::Bridge { args } => run_beside("uvs-bridge-bench", "uvs-bridge", &args),
+        BenchCommand::Ros2 { args } => run_beside("uvs-robot-ros2-bench", "uvs-robot-ros2", &args),
         BenchCommand::Wakeup {
             interval_us,
             duration,
@@ -311,5 +301,29 @@ pub fn bench(cmd: BenchCommand) -> Result<()> {
             )?;
             print_report(&report.table(), &report, json.as_deref())
         }
+    }
+}
+
+/// Runs the bench binary `name` beside `uvs` (built by `cargo build --release -p package`) with
+/// `args`; its status is this command's.
+fn run_beside(name: &str, package: &str, args: &[String]) -> Result<()> {
+    let (_, dir) = current_exe()?;
+    let exe = dir.join(name);
+    if !exe.exists() {
+        return Err(UsageError(format!(
+            "{} not found: build it first (cargo build --release -p {package})",
+            exe.display()
+        ))
+        .into());
+    }
+    let status = std::process::Command::new(&exe)
+        .args(args)
+        .status()
+        .with_context(|| format!("cannot run {}", exe.display()))?;
+    match status.code() {
+        Some(0) => Ok(()),
+        // It said why itself: its status is this command's.
+        Some(code) => std::process::exit(code),
+        None => anyhow::bail!("{name} ended: {status}"),
     }
 }

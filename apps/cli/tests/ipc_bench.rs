@@ -100,3 +100,10 @@ fn bad_arguments_get_one_line_and_status_2() {
 fn the_bridge_bench_is_run_beside_uvs_and_refuses_bad_arguments() {
     assert_usage_error(&["bench", "bridge", "--samples", "3"]);
 }
+
+/// `uvs bench ros2` likewise, with `uvs-robot-ros2-bench`.
+#[test]
+fn the_ros2_bench_is_run_beside_uvs_and_refuses_bad_arguments() {
+    assert_usage_error(&["bench", "ros2", "--samples", "3"]);
+    assert_usage_error(&["bench", "ros2", "--pace-ms", "0"]);
+}

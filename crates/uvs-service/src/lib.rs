@@ -259,9 +259,10 @@ pub fn millis(ms: f64) -> std::time::Duration {
 }
 
 /// The log filter without `RUST_LOG`: uvs's warnings, and of Zenoh's (the bridge) only errors
-/// (its warnings are about peers not up yet, which a bridge that starts first always sees).
-pub const QUIET_LOGS: &str =
-    "warn,zenoh=error,zenoh_transport=error,zenoh_link_tcp=error,zenoh_config=error";
+/// (its warnings are about peers not up yet, which a bridge that starts first always sees), and
+/// of ros2-client's only errors (it warns that ROS_DISTRO is not set: no ROS installed, as
+/// meant).
+pub const QUIET_LOGS: &str = "warn,zenoh=error,zenoh_transport=error,zenoh_link_tcp=error,zenoh_config=error,ros2_client=error";
 
 /// Logging to stderr, filtered by `RUST_LOG` (default [`QUIET_LOGS`]); iceoryx2 logs errors
 /// only, unless `IOX2_LOG_LEVEL` says otherwise ([`uvs_bus::quiet_iceoryx2`]).

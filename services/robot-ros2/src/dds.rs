@@ -85,13 +85,16 @@ impl<M: Clone> Newest<M> {
         self.slot.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
 
-    fn wait(&self, timeout: Duration) -> Option<Arrived<M>> {
+    /// Waits up to `timeout` for a message after the `count`th; the newest then, if one came.
+    fn wait_after(&self, count: u64, timeout: Duration) -> Option<Arrived<M>> {
         let slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
         let (slot, _) = self
             .arrived
-            .wait_timeout_while(slot, timeout, |s| s.is_none())
+            .wait_timeout_while(slot, timeout, |s| {
+                s.as_ref().is_none_or(|a| a.count <= count)
+            })
             .unwrap_or_else(|e| e.into_inner());
-        slot.clone()
+        slot.clone().filter(|a| a.count > count)
     }
 }
 
@@ -103,6 +106,8 @@ pub struct DdsRobot {
     truth: Option<Arc<Newest<Odometry>>>,
     /// Kept for the endpoints' lifetime.
     _node: Node,
+    /// Dropped last: the participant outlives every endpoint.
+    _context: Context,
 }
 
 impl std::fmt::Debug for DdsRobot {
@@ -201,6 +206,7 @@ impl DdsRobot {
             odometry,
             truth,
             _node: node,
+            _context: context,
         })
     }
 
@@ -226,11 +232,17 @@ impl DdsRobot {
     /// truth topic); `false` if either did not come.
     pub fn wait_for_robot(&self, timeout: Duration) -> bool {
         let start = std::time::Instant::now();
-        self.odometry.wait(timeout).is_some()
-            && self
-                .truth
-                .as_ref()
-                .is_none_or(|t| t.wait(timeout.saturating_sub(start.elapsed())).is_some())
+        self.odometry.wait_after(0, timeout).is_some()
+            && self.truth.as_ref().is_none_or(|t| {
+                t.wait_after(0, timeout.saturating_sub(start.elapsed()))
+                    .is_some()
+            })
+    }
+
+    /// Waits up to `timeout` for an odometry after the `count`th the robot sent
+    /// ([`Arrived::count`]): the newest then, or `None`.
+    pub fn wait_odometry_after(&self, count: u64, timeout: Duration) -> Option<Arrived<Odometry>> {
+        self.odometry.wait_after(count, timeout)
     }
 }
 

@@ -14,6 +14,7 @@
 //! (binary `uvs-robot-ros2`, which the supervisor starts as the `odometry` service of a
 //! pipeline with `robot.plant.kind = "ros2"`).
 
+pub mod bench;
 pub mod dds;
 pub mod host;
 
