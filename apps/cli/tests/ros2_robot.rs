@@ -149,6 +149,8 @@ impl Drop for FakeRobot {
 struct Run {
     success: bool,
     summary: Option<serde_json::Value>,
+    /// probe.json, with `--probe`.
+    probe: Option<serde_json::Value>,
     stderr: String,
     /// CLOCK_MONOTONIC s when `uvs run` had exited.
     exited: f64,
@@ -183,10 +185,15 @@ fn run(lab: &Lab, tag: &str, args: &[&str], during: impl FnOnce(u32)) -> Run {
     let status = child.wait().expect("uvs run ends");
     let exited = monotonic_s();
     let stderr = reader.join().expect("stderr read");
-    let summary = std::fs::read_to_string(out.join("summary.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
-    let _ = std::fs::remove_dir_all(&out);
+    let json = |name: &str| {
+        std::fs::read_to_string(out.join(name))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+    };
+    let (summary, probe) = (json("summary.json"), json("probe.json"));
+    if std::env::var_os("UVS_TEST_KEEP").is_none() {
+        let _ = std::fs::remove_dir_all(&out);
+    }
     assert!(
         uvs_bus::run_files(&prefix).is_empty(),
         "left behind: {:?}",
@@ -195,20 +202,30 @@ fn run(lab: &Lab, tag: &str, args: &[&str], during: impl FnOnce(u32)) -> Run {
     Run {
         success: status.success(),
         summary,
+        probe,
         stderr,
         exited,
     }
 }
 
 /// A method's steady error over one seed with a fresh robot (a run off band, as one that
-/// missed its ticks, is named and run once more).
+/// missed its ticks, is named and run once more); the first paper run is probed, and the
+/// probe must show the bridge's hops.
 fn servo(lab: &Lab, method: &str, seed: u64) -> f64 {
     let mut attempt = 1;
     loop {
         let tag = format!("{method}{seed}{attempt}");
         let robot = FakeRobot::start(lab, &tag, seed);
         let seed_arg = format!("run.seed={seed}");
-        let r = run(lab, &tag, &["--method", method, "--set", &seed_arg], |_| {});
+        let probed = method == "paper" && seed == 1;
+        let mut args = vec!["--method", method, "--set", &seed_arg];
+        if probed {
+            args.push("--probe");
+        }
+        let r = run(lab, &tag, &args, |_| {});
+        if probed {
+            assert_probe_shows_the_bridge(r.probe.as_ref().expect("probe.json"));
+        }
         let twists = robot.twists();
         drop(robot);
         assert!(r.success, "{method} seed {seed}: {}", r.stderr);
@@ -233,6 +250,40 @@ fn servo(lab: &Lab, method: &str, seed: u64) -> f64 {
             _ => return steady,
         }
     }
+}
+
+/// The probe's rows of the bridge's hops: controller → bridge on the bus, the bridge's Twist
+/// into DDS ("robot bridge"), the robot's odometry across DDS (its stamp → the bridge's reader:
+/// "robot") and its age when the tick takes it ("robot → odometry"); each measured once a
+/// tick or more.
+fn assert_probe_shows_the_bridge(probe: &serde_json::Value) {
+    let rows = probe["latencies"].as_array().expect("latencies");
+    for (kind, what) in [
+        ("transport", "controller → robot bridge"),
+        ("compute", "robot bridge"),
+        ("compute", "robot"),
+        ("transport", "robot → odometry"),
+    ] {
+        let row = rows
+            .iter()
+            .find(|r| r["kind"] == kind && r["what"] == what)
+            .unwrap_or_else(|| panic!("no {kind} row {what:?} in {rows:?}"));
+        let (n, p50) = (
+            row["count"].as_u64().unwrap_or(0),
+            row["p50_us"].as_f64().unwrap_or(f64::NAN),
+        );
+        eprintln!("probe: {kind} {what}: p50 {p50:.0} µs over {n}");
+        assert!(n >= 90, "{what}: {n} samples in a 100-tick run");
+        // A hop on one host: positive, and far below a period.
+        assert!(p50 > 0.0 && p50 < 20_000.0, "{what}: p50 {p50} µs");
+    }
+    let twists = probe["topics"]
+        .as_array()
+        .expect("topics")
+        .iter()
+        .find(|t| t["topic"] == "uvs/robot_twist")
+        .expect("the bridge's Twists on the bus");
+    assert_eq!(twists["gaps"], 0, "{twists}");
 }
 
 #[test]

@@ -225,17 +225,21 @@ impl ProbeStats {
                 .entry(s.stage)
                 .or_default()
                 .record(s.compute_ns);
-            // A frame that crossed hosts as JPEG was encoded on the other host: its encoding
-            // hop is the one before its decoding, and is taken here, once, with it.
+            // A hop that no sample on this bus published is taken here, once, with the one
+            // after it: a frame that crossed hosts as JPEG was encoded on the other host (its
+            // encoding hop is the one before its decoding); a ROS 2 robot's odometry came
+            // across DDS (the robot's hop, stamp → arrival, is the one before the bridge's).
             let hops = header.hops();
-            if s.stage == StageId::JpegDecode as u32
-                && let [.., encode, _] = hops
-                && encode.stage == StageId::JpegEncode as u32
+            if let [.., before, _] = hops
+                && ((s.stage == StageId::JpegDecode as u32
+                    && before.stage == StageId::JpegEncode as u32)
+                    || (s.stage == StageId::Odometry as u32
+                        && before.stage == StageId::Robot as u32))
             {
                 self.compute
-                    .entry(encode.stage)
+                    .entry(before.stage)
                     .or_default()
-                    .record(encode.publish_ns.saturating_sub(encode.recv_ns));
+                    .record(before.publish_ns.saturating_sub(before.recv_ns));
             }
             if let Some((from, ns)) = s.transport {
                 self.transport
@@ -257,6 +261,21 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
     use uvs_msg::StageId;
+
+    #[test]
+    fn a_ros2_robots_odometry_gives_its_dds_leg_a_row_of_its_own() {
+        let mut stats = ProbeStats::default();
+        let mut h = Header::new(3);
+        // Stamped by the robot at 1000, taken from DDS at 1600; the tick at 5000, sent at 5100.
+        h.push_hop(StageId::Robot, 1_000, 1_600);
+        h.push_hop(StageId::Odometry, 5_000, 5_100);
+        stats.observe("uvs/odometry", TopicRole::Hops, &h, 5_200);
+        let p50 = |stage: StageId| stats.compute[&(stage as u32)].quantiles().p50_us;
+        assert!((p50(StageId::Robot) - 0.6).abs() < 0.01);
+        assert!((p50(StageId::Odometry) - 0.1).abs() < 0.01);
+        let age = (StageId::Robot as u32, StageId::Odometry as u32);
+        assert!((stats.transport[&age].quantiles().p50_us - 3.4).abs() < 0.01);
+    }
 
     #[test]
     fn a_frame_that_crossed_as_jpeg_gives_its_encoding_and_decoding_their_own_rows() {

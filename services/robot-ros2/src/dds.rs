@@ -104,8 +104,8 @@ pub struct DdsRobot {
     cmd_vel_name: String,
     odometry: Arc<Newest<Odometry>>,
     truth: Option<Arc<Newest<Odometry>>>,
-    /// Kept for the endpoints' lifetime.
-    _node: Node,
+    /// The node (its endpoints' lifetime, its matched subscriptions).
+    node: Node,
     /// Dropped last: the participant outlives every endpoint.
     _context: Context,
 }
@@ -167,10 +167,21 @@ impl DdsRobot {
             Context::with_options(ContextOptions::new().domain_id(link.domain_id)),
         )?;
         let node_name = create("node name", NodeName::new("/", "uvs_robot_bridge"))?;
-        let mut node = create(
-            "node",
-            context.new_node(node_name, NodeOptions::new().enable_rosout(false)),
-        )?;
+        let options = NodeOptions::new()
+            .enable_rosout(false)
+            .start_parameter_services(false);
+        let mut node = create("node", context.new_node(node_name, options))?;
+        // The node's spinner keeps its view of who listens (matched subscriptions): the bridge
+        // waits for the robot's cmd_vel reader before the first Twist, which would be lost.
+        let spinner = create("node's spinner", node.spinner())?;
+        let spun = std::thread::Builder::new()
+            .name("dds spinner".into())
+            .spawn(move || {
+                if let Err(e) = futures::executor::block_on(spinner.spin()) {
+                    tracing::error!("the DDS node's spinner: {e:?}");
+                }
+            });
+        create("node's spinner thread", spun)?;
         let qos = qos(link);
         let twist_type = MessageTypeName::new(Twist::PACKAGE, Twist::NAME);
         let odom_type = MessageTypeName::new(Odometry::PACKAGE, Odometry::NAME);
@@ -205,7 +216,7 @@ impl DdsRobot {
             cmd_vel_name: link.cmd_vel.clone(),
             odometry,
             truth,
-            _node: node,
+            node,
             _context: context,
         })
     }
@@ -228,15 +239,28 @@ impl DdsRobot {
         self.truth.as_ref().and_then(|t| t.get())
     }
 
-    /// Waits up to `timeout` for the robot's first odometry (and first exact pose, with a
-    /// truth topic); `false` if either did not come.
+    /// Waits up to `timeout` for the robot: its first odometry (and first exact pose, with a
+    /// truth topic) and its reader of the commands; `false` if any did not come.
     pub fn wait_for_robot(&self, timeout: Duration) -> bool {
         let start = std::time::Instant::now();
-        self.odometry.wait_after(0, timeout).is_some()
-            && self.truth.as_ref().is_none_or(|t| {
-                t.wait_after(0, timeout.saturating_sub(start.elapsed()))
-                    .is_some()
-            })
+        let left = || timeout.saturating_sub(start.elapsed());
+        let heard = self.odometry.wait_after(0, timeout).is_some()
+            && self
+                .truth
+                .as_ref()
+                .is_none_or(|t| t.wait_after(0, left()).is_some());
+        while heard && !self.listens() {
+            if left().is_zero() {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        heard
+    }
+
+    /// Does a subscription (the robot's) match the commands' publisher?
+    pub fn listens(&self) -> bool {
+        self.cmd_vel.get_subscription_count(&self.node) > 0
     }
 
     /// Waits up to `timeout` for an odometry after the `count`th the robot sent

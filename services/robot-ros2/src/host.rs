@@ -159,54 +159,55 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         })?;
         Ok(())
     };
-    // Publishes tick `r.tick` with the robot's newest odometry and pose.
-    let publish = |r: &mut Run, executed: (Execution, u64), tick_ns: u64| -> Result<()> {
-        let newest: Option<Arrived<msg::Odometry>> = robot.odometry();
-        let mut header = Header::new(r.tick);
-        header.tick_ns = tick_ns;
-        let recv_ns = newest.as_ref().map_or(tick_ns, |a| a.recv_ns);
-        if let Some(stamp) = newest
-            .as_ref()
-            .and_then(|a| stamp_to_monotonic(&a.msg.header.stamp))
-        {
-            header.push_hop(StageId::Robot, stamp, stamp);
-        }
-        header.push_hop(StageId::Odometry, recv_ns, monotonic_ns());
-        let (Some(reading), Some(pose)) = (
-            r.driver.odometry_at(tick_ns),
-            pose_for_truth(&r.driver, tick_ns),
-        ) else {
-            anyhow::bail!("the robot's odometry is gone");
-        };
-        let moved = r.pose.map_or([0.0; 2], |p| {
-            [
-                pose.position.x - p.position.x,
-                pose.position.y - p.position.y,
-            ]
-        });
-        r.pose = Some(pose);
-        let target = r.path.position(r.tick);
-        let mut t = Truth::new(
-            header,
-            r.run,
-            [pose.position.x, pose.position.y],
-            pose.heading,
-            [target.x, target.y],
-        );
-        if r.tick > 0 {
-            t.executed = moved;
-            t.executed_tick = executed.1;
-            t.execution = executed.0 as u32;
-        }
-        truth.send(t).map_err(anyhow::Error::from)?;
-        odometry
-            .send(Odometry {
+    // Publishes tick `r.tick` (due at `tick_ns`, taken at `taken_ns`) with the robot's newest
+    // odometry and pose. The hops are the odometry's (received: when the tick was taken, which
+    // the camera's clock follows) after the robot's (its stamp → its arrival from DDS).
+    let publish =
+        |r: &mut Run, executed: (Execution, u64), tick_ns: u64, taken_ns: u64| -> Result<()> {
+            let newest: Option<Arrived<msg::Odometry>> = robot.odometry();
+            let mut header = Header::new(r.tick);
+            header.tick_ns = tick_ns;
+            if let Some(a) = &newest
+                && let Some(stamp) = stamp_to_monotonic(&a.msg.header.stamp)
+            {
+                header.push_hop(StageId::Robot, stamp, a.recv_ns);
+            }
+            header.push_hop(StageId::Odometry, taken_ns, monotonic_ns());
+            let (Some(reading), Some(pose)) = (
+                r.driver.odometry_at(tick_ns),
+                pose_for_truth(&r.driver, tick_ns),
+            ) else {
+                anyhow::bail!("the robot's odometry is gone");
+            };
+            let moved = r.pose.map_or([0.0; 2], |p| {
+                [
+                    pose.position.x - p.position.x,
+                    pose.position.y - p.position.y,
+                ]
+            });
+            r.pose = Some(pose);
+            let target = r.path.position(r.tick);
+            let mut t = Truth::new(
                 header,
-                run: r.run,
-                position: [reading.position.x, reading.position.y],
-            })
-            .map_err(|e: BusError| e.into())
-    };
+                r.run,
+                [pose.position.x, pose.position.y],
+                pose.heading,
+                [target.x, target.y],
+            );
+            if r.tick > 0 {
+                t.executed = moved;
+                t.executed_tick = executed.1;
+                t.execution = executed.0 as u32;
+            }
+            truth.send(t).map_err(anyhow::Error::from)?;
+            odometry
+                .send(Odometry {
+                    header,
+                    run: r.run,
+                    position: [reading.position.x, reading.position.y],
+                })
+                .map_err(|e: BusError| e.into())
+        };
     // Takes the robot's newest messages into the driver.
     let take = |driver: &mut RobotDriver| {
         if let Some(a) = robot.odometry() {
@@ -223,12 +224,13 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 RunEvent::Start { run, .. } => {
                     if !robot.wait_for_robot(ROBOT_WAIT) {
                         anyhow::bail!(
-                            "no message from the robot within {} s on {}{} (ROS domain {}): is it up, and on this network?",
+                            "the robot is not there: within {} s no message on {}{}, or no reader of {} (ROS domain {}): is it up, and on this network?",
                             ROBOT_WAIT.as_secs(),
                             link.odom,
                             link.truth
                                 .as_deref()
                                 .map_or(String::new(), |t| format!(" and {t}")),
+                            link.cmd_vel,
                             link.domain_id
                         );
                     }
@@ -261,7 +263,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                             r.clock = Some(clock);
                             return Ok(Flow::WakeIn(clock.wait(now)));
                         }
-                        publish(r, (Execution::Start, NO_TICK), now)?;
+                        publish(r, (Execution::Start, NO_TICK), now, now)?;
                         if steps > 1 {
                             let mut clock = Ticker::new(now, period);
                             clock.take(now);
@@ -333,7 +335,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             r.stale_seen = false;
             r.after_gap = false;
             r.tick = tick;
-            publish(r, executed, due_ns)?;
+            publish(r, executed, due_ns, now)?;
             if tick + 1 >= steps {
                 return finish(r, &send, now);
             }
