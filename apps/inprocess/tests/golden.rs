@@ -1,8 +1,9 @@
-//! Golden results: every shipped config (`configs/*.toml`), run by the in-process runner exactly
-//! as `uvs sim` runs it, gives the steps.csv it gave when its golden file was written (by SHA-256
-//! digest) and, per method, the same steady RMS error, Jacobian error, reach, settle and
-//! divergences. Any change to the science shows here, method by method; `uvs run` in lock-step
-//! is held equal to `uvs sim` by `apps/cli/tests/pipeline.rs` and by CI's `cmp`.
+//! Golden results: every shipped config (`configs/*.toml`) of a simulated robot, run by the
+//! in-process runner exactly as `uvs sim` runs it, gives the steps.csv it gave when its golden
+//! file was written (by SHA-256 digest) and, per method, the same steady RMS error, Jacobian
+//! error, reach, settle and divergences. Any change to the science shows here, method by
+//! method; `uvs run` in lock-step is held equal to `uvs sim` by `apps/cli/tests/pipeline.rs`
+//! and by CI's `cmp`.
 //!
 //! When a change to the results is intended, rewrite the golden files and commit them with it:
 //!
@@ -73,6 +74,13 @@ fn every_shipped_config_gives_its_golden_results() {
     let mut failures = Vec::new();
     for config in &configs {
         let name = config.file_stem().expect("name").to_string_lossy();
+        let scenario = Scenario::load(config, &[]).expect("a shipped config is valid");
+        if !scenario.robot.plant.is_simulated() {
+            // A real robot's config (ros2-robot.toml) cannot run in process; its results are
+            // asserted by apps/cli/tests/ros2_robot.rs against a fake robot.
+            eprintln!("{name}: a real robot, not run here");
+            continue;
+        }
         let golden =
             Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("tests/golden/{name}.json"));
         let got = results(config);
