@@ -98,16 +98,39 @@ impl<M: Clone> Newest<M> {
     }
 }
 
+/// The commands' publisher and the node it belongs to (which knows who it is matched with).
+struct Endpoints {
+    cmd_vel: Publisher<Twist>,
+    node: Node,
+}
+
 /// The robot on DDS (see the module docs).
 pub struct DdsRobot {
-    cmd_vel: Publisher<Twist>,
+    /// Present until dropped: then the publisher goes, the node, and its spinner ends, all
+    /// before the participant (RustDDS logs an error for an endpoint it can no longer remove).
+    endpoints: Option<Endpoints>,
+    spinner: Option<std::thread::JoinHandle<()>>,
     cmd_vel_name: String,
     odometry: Arc<Newest<Odometry>>,
     truth: Option<Arc<Newest<Odometry>>>,
-    /// The node (its endpoints' lifetime, its matched subscriptions).
-    node: Node,
     /// Dropped last: the participant outlives every endpoint.
     _context: Context,
+}
+
+impl Drop for DdsRobot {
+    fn drop(&mut self) {
+        drop(self.endpoints.take());
+        // The spinner ends once its node is gone; it is not waited for longer than that takes.
+        if let Some(spinner) = self.spinner.take() {
+            let until = std::time::Instant::now() + Duration::from_millis(500);
+            while !spinner.is_finished() && std::time::Instant::now() < until {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            if spinner.is_finished() {
+                let _ = spinner.join();
+            }
+        }
+    }
 }
 
 impl std::fmt::Debug for DdsRobot {
@@ -181,7 +204,7 @@ impl DdsRobot {
                     tracing::error!("the DDS node's spinner: {e:?}");
                 }
             });
-        create("node's spinner thread", spun)?;
+        let spinner = create("node's spinner thread", spun)?;
         let qos = qos(link);
         let twist_type = MessageTypeName::new(Twist::PACKAGE, Twist::NAME);
         let odom_type = MessageTypeName::new(Odometry::PACKAGE, Odometry::NAME);
@@ -212,21 +235,31 @@ impl DdsRobot {
             _ => None,
         };
         Ok(Self {
-            cmd_vel: publisher,
+            endpoints: Some(Endpoints {
+                cmd_vel: publisher,
+                node,
+            }),
+            spinner: Some(spinner),
             cmd_vel_name: link.cmd_vel.clone(),
             odometry,
             truth,
-            node,
             _context: context,
         })
     }
 
+    fn endpoints(&self) -> &Endpoints {
+        self.endpoints.as_ref().expect("present until dropped")
+    }
+
     /// Sends `twist` on the link's `cmd_vel`.
     pub fn send(&self, twist: Twist) -> Result<(), DdsError> {
-        self.cmd_vel.publish(twist).map_err(|e| DdsError::Send {
-            topic: self.cmd_vel_name.clone(),
-            reason: format!("{e:?}"),
-        })
+        self.endpoints()
+            .cmd_vel
+            .publish(twist)
+            .map_err(|e| DdsError::Send {
+                topic: self.cmd_vel_name.clone(),
+                reason: format!("{e:?}"),
+            })
     }
 
     /// The robot's newest odometry (`None` before its first).
@@ -260,7 +293,8 @@ impl DdsRobot {
 
     /// Does a subscription (the robot's) match the commands' publisher?
     pub fn listens(&self) -> bool {
-        self.cmd_vel.get_subscription_count(&self.node) > 0
+        let e = self.endpoints();
+        e.cmd_vel.get_subscription_count(&e.node) > 0
     }
 
     /// Waits up to `timeout` for an odometry after the `count`th the robot sent

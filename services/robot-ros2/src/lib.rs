@@ -45,7 +45,13 @@ pub struct RobotDriver {
     truth: Option<Reading>,
     /// When the newest Twist that was not a stop was sent.
     driving_since: Option<u64>,
+    /// The Twists sent lately, with when (oldest first): what the robot drives by after the
+    /// report it made last.
+    sent: std::collections::VecDeque<(u64, Twist)>,
 }
+
+/// The most Twists [`RobotDriver`] keeps (a few periods' worth, several a period at most).
+const SENT_KEPT: usize = 32;
 
 impl RobotDriver {
     /// The stage for the robot of `link`, at a tick of `period_ms`, refusing commands older
@@ -59,7 +65,16 @@ impl RobotDriver {
             odometry: None,
             truth: None,
             driving_since: None,
+            sent: std::collections::VecDeque::with_capacity(SENT_KEPT),
         }
+    }
+
+    /// Notes `twist` sent at `now_ns`.
+    fn sent(&mut self, now_ns: u64, twist: Twist) {
+        if self.sent.len() == SENT_KEPT {
+            self.sent.pop_front();
+        }
+        self.sent.push_back((now_ns, twist));
     }
 
     /// The longest a reading is carried forward by its twist ([`RobotDriver::odometry_at`]):
@@ -81,14 +96,23 @@ impl RobotDriver {
         finite.then_some(Reading { pose, twist, at_ns })
     }
 
-    /// `r` carried forward to `now_ns` by its twist, for at most
+    /// `r` carried forward to `now_ns`: by the twist it reported, then by each Twist sent
+    /// since, from when it was sent (the robot drives by the newest it has); for at most
     /// [`RobotDriver::max_extrapolation_ns`].
     fn at(&self, r: &Reading, now_ns: u64) -> Pose2 {
-        let dt = now_ns.saturating_sub(r.at_ns);
-        if dt > self.max_extrapolation_ns() {
+        if now_ns.saturating_sub(r.at_ns) > self.max_extrapolation_ns() {
             return r.pose;
         }
-        drive_for(&r.pose, &r.twist, dt as f64 * 1e-9)
+        let (mut pose, mut since, mut twist) = (r.pose, r.at_ns, r.twist);
+        for &(t, next) in self
+            .sent
+            .iter()
+            .filter(|(t, _)| *t > r.at_ns && *t < now_ns)
+        {
+            pose = drive_for(&pose, &twist, (t - since) as f64 * 1e-9);
+            (since, twist) = (t, next);
+        }
+        drive_for(&pose, &twist, now_ns.saturating_sub(since) as f64 * 1e-9)
     }
 
     /// Takes the robot's odometry, which held at `at_ns` (its stamp on this host's clock, or
@@ -104,8 +128,8 @@ impl RobotDriver {
     }
 
     /// The robot's odometry at `now_ns`: the newest, carried forward by the twist it reported
-    /// (`None` before the robot's first). A tick's odometry is the robot's pose at the tick,
-    /// not at whenever in the period the robot last reported.
+    /// and the Twists sent since (`None` before the robot's first). A tick's odometry is the
+    /// robot's pose at the tick, not at whenever in the period the robot last reported.
     pub fn odometry_at(&self, now_ns: u64) -> Option<Pose2> {
         self.odometry.as_ref().map(|r| self.at(r, now_ns))
     }
@@ -126,6 +150,7 @@ impl RobotDriver {
         let heading = self.odometry_at(now_ns)?.heading;
         let twist = twist_for(dp, heading, &self.base, self.period_s);
         self.driving_since = (twist != Twist::STOP).then_some(now_ns);
+        self.sent(now_ns, twist);
         Some(twist)
     }
 
@@ -134,7 +159,10 @@ impl RobotDriver {
     pub fn on_tick(&mut self, now_ns: u64) -> Option<Twist> {
         match self.driving_since {
             Some(t) if now_ns.saturating_sub(t) <= self.timeout_ns => None,
-            _ => Some(self.stop()),
+            _ => {
+                self.sent(now_ns, Twist::STOP);
+                Some(self.stop())
+            }
         }
     }
 
@@ -275,5 +303,28 @@ mod tests {
         assert!((x(50 * MS) - 120.0).abs() < 1e-9, "two periods on: 20 mm");
         assert!((x(51 * MS) - 100.0).abs() < 1e-9, "older: as reported");
         assert!((x(MS) - 100.0).abs() < 1e-9, "never carried backward");
+    }
+
+    #[test]
+    fn a_reading_is_carried_by_the_twists_sent_after_it() {
+        let mut d = RobotDriver::new(&link(), 20.0, 100.0);
+        let mut msg = odometry_at(0.0, 0.0);
+        msg.twist.twist.linear.x = 0.5; // reported: 0.5 m/s along +x
+        d.on_odometry(&msg, 0);
+        // A stop at 10 ms: 5 mm, then standing.
+        assert_eq!(d.on_tick(10 * MS), Some(Twist::STOP));
+        let x = |d: &RobotDriver, t| d.odometry_at(t).expect("odometry").position.x;
+        assert!((x(&d, 30 * MS) - 105.0).abs() < 1e-9, "{}", x(&d, 30 * MS));
+        // A command at 30 ms: 10 mm a 20 ms tick = 0.5 m/s from then on.
+        let t = d
+            .on_command(&Vec2::new(10.0, 0.0), 30 * MS, 30 * MS)
+            .expect("fresh");
+        assert!((t.linear.x - 0.5).abs() < 1e-9);
+        assert!((x(&d, 34 * MS) - 107.0).abs() < 1e-9, "{}", x(&d, 34 * MS));
+        // A newer reading replaces the past: only what was sent after it counts.
+        let mut later = odometry_at(0.01, 0.0);
+        later.twist.twist.linear.x = 0.5;
+        d.on_odometry(&later, 32 * MS);
+        assert!((x(&d, 34 * MS) - 111.0).abs() < 1e-9, "{}", x(&d, 34 * MS));
     }
 }
