@@ -157,8 +157,10 @@ def odometry(ns, frame, child, x, y, yaw, v, w, sigma):
     )
 
 
-def drive(args):
-    """The differential-drive base (see the module's doc)."""
+def endpoints(domain, cmd_vel, odom):
+    """A participant on `domain` with ROS 2's default QoS (reliable, keep last 10): a reader
+    of Twists on rt`cmd_vel` with a wait set that wakes on their arrival, a writer of
+    Odometry on rt`odom`, and what makes more writers like it."""
     from cyclonedds.core import InstanceState, Policy, Qos, ReadCondition, SampleState, ViewState, WaitSet
     from cyclonedds.domain import DomainParticipant
     from cyclonedds.pub import DataWriter
@@ -166,14 +168,25 @@ def drive(args):
     from cyclonedds.topic import Topic
     from cyclonedds.util import duration
 
+    participant = DomainParticipant(domain)
+    qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(10))
+    twists = DataReader(participant, Topic(participant, "rt" + cmd_vel, Twist), qos=qos)
+    waitset = WaitSet(participant)
+    waitset.attach(ReadCondition(twists, SampleState.Any | ViewState.Any | InstanceState.Any))
+
+    def odometry_writer(name):
+        return DataWriter(participant, Topic(participant, "rt" + name, Odometry), qos=qos)
+
+    return twists, waitset, odometry_writer(odom), odometry_writer
+
+
+def drive(args):
+    """The differential-drive base (see the module's doc)."""
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-    participant = DomainParticipant(args.domain)
-    qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(10))
-    twists = DataReader(participant, Topic(participant, "rt" + args.cmd_vel, Twist), qos=qos)
-    odom = DataWriter(participant, Topic(participant, "rt" + args.odom, Odometry), qos=qos)
-    truth = DataWriter(participant, Topic(participant, "rt" + args.truth, Odometry), qos=qos)
+    twists, waitset, odom, odometry_writer = endpoints(args.domain, args.cmd_vel, args.odom)
+    truth = odometry_writer(args.truth)
     rng = random.Random(args.seed)
     dt = args.period_ms / 1000.0
     # The exact pose and odometry's (which drifts), integrated up to `until`.
@@ -196,11 +209,9 @@ def drive(args):
             p[2] += w * span
         return abs(v) * span
 
-    # Twists are taken as they arrive (a wait set on the reader) and drive the base from then
-    # on, as a real base's controller does; each is logged at its arrival. Odometry and the
-    # exact pose are published at each period.
-    waitset = WaitSet(participant)
-    waitset.attach(ReadCondition(twists, SampleState.Any | ViewState.Any | InstanceState.Any))
+    # Twists are taken as they arrive (the wait set) and drive the base from then on, as a
+    # real base's controller does; each is logged at its arrival. Odometry and the exact pose
+    # are published at each period.
     began = time.monotonic()
     until = began
     next_tick = began
@@ -246,21 +257,9 @@ def drive(args):
 
 def echo(args):
     """The round trip's far end (see the module's doc)."""
-    from cyclonedds.core import InstanceState, Policy, Qos, ReadCondition, SampleState, ViewState, WaitSet
-    from cyclonedds.domain import DomainParticipant
-    from cyclonedds.pub import DataWriter
-    from cyclonedds.sub import DataReader
-    from cyclonedds.topic import Topic
-    from cyclonedds.util import duration
-
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    participant = DomainParticipant(args.domain)
-    qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(10))
-    twists = DataReader(participant, Topic(participant, "rt/cmd_vel", Twist), qos=qos)
-    odom = DataWriter(participant, Topic(participant, "rt/odom", Odometry), qos=qos)
-    waitset = WaitSet(participant)
-    waitset.attach(ReadCondition(twists, SampleState.Any | ViewState.Any | InstanceState.Any))
+    twists, waitset, odom, _ = endpoints(args.domain, "/cmd_vel", "/odom")
     print(json.dumps({"ready": True}), flush=True)
     began = time.monotonic()
     while not stop and time.monotonic() - began < args.seconds:

@@ -173,16 +173,6 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 header.push_hop(StageId::Robot, stamp, a.recv_ns);
             }
             header.push_hop(StageId::Odometry, taken_ns, monotonic_ns());
-            tracing::debug!(
-                tick = r.tick,
-                odometry_age_ms = newest
-                    .as_ref()
-                    .map(|a| tick_ns.saturating_sub(held_at(a)) as f64 * 1e-6),
-                truth_age_ms = robot
-                    .truth()
-                    .map(|a| tick_ns.saturating_sub(held_at(&a)) as f64 * 1e-6),
-                "tick"
-            );
             let (Some(reading), Some(pose)) = (
                 r.driver.odometry_at(tick_ns),
                 pose_for_truth(&r.driver, tick_ns),
