@@ -145,7 +145,7 @@ pub fn run_lockstep_traced(
         .build(scenario.robot_start())
         .ok_or(SimError::RealRobot)?;
     let mut odometry = OdometryStage::new(plant, scenario.odometry_noise(), seed);
-    let delay = if method.is_oracle() {
+    let delay = if method.sees_undelayed_frames() {
         0
     } else {
         scenario.delay()

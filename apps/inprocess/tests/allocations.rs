@@ -29,6 +29,7 @@ fn steady_state_ticks_allocate_nothing() {
     for (method, image) in [
         (Method::Traditional, false),
         (Method::Paper, false),
+        (Method::Tracking, false),
         (Method::Oracle, false),
         (Method::Paper, true),
     ] {

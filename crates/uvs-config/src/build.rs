@@ -181,6 +181,7 @@ impl Scenario {
             estimator: self.estimator_spec()?,
             fit: self.compensation.fit,
             target: self.compensation.target,
+            tracking: self.compensation.tracking,
             init,
             min_step_mm: e.min_step_mm,
             max_delay_ticks: self.compensation.max_delay_ticks,

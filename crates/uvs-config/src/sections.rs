@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 use uvs_core::control::ControllerConfig;
-use uvs_core::delay::{FitConfig, Method, TargetConfig};
+use uvs_core::delay::{FitConfig, Method, TargetConfig, TrackingConfig};
 use uvs_core::image::{ExtractorConfig, PixelFormat};
 use uvs_core::metrics::MetricsConfig;
 use uvs_sim::path::PathSpec;
@@ -328,6 +328,9 @@ pub struct CompensationSection {
     pub fit: FitConfig,
     /// The target predictor.
     pub target: TargetConfig,
+    /// The `tracking` method's parts and noise (defaults: every part on).
+    #[serde(default)]
+    pub tracking: TrackingConfig,
     /// Largest delay odometry is kept for, ticks.
     pub max_delay_ticks: usize,
 }

@@ -41,6 +41,7 @@ fn config(method: Method) -> CompensatorConfig<2, 2> {
             model: TargetModel::ConstantAcceleration,
             window: 10,
         },
+        tracking: Default::default(),
         init: InitialJacobian::Guess(Matrix2::new(0.4, 0.05, 0.06, -0.35)),
         min_step_mm: 1.0,
         max_delay_ticks: 16,
@@ -49,7 +50,12 @@ fn config(method: Method) -> CompensatorConfig<2, 2> {
 
 fn bench_compensator(c: &mut Criterion) {
     const H: u64 = 2;
-    for method in [Method::Traditional, Method::Smith, Method::Paper] {
+    for method in [
+        Method::Traditional,
+        Method::Smith,
+        Method::Paper,
+        Method::Tracking,
+    ] {
         c.bench_function(&format!("{method} tick (2x2, r=6, v=2, h=2, rls)"), |b| {
             b.iter_custom(|iters| {
                 let mut comp = DelayCompensator::new(config(method)).expect("valid config");

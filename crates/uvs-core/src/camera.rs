@@ -126,6 +126,27 @@ pub struct Camera {
 }
 
 impl Camera {
+    /// The oblique camera of `configs/paper-ring.toml` (f = 1100 px, 640×480, 2.6 m from the
+    /// scene, looking at [0, 470, 0] mm) with radial distortion `k1`: for tests and benchmarks.
+    pub fn example(k1: f64) -> Result<Self, CameraError> {
+        Self::new(
+            Intrinsics {
+                fx: 1100.0,
+                fy: 1100.0,
+                cx: 320.0,
+                cy: 240.0,
+            },
+            Distortion {
+                k1,
+                ..Distortion::default()
+            },
+            Pose {
+                position: [200.0, -500.0, 2500.0],
+                look_at: [0.0, 470.0, 0.0],
+            },
+        )
+    }
+
     /// Builds a camera from OpenCV-style parameters and a position + look-at pose.
     pub fn new(
         intrinsics: Intrinsics,

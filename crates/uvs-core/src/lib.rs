@@ -4,8 +4,12 @@
 //!   z = 0, its projection and its true image Jacobian (used only for metrics and the oracle).
 //! * [`estimator`]: online image-Jacobian estimators behind one trait, [`estimator::JacobianEstimator`]:
 //!   Broyden, recursive least squares (paper eq. 6–7) and a Kalman filter on vec(J).
+//! * [`homography`]: the camera's plane-to-image homography, estimated online from the
+//!   robot's own frames (the direct linear transform by recursive least squares).
 //! * [`polyfit`]: stable weighted least-squares polynomial fits (paper eq. 9–12).
 //! * [`delay`]: the paper's time-delay compensation as a wrapper around any base estimator.
+//! * [`track`]: a point tracked in the plane by a bank of Kalman motion models (constant
+//!   velocity, constant acceleration, coordinated turn) scored by their forecasts.
 //! * [`control`]: the image-based control law with a damped pseudo-inverse.
 //! * [`drive`]: the point-tracking law that turns a displacement command into a
 //!   differential-drive base's step (v, ω over a tick).
@@ -21,10 +25,12 @@ pub mod control;
 pub mod delay;
 pub mod drive;
 pub mod estimator;
+pub mod homography;
 pub mod image;
 pub mod linalg;
 pub mod metrics;
 pub mod polyfit;
+pub mod track;
 
 pub use nalgebra;
 

@@ -3,28 +3,12 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use uvs_core::Vec2;
-use uvs_core::camera::{Camera, Distortion, Intrinsics, Pose};
+use uvs_core::camera::Camera;
 use uvs_core::image::{FrameGeometry, PixelFormat};
 use uvs_sim::render::{MarkerStyle, RenderConfig, SceneRenderer};
 
 fn camera() -> Camera {
-    Camera::new(
-        Intrinsics {
-            fx: 1100.0,
-            fy: 1100.0,
-            cx: 320.0,
-            cy: 240.0,
-        },
-        Distortion {
-            k1: -0.2,
-            ..Default::default()
-        },
-        Pose {
-            position: [200.0, -500.0, 2500.0],
-            look_at: [0.0, 470.0, 0.0],
-        },
-    )
-    .expect("valid camera")
+    Camera::example(-0.2).expect("valid camera")
 }
 
 fn bench(c: &mut Criterion) {

@@ -48,7 +48,11 @@ fn estimates_equal_the_in_process_stage() {
             s.noise.pixel_sigma_px,
             seed,
         );
-        let mut line = DelayLine::new(if method.is_oracle() { 0 } else { s.delay() });
+        let mut line = DelayLine::new(if method.sees_undelayed_frames() {
+            0
+        } else {
+            s.delay()
+        });
         let mut local = EstimatorStage::new(s.compensator(method).expect("config")).expect("stage");
         let controller = ControllerStage::new(s.controller);
         let path = s.target_path();

@@ -3,26 +3,13 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use uvs_core::Vec2;
-use uvs_core::camera::{Camera, Distortion, Intrinsics, Pose};
+use uvs_core::camera::Camera;
 use uvs_core::image::{FrameGeometry, PixelFormat};
 use uvs_features::{ExtractorConfig, FeatureExtractor, MarkerSpec, Polarity};
 use uvs_sim::render::{MarkerStyle, RenderConfig, SceneRenderer};
 
 fn bench(c: &mut Criterion) {
-    let camera = Camera::new(
-        Intrinsics {
-            fx: 1100.0,
-            fy: 1100.0,
-            cx: 320.0,
-            cy: 240.0,
-        },
-        Distortion::default(),
-        Pose {
-            position: [200.0, -500.0, 2500.0],
-            look_at: [0.0, 470.0, 0.0],
-        },
-    )
-    .expect("valid camera");
+    let camera = Camera::example(0.0).expect("valid camera");
     for format in [PixelFormat::Mono8, PixelFormat::Rgb8] {
         let g = FrameGeometry::packed(640, 480, format);
         let (bg, tch, tamp, tpol) = match format {

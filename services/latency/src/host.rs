@@ -202,7 +202,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             } = *event
             {
                 if s.realtime() {
-                    let delay = if method.is_oracle() {
+                    let delay = if method.sees_undelayed_frames() {
                         TimedDelay::NONE
                     } else {
                         timed
@@ -212,7 +212,11 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     frames_line =
                         Line::Timed(Box::new(TimedDelayLine::new(delay, seed, in_flight)));
                 } else {
-                    let h = if method.is_oracle() { 0 } else { s.delay() };
+                    let h = if method.sees_undelayed_frames() {
+                        0
+                    } else {
+                        s.delay()
+                    };
                     features_line = Line::Ticks(DelayLine::new(h));
                     frames_line = Line::Ticks(DelayLine::new(h));
                 }

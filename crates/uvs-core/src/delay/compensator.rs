@@ -6,10 +6,11 @@ use super::method::{Compensation, Method};
 use super::odometry::OdometryRing;
 use super::samples::{Estimate, FrameFeatures, OdometryReading, Phase};
 use super::target::{TargetConfig, TargetPredictor};
+use super::tracking::{Landmark, PlaneTarget, RobotImageFilter, TrackingConfig, left_inverse};
 use crate::estimator::{BaseEstimator, EstimatorSpec, JacobianEstimator, UpdateOutcome};
 use crate::linalg::min_symmetric_eigenvalue;
 use crate::polyfit::{MAX_DEGREE, MAX_WINDOW};
-use nalgebra::{SMatrix, SVector};
+use nalgebra::{SMatrix, SVector, Vector2};
 use thiserror::Error;
 
 /// Where the initial Ĵ comes from.
@@ -37,6 +38,8 @@ pub struct CompensatorConfig<const M: usize, const N: usize> {
     pub fit: FitConfig,
     /// The target predictor.
     pub target: TargetConfig,
+    /// The parts of the `tracking` method (used when `compensation.track`).
+    pub tracking: TrackingConfig,
     /// The initial Jacobian.
     pub init: InitialJacobian<M, N>,
     /// Updates with ‖Δp‖ below this (mm) are skipped.
@@ -66,6 +69,11 @@ pub enum CompensatorError {
     /// The exploratory moves do not span the motion space.
     #[error("init.moves must be {0} linearly independent moves")]
     SingularMoves(usize),
+    /// The target is tracked in the plane, but the robot does not move in one.
+    #[error(
+        "compensation.tracking.plane_target needs a robot that moves in a plane (N = 2), not N = {0}"
+    )]
+    TrackingNeedsPlane(usize),
 }
 
 /// The most (Δp, Δf) pairs of earlier rounds of exploratory moves kept for Ĵ₀, per motion
@@ -198,6 +206,20 @@ pub struct DelayCompensator<const M: usize, const N: usize> {
     last_outcome: Option<UpdateOutcome>,
     /// The current plan of exploratory moves (columns, mm).
     moves: SMatrix<f64, N, N>,
+    /// `tracking`: the robot's image at frame time.
+    robot_filter: RobotImageFilter<M, N>,
+    /// `tracking`: the target's plane track.
+    plane: PlaneTarget<M>,
+}
+
+/// The first two coordinates of a motion-space vector (callers check N = 2).
+fn to_plane<const N: usize>(v: &SVector<f64, N>) -> Vector2<f64> {
+    Vector2::new(v[0], v[1])
+}
+
+/// A plane vector in the motion space (callers check N = 2).
+fn from_plane<const N: usize>(v: &Vector2<f64>) -> SVector<f64, N> {
+    SVector::from_fn(|i, _| if i < 2 { v[i] } else { 0.0 })
 }
 
 impl<const M: usize, const N: usize> DelayCompensator<M, N> {
@@ -235,6 +257,10 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
                 )
             }
         };
+        let t = config.tracking;
+        if config.compensation.track && t.plane_target && N != 2 {
+            return Err(CompensatorError::TrackingNeedsPlane(N));
+        }
         let init = if config.method.is_oracle() {
             Init::Done
         } else {
@@ -253,6 +279,8 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
                 InitialJacobian::Explore(m) => *m,
                 InitialJacobian::Guess(_) => SMatrix::zeros(),
             },
+            robot_filter: RobotImageFilter::default(),
+            plane: PlaneTarget::new(t),
             config,
         })
     }
@@ -301,6 +329,9 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         for frame in frames {
             if self.last_seq.is_none_or(|s| frame.seq > s) {
                 self.ingest(frame, k);
+                if self.config.compensation.track {
+                    self.track(frame, k);
+                }
                 self.last_seq = Some(frame.seq);
             }
         }
@@ -349,6 +380,54 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             }
         }
         self.last_robot = Some((frame.seq, f));
+    }
+
+    /// `tracking`: the robot's image filter and the target's plane track take frame `frame`
+    /// at tick `k` (see [`crate::delay::tracking`]).
+    fn track(&mut self, frame: &FrameFeatures<M>, k: u64) {
+        let cfg = self.config.tracking;
+        let servoing = matches!(self.init, Init::Done);
+        let j = *self.base.jacobian();
+        let at = self.odometry.get(frame.seq);
+        let robot = frame.robot.filter(crate::all_finite);
+        let sigma = cfg.pixel_sigma_px;
+        if !cfg.robot_filter {
+            self.robot_filter.reset();
+        }
+        let predict_with = (servoing && cfg.robot_filter).then_some(&j);
+        self.robot_filter.observe(
+            frame.seq,
+            robot.as_ref(),
+            at,
+            predict_with,
+            sigma,
+            cfg.motion_rel,
+        );
+        if !cfg.plane_target || N != 2 {
+            return;
+        }
+        if !servoing {
+            return;
+        }
+        let landmark = match (self.robot_filter.state(), at) {
+            (Some((seq, image, cov)), Some(at)) if seq == frame.seq => {
+                let local = SMatrix::<f64, M, 2>::from_fn(|m, n| j[(m, n)]);
+                left_inverse(&local).map(|j_inv| Landmark {
+                    seq,
+                    at: to_plane(&at),
+                    image,
+                    cov,
+                    j_inv,
+                })
+            }
+            _ => None,
+        };
+        let horizon = (k + 1).saturating_sub(frame.seq).max(1);
+        let target = frame
+            .target
+            .filter(crate::all_finite)
+            .map(|g| (frame.seq, g, horizon));
+        self.plane.observe(landmark, target);
     }
 
     fn advance_init(&mut self, k: u64) -> Phase<N> {
@@ -453,7 +532,15 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         true_jacobian: Option<&SMatrix<f64, M, N>>,
     ) -> Estimate<M, N> {
         let base_jacobian = *self.base.jacobian();
-        let newest = self.last_robot;
+        let c = self.config.compensation;
+        let newest = if c.track {
+            self.robot_filter
+                .state()
+                .map(|(s, f, _)| (s, f))
+                .or(self.last_robot)
+        } else {
+            self.last_robot
+        };
         let mut est = Estimate {
             tick: k,
             frame_seq: self.last_seq,
@@ -464,7 +551,6 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             target: SVector::zeros(),
             target_motion: SVector::zeros(),
         };
-        let c = self.config.compensation;
         let oracle = self.config.method.is_oracle();
         if oracle && let Some(j) = true_jacobian.filter(|j| crate::all_finite(*j)) {
             est.jacobian = *j;
@@ -498,6 +584,21 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             }
             if crate::all_finite(&f_hat) {
                 est.robot = f_hat;
+            }
+        }
+        if c.track
+            && self.config.tracking.plane_target
+            && N == 2
+            && let Some(pk) = self.odometry.get(k)
+            && let Some((q, dq)) = self.plane.predict(k)
+        {
+            // ĝ_k = f̂_k + Ĵ_k (q̂_k − p_k), the feed-forward Ĵ_k (q̂_{k+1} − q̂_k).
+            let pos = est.robot + est.jacobian * (from_plane::<N>(&q) - pk);
+            let motion = est.jacobian * from_plane::<N>(&dq);
+            if crate::all_finite(&pos) && crate::all_finite(&motion) {
+                est.target = pos;
+                est.target_motion = motion;
+                return est;
             }
         }
         if let Some((s, g)) = self.target.newest() {

@@ -10,11 +10,17 @@
 //! 3. **pre-compensate**: predict the robot's current image f̂_k = f_s + Σ_{i=s+1}^{k} Ĵ_i Δp_i
 //!    (section 3, after eq. 12), and the target's current image with a [`TargetPredictor`].
 //!
+//! Beyond the paper, a fourth switch, **track** ([`tracking`]): the robot's image filtered at
+//! frame time and re-propagated with odometry, and the target tracked in the plane by a bank of
+//! motion models ([`crate::track`]).
+//!
 //! The named [`Method`]s are presets of those switches. `oracle` bypasses estimation: the host
-//! hands it the true Jacobian and undelayed frames, as the lower bound.
+//! hands it the true Jacobian and undelayed frames, as the lower bound; `undelayed` is
+//! `tracking` on undelayed frames, the floor with an estimated Jacobian.
 //!
 //! Modules: [`method`] (the presets), [`odometry`] (the ring, step 1), [`fit`] (step 2),
-//! [`target`] (the target's prediction, step 3), [`compensator`] (the three together) and
+//! [`target`] (the target's prediction, step 3), [`tracking`] (beyond the paper),
+//! [`compensator`] (all together) and
 //! [`samples`] (what goes in and out).
 
 pub mod compensator;
@@ -25,6 +31,7 @@ pub mod samples;
 pub mod target;
 #[cfg(test)]
 mod tests;
+pub mod tracking;
 
 pub use compensator::{CompensatorConfig, CompensatorError, DelayCompensator, InitialJacobian};
 pub use fit::{FitConfig, JacobianFit};
@@ -32,3 +39,4 @@ pub use method::{Compensation, Method, UnknownMethod};
 pub use odometry::OdometryRing;
 pub use samples::{Estimate, FrameFeatures, OdometryReading, Phase};
 pub use target::{TargetConfig, TargetModel, TargetPredictor};
+pub use tracking::{ModelSet, RobotImageFilter, TrackingConfig};

@@ -12,6 +12,7 @@ fn config(method: Method) -> CompensatorConfig<2, 2> {
         },
         fit: FitConfig::default(),
         target: TargetConfig::default(),
+        tracking: Default::default(),
         init: InitialJacobian::Explore(Matrix2::identity() * 20.0),
         min_step_mm: 0.5,
         max_delay_ticks: 8,
@@ -267,6 +268,7 @@ fn config_1d(method: Method, init: InitialJacobian<1, 1>) -> CompensatorConfig<1
         estimator: EstimatorSpec::Broyden { alpha: 1.0 },
         fit: FitConfig::default(),
         target: TargetConfig::default(),
+        tracking: Default::default(),
         init,
         min_step_mm: 0.5,
         max_delay_ticks: 8,
@@ -323,7 +325,8 @@ fn paper_fits_and_extrapolates_the_jacobian_smith_holds_the_newest() {
         Compensation {
             align: true,
             fit: true,
-            precompensate: true
+            precompensate: true,
+            track: false,
         }
     );
     let h = 3;
