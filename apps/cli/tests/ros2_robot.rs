@@ -225,9 +225,6 @@ fn servo(lab: &Lab, method: &str, seed: u64) -> f64 {
             args.push("--probe");
         }
         let r = run(lab, &tag, &args, |_| {});
-        if probed {
-            assert_probe_shows_the_bridge(r.probe.as_ref().expect("probe.json"));
-        }
         let twists = robot.twists();
         drop(robot);
         assert!(r.success, "{method} seed {seed}: {}", r.stderr);
@@ -247,16 +244,37 @@ fn servo(lab: &Lab, method: &str, seed: u64) -> f64 {
         // As the other real-time tests: a run that missed its ticks, or a paper run off band
         // (`common::off_band`: seen once in 6 beside two busy loops, 34.5 mm), is named and
         // run again; the last try counts.
-        let off =
-            late(&summary).or_else(|| (method == "paper").then(|| off_band(&summary)).flatten());
+        // The probe's rows are asserted on the run that counts: a run that fell behind its
+        // ticks (seen once in a fresh-clone CI: the probe took 49 of 100 commands) is run
+        // again as above, and so is one whose probe fell short.
+        let probe = probed.then(|| r.probe.expect("probe.json"));
+        let off = late(&summary)
+            .or_else(|| (method == "paper").then(|| off_band(&summary)).flatten())
+            .or_else(|| probe.as_ref().and_then(probe_short));
         match off {
             Some(why) if attempt < 3 => {
                 eprintln!("this run does not count ({why}); once more");
                 attempt += 1;
             }
-            _ => return steady,
+            _ => {
+                if let Some(probe) = &probe {
+                    assert_probe_shows_the_bridge(probe);
+                }
+                return steady;
+            }
         }
     }
+}
+
+/// Why a probed run does not count: the probe took fewer than 90 of the run's 100 commands
+/// into the bridge (the run fell behind; `assert_probe_shows_the_bridge` says the rest).
+fn probe_short(probe: &serde_json::Value) -> Option<String> {
+    let n = probe["latencies"]
+        .as_array()?
+        .iter()
+        .find(|r| r["kind"] == "transport" && r["what"] == "controller → robot bridge")?["count"]
+        .as_u64()?;
+    (n < 90).then(|| format!("the probe took {n} of 100 commands into the bridge"))
 }
 
 /// The probe's rows of the bridge's hops: controller → bridge on the bus, the bridge's Twist
