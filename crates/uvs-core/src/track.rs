@@ -36,7 +36,7 @@ impl MotionModel {
         MotionModel::CoordinatedTurn,
     ];
 
-    fn index(self) -> usize {
+    pub(crate) fn index(self) -> usize {
         self as usize
     }
 }
@@ -343,12 +343,13 @@ impl ModelBank {
 
     /// Forgets every track.
     pub fn reset(&mut self) {
-        *self = Self::new(&[], self.noise).with_enabled(self.enabled);
-    }
-
-    fn with_enabled(mut self, enabled: [bool; 3]) -> Self {
-        self.enabled = enabled;
-        self
+        for m in &mut self.members {
+            m.filter = None;
+            m.forecasts = [None; MAX_HORIZON];
+            m.score = 0.0;
+            m.scored = 0;
+        }
+        self.last = None;
     }
 
     /// Tick of the newest measurement taken.

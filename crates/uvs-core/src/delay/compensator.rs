@@ -390,7 +390,6 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         let j = *self.base.jacobian();
         let at = self.odometry.get(frame.seq);
         let robot = frame.robot.filter(crate::all_finite);
-        let sigma = cfg.pixel_sigma_px;
         if !cfg.robot_filter {
             self.robot_filter.reset();
         }
@@ -400,13 +399,10 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             robot.as_ref(),
             at,
             predict_with,
-            sigma,
+            cfg.pixel_sigma_px,
             cfg.motion_rel,
         );
-        if !cfg.plane_target || N != 2 {
-            return;
-        }
-        if !servoing {
+        if !(cfg.plane_target && servoing && N == 2) {
             return;
         }
         let landmark = match (self.robot_filter.state(), at) {

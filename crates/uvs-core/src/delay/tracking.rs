@@ -58,7 +58,7 @@ impl TryFrom<Vec<MotionModel>> for ModelSet {
         }
         let mut on = [false; 3];
         for m in list {
-            on[MotionModel::ALL.iter().position(|x| *x == m).unwrap_or(0)] = true;
+            on[m.index()] = true;
         }
         Ok(ModelSet(on))
     }
@@ -420,8 +420,9 @@ impl<const M: usize> PlaneTarget<M> {
                 .landmarks
                 .iter()
                 .filter(|lm| if remap { lm.seq <= seq } else { lm.seq == seq })
-                .map(|lm| (lm, self.map(lm, &image)))
-                .min_by(|a, b| a.1.0.norm().total_cmp(&b.1.0.norm()));
+                .map(|lm| (lm, (lm.j_inv * (image - lm.image)).norm()))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(lm, _)| (lm, self.map(lm, &image)));
             if let Some((lm, (residual, r))) = best {
                 let velocity = self
                     .sightings
