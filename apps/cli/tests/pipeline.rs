@@ -161,6 +161,29 @@ fn a_lockstep_run_replays_after_every_restart_and_still_equals_the_simulator() {
     }
 }
 
+/// Frames numbered uselessly (`camera.sequence = "scrambled"`), their ages estimated, and a
+/// delay that changes from 2 to 4 ticks mid-run: the services' run still equals `uvs sim`'s
+/// byte for byte (`apps/inprocess/tests/delay_estimation.rs` checks the ages themselves).
+#[test]
+fn estimated_frame_ages_and_a_changing_delay_match_the_simulator() {
+    let summary = compare(
+        &[
+            "--set",
+            "camera.sequence=\"scrambled\"",
+            "--set",
+            "compensation.alignment=\"estimated\"",
+            "--set",
+            "run.delay_changes=[{ tick = 50, delay_ticks = 4 }]",
+        ],
+        &[],
+        &format!("e2ea{}", std::process::id()),
+    );
+    assert_eq!(
+        summary["config"]["camera"]["sequence"], "scrambled",
+        "{summary}"
+    );
+}
+
 #[test]
 fn the_pipeline_matches_the_simulator_bit_for_bit_on_rendered_frames() {
     // This one starts the standalone service binaries; the others `uvs service NAME`.

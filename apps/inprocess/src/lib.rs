@@ -111,6 +111,9 @@ pub struct TickTrace<'a> {
     pub frame: Option<&'a [u8]>,
     /// What the latency stage delivered.
     pub delivered: Option<&'a FrameFeatures<2>>,
+    /// The tick the delivered frame was captured at (ground truth: its `seq` may be
+    /// `camera.sequence`'s useless number).
+    pub captured: Option<u64>,
     /// The odometry reading.
     pub reading: &'a OdometryReading<2>,
     /// The estimate.
@@ -145,12 +148,13 @@ pub fn run_lockstep_traced(
         .build(scenario.robot_start())
         .ok_or(SimError::RealRobot)?;
     let mut odometry = OdometryStage::new(plant, scenario.odometry_noise(), seed);
-    let delay = if method.sees_undelayed_frames() {
-        0
+    // The latency stage carries each frame with the tick it was captured at, for the trace.
+    let mut latency: DelayLine<(u64, FrameFeatures<2>)> = if method.sees_undelayed_frames() {
+        DelayLine::new(0)
     } else {
-        scenario.delay()
+        DelayLine::with_changes(scenario.delay(), scenario.delay_changes())
     };
-    let mut latency = DelayLine::new(delay);
+    let numbering = scenario.camera.sequence;
     let mut estimator = EstimatorStage::new(scenario.compensator(method)?)?;
     let controller = ControllerStage::new(scenario.controller);
     let geometry = scenario.frame_geometry();
@@ -189,8 +193,11 @@ pub fn run_lockstep_traced(
     for k in 0..steps {
         let robot = odometry.truth().position;
         let target = path.position(k);
-        let seen = eye.see(k, &robot, &target);
-        let delivered = latency.push(seen);
+        let seen = FrameFeatures {
+            seq: numbering.number(k, seed),
+            ..eye.see(k, &robot, &target)
+        };
+        let (captured, delivered) = latency.push((k, seen)).unzip();
         let reading = odometry.reading();
         let true_j = method
             .is_oracle()
@@ -205,6 +212,7 @@ pub fn run_lockstep_traced(
             seen: &seen,
             frame: eye.frame(),
             delivered: delivered.as_ref(),
+            captured,
             reading: &reading,
             estimate: &est,
             command: command.dp,

@@ -52,7 +52,7 @@ impl Scenario {
     /// real time the frames captured within the longest delay.
     pub fn frames_in_flight(&self) -> usize {
         match self.pipeline.mode {
-            PipelineMode::Lockstep => self.delay(),
+            PipelineMode::Lockstep => self.max_delay(),
             PipelineMode::Realtime => {
                 let p = &self.pipeline;
                 ((p.latency.delay_ms + p.latency.jitter_ms) / p.camera_period_ms).ceil() as usize
@@ -159,9 +159,27 @@ impl Scenario {
         })
     }
 
-    /// The delay h in ticks (validated ≥ 0).
+    /// The delay h in ticks (validated ≥ 0): the run's first (see `run.delay_changes`).
     pub fn delay(&self) -> usize {
         self.run.delay_ticks.max(0) as usize
+    }
+
+    /// The lock-step delay's changes mid-run, as (first tick, delay) in tick order.
+    pub fn delay_changes(&self) -> Vec<(u64, usize)> {
+        self.run
+            .delay_changes
+            .iter()
+            .map(|c| (c.tick, c.delay_ticks))
+            .collect()
+    }
+
+    /// The longest lock-step delay of the run, ticks.
+    pub fn max_delay(&self) -> usize {
+        self.run
+            .delay_changes
+            .iter()
+            .map(|c| c.delay_ticks)
+            .fold(self.delay(), usize::max)
     }
 
     /// The compensator configuration for `method`.
@@ -185,6 +203,8 @@ impl Scenario {
             init,
             min_step_mm: e.min_step_mm,
             max_delay_ticks: self.compensation.max_delay_ticks,
+            alignment: self.compensation.alignment,
+            age: self.compensation.age,
         })
     }
 

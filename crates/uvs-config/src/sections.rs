@@ -3,9 +3,10 @@
 
 use serde::{Deserialize, Serialize};
 use uvs_core::control::ControllerConfig;
-use uvs_core::delay::{FitConfig, Method, TargetConfig, TrackingConfig};
+use uvs_core::delay::{AgeConfig, Alignment, FitConfig, Method, TargetConfig, TrackingConfig};
 use uvs_core::image::{ExtractorConfig, PixelFormat};
 use uvs_core::metrics::MetricsConfig;
+use uvs_sim::numbering::FrameNumbering;
 use uvs_sim::path::PathSpec;
 use uvs_sim::plant::PlantSpec;
 use uvs_sim::render::RenderConfig;
@@ -32,10 +33,24 @@ pub struct RunConfig {
     pub seeds: u64,
     /// Camera delay h, ticks.
     pub delay_ticks: i64,
+    /// Lock-step: the camera's delay changes to `delay_ticks` at `tick` (in tick order).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub delay_changes: Vec<DelayChange>,
     /// Rendered frames or directly projected features.
     pub features: FeatureSource,
     /// Methods to run, in report order.
     pub methods: Vec<Method>,
+}
+
+/// A change of the lock-step camera delay mid-run (`run.delay_changes`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DelayChange {
+    /// The first tick of the new delay.
+    pub tick: u64,
+    /// The new delay, ticks. A longer delay holds frames back (none arrives until the first
+    /// frame of the new delay is due); a shorter one loses the frames it overtakes.
+    pub delay_ticks: usize,
 }
 
 /// `[camera]`: OpenCV intrinsics and distortion, image size, pose.
@@ -79,6 +94,10 @@ pub struct CameraConfig {
     /// images, or a V4L2 device.
     #[serde(default, skip_serializing_if = "CameraSource::is_render")]
     pub source: CameraSource,
+    /// How the simulated camera numbers its frames: `"counted"` (default), or `"constant"` /
+    /// `"scrambled"`, numbers no estimator can align by.
+    #[serde(default, skip_serializing_if = "FrameNumbering::is_counted")]
+    pub sequence: FrameNumbering,
 }
 
 /// `camera.source`: where the camera service's frames come from. Every source delivers frames
@@ -333,6 +352,13 @@ pub struct CompensationSection {
     pub tracking: TrackingConfig,
     /// Largest delay odometry is kept for, ticks.
     pub max_delay_ticks: usize,
+    /// How frames are matched with the odometry of their capture: by their sequence number
+    /// (default) or by an age estimated from the image motion and the odometry.
+    #[serde(default, skip_serializing_if = "Alignment::is_sequence")]
+    pub alignment: Alignment,
+    /// The frame-age estimator (`alignment = "estimated"`).
+    #[serde(default, skip_serializing_if = "AgeConfig::is_default")]
+    pub age: AgeConfig,
 }
 
 /// How the pipeline runs (`uvs run`; `uvs sim` is always lock-step).

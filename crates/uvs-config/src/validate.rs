@@ -25,6 +25,48 @@ impl Scenario {
                 &format!("0 ≤ delay_ticks ≤ compensation.max_delay_ticks = {max_delay}"),
             ));
         }
+        let mut last_change = None;
+        for (i, change) in r.delay_changes.iter().enumerate() {
+            let key = format!("run.delay_changes[{i}]");
+            if change.delay_ticks > max_delay {
+                return Err(range(
+                    &format!("{key}.delay_ticks"),
+                    change.delay_ticks,
+                    &format!("0 ≤ delay_ticks ≤ compensation.max_delay_ticks = {max_delay}"),
+                ));
+            }
+            if last_change.is_some_and(|t| change.tick <= t) {
+                return Err(range(
+                    &format!("{key}.tick"),
+                    change.tick,
+                    "ticks in increasing order",
+                ));
+            }
+            if self.pipeline.mode == PipelineMode::Realtime {
+                return Err(range(
+                    &key,
+                    change.tick,
+                    "lock-step only (pipeline.mode = \"lockstep\"): a real-time delay is pipeline.latency's",
+                ));
+            }
+            last_change = Some(change.tick);
+        }
+        let a = &self.compensation.age;
+        if !(a.change_prob > 0.0 && a.change_prob < 1.0) {
+            return Err(range(
+                "compensation.age.change_prob",
+                a.change_prob,
+                "0 < change_prob < 1",
+            ));
+        }
+        for (key, v) in [
+            ("compensation.age.pixel_sigma_px", a.pixel_sigma_px),
+            ("compensation.age.motion_rel", a.motion_rel),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(range(key, v, "a finite number > 0"));
+            }
+        }
         if !(1..=1024).contains(&max_delay) {
             return Err(range(
                 "compensation.max_delay_ticks",

@@ -45,6 +45,8 @@ fn config(method: Method) -> CompensatorConfig<2, 2> {
         init: InitialJacobian::Guess(Matrix2::new(0.4, 0.05, 0.06, -0.35)),
         min_step_mm: 1.0,
         max_delay_ticks: 16,
+        alignment: Default::default(),
+        age: Default::default(),
     }
 }
 

@@ -37,7 +37,8 @@ pub struct RunRecord {
 /// How old a frame was when the estimator took it, measured from the samples' stamps.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameDelay {
-    /// The tick that took it minus the frame's own tick.
+    /// The tick that took it minus the frame's own tick (with `camera.sequence` other than
+    /// `"counted"`, minus the capture tick the estimator gave it).
     pub lag_ticks: i64,
     /// From its capture to the estimator's receipt of the tick that took it, ns.
     pub age_ns: u64,

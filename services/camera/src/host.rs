@@ -35,6 +35,8 @@ enum Eye {
 
 struct Run {
     run: u64,
+    /// The run's seed (scrambled frame numbers are drawn from it).
+    seed: u64,
     eye: Eye,
     /// Real time: the newest poses, oldest first (a late wake-up still shows each exposure the
     /// pose of its own time).
@@ -137,6 +139,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     };
     // The camera's hop runs from the exposure (the capture time) to the publish.
     let capture = |run: u64,
+                   seed: u64,
                    misses: &mut u64,
                    eye: &mut Eye,
                    ahead: Option<FrameLoan>,
@@ -145,7 +148,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
      -> Result<()> {
         let k = t.header.tick;
         let mut header = Header::new(k);
-        header.frame_seq = k;
+        header.frame_seq = s.camera.sequence.number(k, seed);
         header.capture_ns = exposure_ns;
         let (robot, target) = (Vec2::from(t.robot), Vec2::from(t.target));
         match eye {
@@ -235,6 +238,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 current = None;
                 let mut r = Run {
                     run,
+                    seed,
                     eye,
                     poses: VecDeque::with_capacity(poses_kept),
                     going: false,
@@ -273,7 +277,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 continue;
             }
             if !s.realtime() {
-                capture(r.run, &mut misses, &mut r.eye, None, &t, monotonic_ns())?;
+                capture(r.run, r.seed, &mut misses, &mut r.eye, None, &t, monotonic_ns())?;
                 continue;
             }
             if r.poses.len() == poses_kept {
@@ -346,6 +350,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 );
                 capture(
                     r.run,
+                    r.seed,
                     &mut misses,
                     &mut r.eye,
                     r.ahead.take(),

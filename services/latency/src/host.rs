@@ -212,13 +212,13 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     frames_line =
                         Line::Timed(Box::new(TimedDelayLine::new(delay, seed, in_flight)));
                 } else {
-                    let h = if method.sees_undelayed_frames() {
-                        0
+                    let (h, changes) = if method.sees_undelayed_frames() {
+                        (0, Vec::new())
                     } else {
-                        s.delay()
+                        (s.delay(), s.delay_changes())
                     };
-                    features_line = Line::Ticks(DelayLine::new(h));
-                    frames_line = Line::Ticks(DelayLine::new(h));
+                    features_line = Line::Ticks(DelayLine::with_changes(h, changes.clone()));
+                    frames_line = Line::Ticks(DelayLine::with_changes(h, changes));
                 }
                 run = Some(r);
             }

@@ -12,34 +12,65 @@ pub mod host;
 use std::collections::VecDeque;
 use uvs_sim::rng::{SimRng, Stream};
 
-/// A fixed delay of h ticks. Holds at most h samples; allocates once.
+/// A delay of h ticks, which may change at given ticks. Holds at most the longest delay's
+/// samples; allocates once.
+///
+/// The sample pushed at tick k comes out at tick k + h; for the first h ticks it emits "no
+/// frame yet" (`None`). After a change to h' at tick t, tick t emits the sample of t − h': a
+/// longer delay emits nothing until that sample is newer than the last emitted (a network
+/// camera that falls behind), a shorter one skips the samples it overtakes (lost).
 #[derive(Debug, Clone)]
 pub struct DelayLine<T> {
     delay: usize,
-    queue: VecDeque<T>,
+    changes: Vec<(u64, usize)>,
+    queue: VecDeque<(u64, T)>,
+    tick: u64,
 }
 
 impl<T> DelayLine<T> {
     /// A delay line of `delay` ticks.
     pub fn new(delay: usize) -> Self {
+        Self::with_changes(delay, Vec::new())
+    }
+
+    /// A delay line of `delay` ticks that changes to each (tick, delay) of `changes`.
+    pub fn with_changes(delay: usize, mut changes: Vec<(u64, usize)>) -> Self {
+        changes.sort_by_key(|c| c.0);
+        let longest = changes.iter().map(|c| c.1).fold(delay, usize::max);
         Self {
             delay,
-            queue: VecDeque::with_capacity(delay + 1),
+            changes,
+            queue: VecDeque::with_capacity(longest + 1),
+            tick: 0,
         }
     }
 
-    /// The delay h in ticks.
+    /// The delay h in ticks at the start.
     pub fn delay(&self) -> usize {
         self.delay
     }
 
-    /// Pushes this tick's sample and returns the one from h ticks ago (`None` for the first h).
+    /// The delay at tick `tick`.
+    pub fn delay_at(&self, tick: u64) -> usize {
+        self.changes
+            .iter()
+            .take_while(|c| c.0 <= tick)
+            .last()
+            .map_or(self.delay, |c| c.1)
+    }
+
+    /// Pushes this tick's sample and returns the one due now (`None` if there is none).
     pub fn push(&mut self, sample: T) -> Option<T> {
-        self.queue.push_back(sample);
-        if self.queue.len() > self.delay {
-            self.queue.pop_front()
-        } else {
-            None
+        let k = self.tick;
+        self.tick += 1;
+        self.queue.push_back((k, sample));
+        let due = k.checked_sub(self.delay_at(k) as u64)?;
+        while self.queue.front().is_some_and(|(t, _)| *t < due) {
+            self.queue.pop_front();
+        }
+        match self.queue.front() {
+            Some((t, _)) if *t == due => self.queue.pop_front().map(|(_, s)| s),
+            _ => None,
         }
     }
 
@@ -261,6 +292,26 @@ mod tests {
             }
             prop_assert_eq!(out, (0..gaps.len()).collect::<Vec<_>>());
         }
+    }
+
+    #[test]
+    fn a_changed_delay_holds_back_or_skips_and_never_repeats() {
+        // 2 → 4 at tick 10: ticks 10 and 11 would repeat 6 and 7, so nothing comes; 8 at 12.
+        // 4 → 1 at tick 20: 19 at tick 20 (16 … 18 overtaken), then one per tick.
+        let mut line = DelayLine::with_changes(2, vec![(20, 1), (10, 4)]);
+        let out: Vec<Option<u64>> = (0..25u64).map(|k| line.push(k)).collect();
+        let want: Vec<Option<u64>> = [None, None]
+            .into_iter()
+            .chain((0..8).map(Some))
+            .chain([None, None])
+            .chain((8..16).map(Some))
+            .chain([Some(19)])
+            .chain((20..24).map(Some))
+            .collect();
+        assert_eq!(out, want);
+        assert_eq!(line.delay_at(9), 2);
+        assert_eq!(line.delay_at(15), 4);
+        assert_eq!(line.delay_at(99), 1);
     }
 
     #[test]

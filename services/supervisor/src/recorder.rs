@@ -371,8 +371,15 @@ impl RunState {
                     .find(|h| h.stage == StageId::Features as u32)
                     .map(|h| h.publish_ns.saturating_sub(e.header.capture_ns))
             });
+            // A frame's lag by its number; a camera that numbers uselessly (`camera.sequence`)
+            // leaves the capture tick the estimator gave it.
+            let numbered = if scenario.camera.sequence.is_counted() {
+                delivered.as_ref().map(|d| d.seq)
+            } else {
+                delivered.and(p.estimate.and_then(|e| e.header.frame()))
+            };
             if let (Some(seq), Some(hop)) = (
-                delivered.as_ref().map(|d| d.seq),
+                numbered,
                 p.estimate.and_then(|e| {
                     e.header
                         .hops()

@@ -1,6 +1,7 @@
 //! The [`DelayCompensator`]: the paper's compensation around a base estimator, with its
 //! configuration and errors (see the [`crate::delay`] module docs for the three steps).
 
+use super::age::{AgeConfig, Alignment, FrameAgeEstimator, MAX_AGE};
 use super::fit::{FitConfig, JacobianFit};
 use super::method::{Compensation, Method};
 use super::odometry::OdometryRing;
@@ -46,6 +47,10 @@ pub struct CompensatorConfig<const M: usize, const N: usize> {
     pub min_step_mm: f64,
     /// Largest frame delay, in ticks, that odometry is kept for.
     pub max_delay_ticks: usize,
+    /// How frames are matched with the odometry of their capture.
+    pub alignment: Alignment,
+    /// The frame-age estimator's settings (used with [`Alignment::Estimated`]).
+    pub age: AgeConfig,
 }
 
 /// Why a compensator cannot be built.
@@ -74,6 +79,16 @@ pub enum CompensatorError {
         "compensation.tracking.plane_target needs a robot that moves in a plane (N = 2), not N = {0}"
     )]
     TrackingNeedsPlane(usize),
+    /// Frame ages are estimated, but no exploratory moves would lock them.
+    #[error(
+        "compensation.alignment = \"estimated\" needs estimator.init.kind = \"explore\": the exploratory moves lock the frames' ages"
+    )]
+    AgesNeedExploration,
+    /// Frame ages are estimated over more candidates than the estimator holds.
+    #[error(
+        "compensation.alignment = \"estimated\" with compensation.max_delay_ticks = {0}: at most {MAX_AGE} candidate ages"
+    )]
+    TooManyAges(usize),
 }
 
 /// The most (Δp, Δf) pairs of earlier rounds of exploratory moves kept for Ĵ₀, per motion
@@ -210,6 +225,8 @@ pub struct DelayCompensator<const M: usize, const N: usize> {
     robot_filter: RobotImageFilter<M, N>,
     /// `tracking`: the target's plane track.
     plane: PlaneTarget<M>,
+    /// [`Alignment::Estimated`] on delayed frames: the frames' ages.
+    ages: Option<FrameAgeEstimator<M, N>>,
 }
 
 /// The first two coordinates of a motion-space vector (callers check N = 2).
@@ -266,6 +283,18 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         } else {
             init
         };
+        // The floors see undelayed frames by definition: each frame's capture is its arrival.
+        let estimate_ages = config.alignment == Alignment::Estimated;
+        let ages = (estimate_ages && !config.method.sees_undelayed_frames())
+            .then(|| FrameAgeEstimator::new(config.age, config.max_delay_ticks));
+        if ages.is_some() {
+            if config.max_delay_ticks > MAX_AGE {
+                return Err(CompensatorError::TooManyAges(config.max_delay_ticks));
+            }
+            if matches!(init, Init::Done) {
+                return Err(CompensatorError::AgesNeedExploration);
+            }
+        }
         Ok(Self {
             base: config.estimator.build(j0, config.min_step_mm),
             odometry: OdometryRing::new(config.max_delay_ticks + config.fit.window + N + 4),
@@ -281,6 +310,7 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             },
             robot_filter: RobotImageFilter::default(),
             plane: PlaneTarget::new(t),
+            ages,
             config,
         })
     }
@@ -326,17 +356,40 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         {
             *start = Some(k);
         }
+        let estimated = self.config.alignment == Alignment::Estimated;
         for frame in frames {
-            if self.last_seq.is_none_or(|s| frame.seq > s) {
-                self.ingest(frame, k);
-                if self.config.compensation.track {
-                    self.track(frame, k);
+            if let Some(ages) = &mut self.ages {
+                let servoing = matches!(self.init, Init::Done);
+                let j = servoing.then(|| *self.base.jacobian());
+                ages.take(frame, k, j.as_ref(), &self.odometry);
+                while let Some(f) = self.ages.as_mut().and_then(|a| a.pop_ready()) {
+                    self.take_frame(&f, k);
                 }
-                self.last_seq = Some(frame.seq);
+            } else if estimated {
+                // Undelayed frames (the floors): captured as they arrive.
+                self.take_frame(&FrameFeatures { seq: k, ..*frame }, k);
+            } else {
+                self.take_frame(frame, k);
             }
         }
         let phase = self.advance_init(k);
         self.estimate(k, phase, true_jacobian)
+    }
+
+    /// A frame newer than the last taken goes to the estimator and, with `track`, the filters.
+    fn take_frame(&mut self, frame: &FrameFeatures<M>, k: u64) {
+        if self.last_seq.is_none_or(|s| frame.seq > s) {
+            self.ingest(frame, k);
+            if self.config.compensation.track {
+                self.track(frame, k);
+            }
+            self.last_seq = Some(frame.seq);
+        }
+    }
+
+    /// The frame-age estimator, when ages are estimated.
+    pub fn ages(&self) -> Option<&FrameAgeEstimator<M, N>> {
+        self.ages.as_ref()
     }
 
     fn ingest(&mut self, frame: &FrameFeatures<M>, k: u64) {

@@ -18,11 +18,15 @@
 //! hands it the true Jacobian and undelayed frames, as the lower bound; `undelayed` is
 //! `tracking` on undelayed frames, the floor with an estimated Jacobian.
 //!
+//! Frames without a trustworthy stamp: [`age`] estimates each one's age from the image motion
+//! and the odometry (`compensation.alignment = "estimated"`).
+//!
 //! Modules: [`method`] (the presets), [`odometry`] (the ring, step 1), [`fit`] (step 2),
 //! [`target`] (the target's prediction, step 3), [`tracking`] (beyond the paper),
 //! [`compensator`] (all together) and
 //! [`samples`] (what goes in and out).
 
+pub mod age;
 pub mod compensator;
 pub mod fit;
 pub mod method;
@@ -33,6 +37,7 @@ pub mod target;
 mod tests;
 pub mod tracking;
 
+pub use age::{AgeConfig, Alignment, FrameAgeEstimator};
 pub use compensator::{CompensatorConfig, CompensatorError, DelayCompensator, InitialJacobian};
 pub use fit::{FitConfig, JacobianFit};
 pub use method::{Compensation, Method, UnknownMethod};

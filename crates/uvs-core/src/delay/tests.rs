@@ -16,6 +16,8 @@ fn config(method: Method) -> CompensatorConfig<2, 2> {
         init: InitialJacobian::Explore(Matrix2::identity() * 20.0),
         min_step_mm: 0.5,
         max_delay_ticks: 8,
+        alignment: Default::default(),
+        age: Default::default(),
     }
 }
 
@@ -272,6 +274,8 @@ fn config_1d(method: Method, init: InitialJacobian<1, 1>) -> CompensatorConfig<1
         init,
         min_step_mm: 0.5,
         max_delay_ticks: 8,
+        alignment: Default::default(),
+        age: Default::default(),
     }
 }
 

@@ -1,0 +1,552 @@
+//! Frame ages when frames carry no trustworthy stamp (`compensation.alignment = "estimated"`).
+//!
+//! The paper aligns a frame with the odometry of its capture by the frame's own sequence
+//! number. A camera whose numbers are missing, constant or scrambled (or whose clock is not the
+//! robot's) leaves only the image and the odometry. [`FrameAgeEstimator`] finds each frame's
+//! age d (capture tick = arrival tick − d) from them, online:
+//!
+//! * **Lock.** Until the robot's image first moves, nothing tells the ages apart. Each candidate
+//!   age d ∈ 0 … D pairs the buffered frames' image changes Δf with the odometry changes Δp
+//!   between their candidate capture ticks; a candidate is scored by how much of the image
+//!   motion a linear map of the odometry leaves unexplained and how much of the odometry a
+//!   linear map of the image motion leaves unexplained: s(d) = R_f/‖ΔF‖² + R_p/‖ΔP‖² ∈ [0, 2].
+//!   Only the true age pairs motion with motion and stillness with stillness, so the
+//!   exploratory moves lock it as soon as their first frame is in: no Ĵ is needed.
+//! * **Follow.** Then the age is a hidden state that a Viterbi filter follows frame by frame
+//!   (an age that changes costs −ln `change_prob` per tick of change): the likelihood of a
+//!   pair of frames is that of their image change given Ĵ·(p_c − p_c') for candidate capture
+//!   ticks c' < c, with noise 2σ² + (`motion_rel`·‖Ĵ Δp‖)². A moving robot's image places a
+//!   frame on its own path to a fraction of a tick, so a delay that changes mid-run is followed
+//!   within a frame or two; a still robot leaves the belief as it was (and its age does not
+//!   matter then). Every hypothesis is kept within a floor of the best, so a wrong one can be
+//!   left again once the motion shows it (the degenerate motion of Li & Mourikis, IJRR 2014,
+//!   only delays that).
+
+use super::odometry::OdometryRing;
+use super::samples::FrameFeatures;
+use nalgebra::{SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+
+/// How a frame is matched with the odometry of its capture (`compensation.alignment`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Alignment {
+    /// By the frame's own sequence number (the tick of its capture), as the paper does.
+    #[default]
+    Sequence,
+    /// Sequence numbers and capture times ignored: each frame's age is estimated from the image
+    /// motion and the odometry ([`FrameAgeEstimator`]).
+    Estimated,
+}
+
+impl Alignment {
+    /// True for the default, so configs that do not set it serialise as before.
+    pub fn is_sequence(&self) -> bool {
+        *self == Alignment::Sequence
+    }
+}
+
+/// Settings of the [`FrameAgeEstimator`] (`[compensation.age]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AgeConfig {
+    /// Prior probability, per frame, that the age changes by one tick (each further tick of
+    /// change multiplies it again), in (0, 1).
+    pub change_prob: f64,
+    /// Noise of each image coordinate the estimator assumes, px.
+    pub pixel_sigma_px: f64,
+    /// Relative error of Ĵ·Δp the estimator assumes.
+    pub motion_rel: f64,
+}
+
+impl Default for AgeConfig {
+    fn default() -> Self {
+        Self {
+            change_prob: 0.001,
+            pixel_sigma_px: 0.5,
+            motion_rel: 0.1,
+        }
+    }
+}
+
+impl AgeConfig {
+    /// True for the defaults, so configs that do not set them serialise as before.
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
+/// The largest age, in ticks, the estimator considers.
+pub const MAX_AGE: usize = 32;
+
+/// A candidate's lock score must be below this ([0, 2]; the true age scores about the noise).
+const LOCK_SCORE: f64 = 0.15;
+
+/// … and every other candidate's at least this much above it …
+const LOCK_MARGIN: f64 = 0.1;
+
+/// … and this many times it.
+const LOCK_RATIO: f64 = 4.0;
+
+/// The image must have moved between two frames by this many sigmas of an image change's
+/// noise (√2 σ a coordinate) before a lock.
+const LOCK_MOTION_SIGMAS: f64 = 4.0;
+
+/// Log-belief of the other ages when a lock is made.
+const LOCK_PRIOR: f64 = -20.0;
+
+/// No age's log-belief falls further below the best than this.
+const BELIEF_FLOOR: f64 = -60.0;
+
+/// Forgetting factor, per frame, of the squared errors seen (`residual_var`).
+const RESIDUAL_FORGETTING: f64 = 0.95;
+
+/// A frame kept while the ages are not locked: its arrival tick and its features.
+type Arrival<const M: usize> = (u64, FrameFeatures<M>);
+
+/// The robot's image in the newest frame that showed it, with the belief over that frame's
+/// age.
+#[derive(Debug, Clone, Copy)]
+struct Reference<const M: usize> {
+    arrival: u64,
+    image: SVector<f64, M>,
+    /// ln P(age = d), up to a constant; −∞ for ages not possible.
+    belief: [f64; MAX_AGE + 1],
+}
+
+/// Estimates the age of frames that carry no trustworthy stamp (see the module docs).
+#[derive(Debug, Clone)]
+pub struct FrameAgeEstimator<const M: usize, const N: usize> {
+    config: AgeConfig,
+    /// Ages 0 … `max_age` are candidates.
+    max_age: usize,
+    /// Before the lock: the newest arrivals.
+    unlocked: VecDeque<Arrival<M>>,
+    /// After the lock: the newest frame that showed the robot.
+    reference: Option<Reference<M>>,
+    /// The age of the newest frame.
+    age: usize,
+    /// The capture tick given to the newest frame.
+    last_capture: Option<u64>,
+    /// The mean squared error per image coordinate of the chosen ages' pairs, forgotten by
+    /// [`RESIDUAL_FORGETTING`] a frame: the noise actually seen, when it exceeds the model's.
+    residual_var: f64,
+    /// Frames given their capture tick, waiting to be taken.
+    ready: VecDeque<FrameFeatures<M>>,
+}
+
+impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
+    /// An estimator of ages 0 … `max_age` (at most [`MAX_AGE`]).
+    pub fn new(config: AgeConfig, max_age: usize) -> Self {
+        let max_age = max_age.min(MAX_AGE);
+        let keep = max_age + 2 * N + 8;
+        Self {
+            config,
+            max_age,
+            unlocked: VecDeque::with_capacity(keep),
+            reference: None,
+            age: 0,
+            last_capture: None,
+            residual_var: 0.0,
+            ready: VecDeque::with_capacity(keep),
+        }
+    }
+
+    /// Whether the ages are locked.
+    pub fn locked(&self) -> bool {
+        self.reference.is_some()
+    }
+
+    /// The newest frame's estimated age, ticks, once locked.
+    pub fn age(&self) -> Option<usize> {
+        self.locked().then_some(self.age)
+    }
+
+    /// Takes a frame that arrived at tick `arrival` (its own `seq` is ignored). `jacobian` is
+    /// the current Ĵ once servoing (`None` while exploring), `odometry` the readings so far.
+    /// The frames whose capture tick is known come out of [`Self::pop_ready`] with `seq` set to
+    /// it, in order: this one, or, at the lock, every kept frame.
+    pub fn take(
+        &mut self,
+        frame: &FrameFeatures<M>,
+        arrival: u64,
+        jacobian: Option<&SMatrix<f64, M, N>>,
+        odometry: &OdometryRing<N>,
+    ) {
+        if self.reference.is_none() {
+            if self.unlocked.len() == self.unlocked.capacity() {
+                self.unlocked.pop_front();
+            }
+            self.unlocked.push_back((arrival, *frame));
+            self.try_lock(odometry);
+            return;
+        }
+        let robot = frame.robot.filter(crate::all_finite);
+        if let (Some(j), Some(f)) = (jacobian, robot) {
+            self.follow(arrival, &f, j, odometry);
+        } else if let (Some(reference), Some(f)) = (&mut self.reference, robot) {
+            // Exploring still (no Ĵ yet): the locked age holds.
+            reference.arrival = arrival;
+            reference.image = f;
+        }
+        self.release(arrival, frame);
+    }
+
+    /// The next frame whose capture tick is known, oldest first.
+    pub fn pop_ready(&mut self) -> Option<FrameFeatures<M>> {
+        self.ready.pop_front()
+    }
+
+    /// Forgets the lock and every kept frame.
+    pub fn reset(&mut self) {
+        self.unlocked.clear();
+        self.ready.clear();
+        self.reference = None;
+        self.age = 0;
+        self.last_capture = None;
+        self.residual_var = 0.0;
+    }
+
+    /// The frame arrived at `arrival`, given the current age, as ready (unless that would not
+    /// be after the frame before: frames come in capture order).
+    fn release(&mut self, arrival: u64, frame: &FrameFeatures<M>) {
+        let Some(capture) = arrival.checked_sub(self.age as u64) else {
+            return;
+        };
+        if self.last_capture.is_some_and(|last| capture <= last) {
+            return;
+        }
+        self.last_capture = Some(capture);
+        self.ready.push_back(FrameFeatures {
+            seq: capture,
+            ..*frame
+        });
+    }
+
+    /// The odometry at candidate capture tick `capture` (before the first tick, the robot
+    /// stood at the first reading).
+    fn position(odometry: &OdometryRing<N>, capture: i64) -> Option<SVector<f64, N>> {
+        odometry.get(capture.max(0) as u64)
+    }
+
+    /// The lock score of age `d` over the kept frames ([0, 2], lower is better) and the mean
+    /// squared error per image coordinate that the best linear map leaves, or `None` when the
+    /// odometry of a candidate capture is no longer kept.
+    fn lock_score(&self, d: usize, odometry: &OdometryRing<N>) -> Option<(f64, f64)> {
+        let mut sff = SMatrix::<f64, M, M>::zeros();
+        let mut spp = SMatrix::<f64, N, N>::zeros();
+        let mut sfp = SMatrix::<f64, M, N>::zeros();
+        let mut prev: Option<(SVector<f64, N>, SVector<f64, M>)> = None;
+        let mut pairs = 0usize;
+        for (arrival, frame) in &self.unlocked {
+            let Some(f) = frame.robot.filter(crate::all_finite) else {
+                continue;
+            };
+            let p = Self::position(odometry, *arrival as i64 - d as i64)?;
+            if let Some((p0, f0)) = prev {
+                let (dp, df) = (p - p0, f - f0);
+                sff += df * df.transpose();
+                spp += dp * dp.transpose();
+                sfp += df * dp.transpose();
+                pairs += 1;
+            }
+            prev = Some((p, f));
+        }
+        let (tf, tp) = (sff.trace(), spp.trace());
+        if tp <= f64::MIN_POSITIVE {
+            // Every motion paired with stillness.
+            return Some((2.0, f64::INFINITY));
+        }
+        let explained = |s: SMatrix<f64, N, N>, c: SMatrix<f64, M, N>| {
+            let ridge = 1e-9 * s.trace() + f64::MIN_POSITIVE;
+            (s + SMatrix::<f64, N, N>::identity() * ridge)
+                .try_inverse()
+                .map(|inv| (c * inv * c.transpose()).trace())
+        };
+        let explained_t = |s: SMatrix<f64, M, M>, c: SMatrix<f64, N, M>| {
+            let ridge = 1e-9 * s.trace() + f64::MIN_POSITIVE;
+            (s + SMatrix::<f64, M, M>::identity() * ridge)
+                .try_inverse()
+                .map(|inv| (c * inv * c.transpose()).trace())
+        };
+        let unexplained = (tf - explained(spp, sfp)?).max(0.0);
+        let rf = unexplained / tf;
+        let rp = (tp - explained_t(sff, sfp.transpose())?).max(0.0) / tp;
+        let mse = unexplained / (pairs.max(1) * M) as f64;
+        Some(((rf + rp).min(2.0), mse)).filter(|(s, _)| s.is_finite())
+    }
+
+    /// Locks the ages once one candidate explains the kept frames' motion and no other comes
+    /// close; every kept frame is then ready.
+    fn try_lock(&mut self, odometry: &OdometryRing<N>) {
+        let sigma = self.config.pixel_sigma_px.max(1e-6);
+        let mut moved = 0.0f64;
+        let mut prev: Option<SVector<f64, M>> = None;
+        for f in self
+            .unlocked
+            .iter()
+            .filter_map(|(_, f)| f.robot.filter(crate::all_finite))
+        {
+            if let Some(p) = prev {
+                moved = moved.max((f - p).norm());
+            }
+            prev = Some(f);
+        }
+        if moved <= LOCK_MOTION_SIGMAS * std::f64::consts::SQRT_2 * sigma {
+            return;
+        }
+        let mut scores = [f64::INFINITY; MAX_AGE + 1];
+        let mut mse = [f64::INFINITY; MAX_AGE + 1];
+        for d in 0..=self.max_age {
+            (scores[d], mse[d]) = self
+                .lock_score(d, odometry)
+                .unwrap_or((f64::INFINITY, f64::INFINITY));
+        }
+        let (best, best_score) =
+            scores
+                .iter()
+                .enumerate()
+                .fold(
+                    (0, f64::INFINITY),
+                    |acc, (d, &s)| if s < acc.1 { (d, s) } else { acc },
+                );
+        let runner_up = scores
+            .iter()
+            .enumerate()
+            .filter(|(d, _)| *d != best)
+            .map(|(_, &s)| s)
+            .fold(f64::INFINITY, f64::min);
+        let clear = runner_up >= (best_score + LOCK_MARGIN).max(LOCK_RATIO * best_score);
+        if !(best_score < LOCK_SCORE && clear) {
+            return;
+        }
+        let mut belief = [f64::NEG_INFINITY; MAX_AGE + 1];
+        for (d, b) in belief.iter_mut().enumerate().take(self.max_age + 1) {
+            *b = if d == best { 0.0 } else { LOCK_PRIOR };
+        }
+        self.age = best;
+        // The noise the still frames showed, the error floor to begin with.
+        self.residual_var = mse[best];
+        let kept = std::mem::take(&mut self.unlocked);
+        let mut reference = None;
+        for (arrival, frame) in &kept {
+            if let Some(f) = frame.robot.filter(crate::all_finite) {
+                reference = Some(Reference {
+                    arrival: *arrival,
+                    image: f,
+                    belief,
+                });
+            }
+            self.release(*arrival, frame);
+        }
+        self.unlocked = kept;
+        self.unlocked.clear();
+        self.reference = reference;
+    }
+
+    /// One Viterbi step of the age over the pair (reference frame, this frame).
+    fn follow(
+        &mut self,
+        arrival: u64,
+        image: &SVector<f64, M>,
+        jacobian: &SMatrix<f64, M, N>,
+        odometry: &OdometryRing<N>,
+    ) {
+        let Some(reference) = self.reference else {
+            return;
+        };
+        let cfg = self.config;
+        let change_cost = -cfg.change_prob.clamp(1e-12, 0.5).ln();
+        let var_px = 2.0 * cfg.pixel_sigma_px * cfg.pixel_sigma_px + 1e-9;
+        let df = image - reference.image;
+        let mut belief = [f64::NEG_INFINITY; MAX_AGE + 1];
+        // Each age's best predecessor's squared error per coordinate.
+        let mut errors = [0.0; MAX_AGE + 1];
+        for (d, b) in belief.iter_mut().enumerate().take(self.max_age + 1) {
+            let capture = arrival as i64 - d as i64;
+            if capture < 0 {
+                continue;
+            }
+            let Some(p) = Self::position(odometry, capture) else {
+                continue;
+            };
+            for (d0, &prior) in reference.belief.iter().enumerate().take(self.max_age + 1) {
+                let capture0 = reference.arrival as i64 - d0 as i64;
+                if prior == f64::NEG_INFINITY || capture0 >= capture {
+                    continue;
+                }
+                let Some(p0) = Self::position(odometry, capture0) else {
+                    continue;
+                };
+                let predicted = jacobian * (p - p0);
+                let rel = cfg.motion_rel * predicted.norm();
+                let var = (var_px + rel * rel).max(self.residual_var);
+                let e2 = (df - predicted).norm_squared();
+                let log_l = -0.5 * e2 / var - 0.5 * M as f64 * var.ln();
+                let cost = change_cost * (d as f64 - d0 as f64).abs();
+                let score = prior - cost + log_l;
+                if score > *b {
+                    *b = score;
+                    errors[d] = e2 / M as f64;
+                }
+            }
+        }
+        let best = belief.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if !best.is_finite() {
+            // No candidate fits the odometry kept: the age holds.
+            self.reference = Some(Reference {
+                arrival,
+                image: *image,
+                ..reference
+            });
+            return;
+        }
+        for b in belief.iter_mut().filter(|b| b.is_finite()) {
+            *b = (*b - best).max(BELIEF_FLOOR);
+        }
+        // The best age; the current one on a tie (a still robot leaves it).
+        let mut age = self.age;
+        for (d, &b) in belief.iter().enumerate() {
+            if b > belief[age] + 1e-9 {
+                age = d;
+            }
+        }
+        self.age = age;
+        self.residual_var =
+            RESIDUAL_FORGETTING * self.residual_var + (1.0 - RESIDUAL_FORGETTING) * errors[age];
+        self.reference = Some(Reference {
+            arrival,
+            image: *image,
+            belief,
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::delay::samples::OdometryReading;
+    use nalgebra::{Matrix2, Vector2};
+    use proptest::prelude::*;
+
+    /// The robot's path: still until tick 5, the two exploratory moves, still until 10, then
+    /// a circle of radius `radius` at `speed` mm a tick.
+    fn path(k: u64, radius: f64, speed: f64) -> Vector2<f64> {
+        let explored = Vector2::new(30.0, 30.0);
+        match k {
+            0..=5 => Vector2::zeros(),
+            6 => Vector2::new(30.0, 0.0),
+            7..=10 => explored,
+            _ => {
+                let phase = (k - 10) as f64 * speed / radius;
+                explored + radius * Vector2::new(phase.sin(), 1.0 - phase.cos())
+            }
+        }
+    }
+
+    /// A deterministic noise in [−a, a] for tick `k` and coordinate `i`.
+    fn noise(k: u64, i: u64, a: f64) -> f64 {
+        let x = ((k * 7919 + i * 104_729) % 1000) as f64 / 1000.0;
+        a * (2.0 * x - 1.0)
+    }
+
+    /// Runs `ticks` ticks of a camera `j` whose frame of tick c arrives at c + `delay(c)`
+    /// (none when that would repeat one), every frame numbered 0; returns each taken frame as
+    /// (arrival, true capture, estimated capture).
+    fn run(
+        j: Matrix2<f64>,
+        delay: impl Fn(u64) -> u64,
+        ticks: u64,
+        speed: f64,
+    ) -> Vec<(u64, u64, u64)> {
+        let mut ages = FrameAgeEstimator::<2, 2>::new(AgeConfig::default(), 16);
+        let mut odometry = OdometryRing::<2>::new(64);
+        let mut out = Vec::new();
+        let mut last_sent: Option<u64> = None;
+        for k in 0..ticks {
+            odometry.push(OdometryReading {
+                seq: k,
+                position: path(k, 400.0, speed),
+            });
+            // The frame due now: the newest capture c with c + delay(c) ≤ k.
+            let due = (0..=k).rev().find(|&c| c + delay(c) <= k);
+            let Some(c) = due.filter(|&c| last_sent.is_none_or(|s| c > s)) else {
+                continue;
+            };
+            last_sent = Some(c);
+            let f = j * path(c, 400.0, speed)
+                + Vector2::new(320.0 + noise(c, 0, 0.5), 240.0 + noise(c, 1, 0.5));
+            // The true capture rides in the target's place, which the estimator never reads.
+            let frame = FrameFeatures {
+                seq: 0,
+                robot: Some(f),
+                target: Some(Vector2::new(c as f64, 0.0)),
+            };
+            let servoing = k >= 14;
+            ages.take(&frame, k, servoing.then_some(&j), &odometry);
+            while let Some(f) = ages.pop_ready() {
+                let truth = f.target.map_or(u64::MAX, |t| t.x as u64);
+                out.push((k, truth, f.seq));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn locks_on_the_exploratory_moves_and_follows_a_longer_delay_at_once() {
+        let j = Matrix2::new(0.44, 0.05, -0.03, 0.31);
+        // 3 ticks, then 5 from the frame of tick 40 on: ticks 43 and 44 bring nothing.
+        let out = run(j, |c| if c < 40 { 3 } else { 5 }, 80, 15.0);
+        let first = out.first().expect("locked");
+        assert!(first.0 <= 5 + 3 + 2, "locked at tick {}", first.0);
+        for &(arrival, truth, estimated) in &out {
+            assert_eq!(estimated, truth, "the frame that arrived at tick {arrival}");
+        }
+        assert!(out.iter().any(|&(a, c, _)| a == 45 && c == 40));
+    }
+
+    #[test]
+    fn a_still_robot_locks_nothing() {
+        let j = Matrix2::new(0.44, 0.05, -0.03, 0.31);
+        let mut ages = FrameAgeEstimator::<2, 2>::new(AgeConfig::default(), 16);
+        let mut odometry = OdometryRing::<2>::new(64);
+        for k in 0..40u64 {
+            odometry.push(OdometryReading {
+                seq: k,
+                position: Vector2::zeros(),
+            });
+            let frame = FrameFeatures {
+                seq: k,
+                robot: Some(Vector2::new(noise(k, 0, 0.5), noise(k, 1, 0.5))),
+                target: None,
+            };
+            ages.take(&frame, k, Some(&j), &odometry);
+            assert!(ages.pop_ready().is_none(), "tick {k}");
+        }
+        assert!(!ages.locked() && ages.age().is_none());
+    }
+
+    proptest! {
+        /// Any camera, any fixed delay up to 8 ticks, any speed on the circle: the ages lock
+        /// within two frames of the second move and every frame then gets its own capture.
+        #[test]
+        fn every_frame_gets_its_capture_tick(
+            h in 0u64..=8,
+            a in 0.2f64..1.0,
+            b in -0.3f64..0.3,
+            c in -0.3f64..0.3,
+            d in 0.2f64..1.0,
+            speed in 5.0f64..40.0,
+        ) {
+            let j = Matrix2::new(a, b, c, d);
+            prop_assume!(j.determinant().abs() > 0.05);
+            let out = run(j, |_| h, 60, speed);
+            prop_assert!(!out.is_empty());
+            prop_assert!(out[0].0 <= 7 + h + 2, "locked at tick {}", out[0].0);
+            for &(arrival, truth, estimated) in &out {
+                prop_assert_eq!(estimated, truth, "arrival {}", arrival);
+            }
+        }
+    }
+}
