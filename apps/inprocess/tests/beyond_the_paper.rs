@@ -108,3 +108,31 @@ fn every_part_of_tracking_is_a_switch_and_the_target_in_the_plane_buys_most() {
     );
     assert!((t - smith).abs() <= 0.1 * smith, "{t} vs smith {smith}");
 }
+
+#[test]
+fn tracking_keeps_its_lead_over_a_3x_range_of_gains_and_0_1_to_2_px_of_noise() {
+    // The item 3 in lock-step (h = 2, 20 seeds): K over 0.2 … 0.6 and pixel noise
+    // over 0.1 … 2 px, with the filters' own noise assumption left at 0.5 px. Measured:
+    // K 0.2 / 0.6 → tracking 4.22 / 2.36 mm, smith 9.79 / 5.92; 0.1 / 2 px → 1.16 / 9.66 mm,
+    // smith 4.72 / 17.72.
+    for set in [
+        "controller.gain=0.2",
+        "controller.gain=0.6",
+        "noise.pixel_sigma_px=0.1",
+        "noise.pixel_sigma_px=2.0",
+    ] {
+        let o: Vec<String> = vec![set.to_string()];
+        let scenario = Scenario::from_toml(common::PAPER, &o).expect("valid scenario");
+        let methods = [Method::Smith, Method::Tracking];
+        let records = run_batch(&scenario, &methods, false, 2, &|| {}).expect("runs");
+        let s: Vec<(String, MethodSummary)> = method_summaries(&methods, &records);
+        let (tracking, smith) = (get(&s, Method::Tracking), get(&s, Method::Smith));
+        assert_eq!(tracking.diverged_runs, 0, "{set}: tracking diverged");
+        assert!(
+            steady(tracking) <= 0.6 * steady(smith),
+            "{set}: tracking {} mm vs smith {} mm",
+            steady(tracking),
+            steady(smith)
+        );
+    }
+}

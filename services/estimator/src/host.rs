@@ -6,7 +6,8 @@
 //! * Lock-step: features of tick k + odometry of tick k → estimate of tick k.
 //! * Real time, `pipeline.estimate_on = "tick"` (default): each odometry tick → its estimate,
 //!   with every frame that arrived since the last (the compensator aligns them by their frame
-//!   sequence number, however old they are).
+//!   sequence number, however old they are; with `compensation.alignment = "estimated"` it
+//!   ignores the numbers, takes every frame as it arrives and estimates its age).
 //! * Real time, `estimate_on = "frame"`: the first frame to arrive in a tick → the tick's
 //!   estimate at once (the frame does not wait for the next tick); a tick without a frame is
 //!   estimated when the next tick begins (the run's last tick: a period after it began). One
@@ -17,7 +18,7 @@ use anyhow::Result;
 use std::time::Duration;
 use uvs_config::{EstimateOn, Link};
 use uvs_core::Vec2;
-use uvs_core::delay::{FrameFeatures, Method};
+use uvs_core::delay::{Alignment, FrameFeatures, Method};
 use uvs_msg::{
     EstimateMsg, EstimatorInput, Features, NO_FRAME, Odometry, StageId, Truth, monotonic_ns, topic,
 };
@@ -77,6 +78,9 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     // before it are drained then.
     let estimate_on = s.pipeline.estimate_on;
     let steps = s.run.steps;
+    // Frame numbers are not to be trusted: frames are taken as they arrive, and their ages
+    // estimated (`compensation.alignment = "estimated"`).
+    let numbers_ignored = s.compensation.alignment == Alignment::Estimated;
     let period_ns = uvs_service::millis(s.pipeline.period_ms).as_nanos() as u64;
     let inputs = if realtime {
         match estimate_on {
@@ -137,8 +141,9 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     r.pending.push(frame);
                     arrived = true;
                 }
-                if r.features
-                    .is_none_or(|old| f.header.frame() >= old.header.frame())
+                if numbers_ignored
+                    || r.features
+                        .is_none_or(|old| f.header.frame() >= old.header.frame())
                 {
                     r.features = Some(f);
                 }
@@ -185,7 +190,11 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 };
                 // Only frames of this tick or before (after a stall, the odometry backlog is
                 // worked off before the frames that came with it).
-                let taken = r.pending.iter().take_while(|f| f.seq <= tick).count();
+                let taken = if numbers_ignored {
+                    r.pending.len()
+                } else {
+                    r.pending.iter().take_while(|f| f.seq <= tick).count()
+                };
                 let recv_ns = monotonic_ns();
                 let est = r
                     .stage
@@ -238,7 +247,9 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             if estimate_on == EstimateOn::Frame
                 && arrived
                 && let Some(o) = r.odometry.filter(|o| o.header.tick >= r.next_tick)
-                && r.pending.first().is_some_and(|f| f.seq <= o.header.tick)
+                && r.pending
+                    .first()
+                    .is_some_and(|f| numbers_ignored || f.seq <= o.header.tick)
             {
                 estimate(r, &o)?;
             }
