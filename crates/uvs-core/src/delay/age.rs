@@ -5,13 +5,16 @@
 //! robot's) leaves only the image and the odometry. [`FrameAgeEstimator`] finds each frame's
 //! age d (capture tick = arrival tick − d) from them, online:
 //!
-//! * **Lock.** Until the robot's image first moves, nothing tells the ages apart. Each candidate
-//!   age d ∈ 0 … D pairs the buffered frames' image changes Δf with the odometry changes Δp
-//!   between their candidate capture ticks; a candidate is scored by how much of the image
-//!   motion a linear map of the odometry leaves unexplained and how much of the odometry a
-//!   linear map of the image motion leaves unexplained: s(d) = R_f/‖ΔF‖² + R_p/‖ΔP‖² ∈ [0, 2].
-//!   Only the true age pairs motion with motion and stillness with stillness, so the
-//!   exploratory moves lock it as soon as their first frame is in: no Ĵ is needed.
+//! * **Lock.** Until the robot's image first moves, nothing tells the ages apart. The
+//!   exploratory moves do: the robot stood still, made one move a tick and holds, so its image
+//!   shows N + 1 still poses with one frame between each two, and the first N frames in a row
+//!   that moved are those of the moves' ticks, whatever the delay and its jitter. Failing that
+//!   (a lost frame merged two moves), each candidate constant age d ∈ 0 … D pairs the kept
+//!   frames' image changes Δf with the odometry changes Δp between their candidate capture
+//!   ticks, scored by how much of the image motion a linear map of the odometry leaves
+//!   unexplained and how much of the odometry a linear map of the image motion leaves
+//!   unexplained: s(d) = R_f/‖ΔF‖² + R_p/‖ΔP‖² ∈ [0, 2]. Only the true age pairs motion with
+//!   motion and stillness with stillness. Neither needs Ĵ.
 //! * **Follow.** Then the age is a hidden state that a Viterbi filter follows frame by frame
 //!   (an age that changes costs −ln `change_prob` per tick of change): the likelihood of a
 //!   pair of frames is that of their image change given Ĵ·(p_c − p_c') for candidate capture
@@ -96,6 +99,12 @@ const LOCK_MOTION_SIGMAS: f64 = 4.0;
 /// Log-belief of the other ages when a lock is made.
 const LOCK_PRIOR: f64 = -20.0;
 
+/// Log-belief of the ages a tick off the one locked on the exploratory moves.
+const JITTER_PRIOR: f64 = -3.0;
+
+/// A frame of the exploratory moves moved by this many sigmas of an image change's noise.
+const MOVE_SIGMAS: f64 = 3.0;
+
 /// No age's log-belief falls further below the best than this.
 const BELIEF_FLOOR: f64 = -60.0;
 
@@ -167,11 +176,17 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
     /// the current Ĵ once servoing (`None` while exploring), `odometry` the readings so far.
     /// The frames whose capture tick is known come out of [`Self::pop_ready`] with `seq` set to
     /// it, in order: this one, or, at the lock, every kept frame.
+    ///
+    /// `moves_from` is the tick at which a round of N exploratory moves began, while one is
+    /// under way: the robot stood still before it, made one move a tick, and holds still after
+    /// it, so its image shows N + 1 still poses with one frame each between them, whatever the
+    /// delay and its jitter ([`Self::lock_on_moves`]).
     pub fn take(
         &mut self,
         frame: &FrameFeatures<M>,
         arrival: u64,
         jacobian: Option<&SMatrix<f64, M, N>>,
+        moves_from: Option<u64>,
         odometry: &OdometryRing<N>,
     ) {
         if self.reference.is_none() {
@@ -179,7 +194,9 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
                 self.unlocked.pop_front();
             }
             self.unlocked.push_back((arrival, *frame));
-            self.try_lock(odometry);
+            if !moves_from.is_some_and(|start| self.lock_on_moves(start)) {
+                self.try_lock(odometry);
+            }
             return;
         }
         let robot = frame.robot.filter(crate::all_finite);
@@ -275,6 +292,80 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         let rp = (tp - explained_t(sff, sfp.transpose())?).max(0.0) / tp;
         let mse = unexplained / (pairs.max(1) * M) as f64;
         Some(((rf + rp).min(2.0), mse)).filter(|(s, _)| s.is_finite())
+    }
+
+    /// Locks on a round of N exploratory moves that began at tick `start`: among the robot's
+    /// frames that arrived since, the first N in a row that each moved (by more than
+    /// [`MOVE_SIGMAS`] noise sigmas of an image change) are the frames of ticks start + 1 …
+    /// start + N, the one before them that of tick `start`, and those after them follow one a
+    /// tick. True if it locked. Unlike the candidates' scores this needs no constant delay:
+    /// a jitter that brings two frames in one tick changes nothing. A frame of the moves that
+    /// was lost merges two moves into one, and nothing is locked on that round.
+    fn lock_on_moves(&mut self, start: u64) -> bool {
+        let threshold = MOVE_SIGMAS * std::f64::consts::SQRT_2 * self.config.pixel_sigma_px;
+        let robot = |(arrival, frame): &Arrival<M>| {
+            (*arrival >= start)
+                .then_some(frame.robot)
+                .flatten()
+                .filter(crate::all_finite)
+        };
+        // The last frame before the first that moved, and how many moved in a row since.
+        let (mut first, mut in_a_row) = (None, 0);
+        let mut prev: Option<SVector<f64, M>> = None;
+        for (i, image) in self.unlocked.iter().filter_map(robot).enumerate() {
+            let moved = prev.is_some_and(|p| (image - p).norm() > threshold);
+            prev = Some(image);
+            match first {
+                None if moved => (first, in_a_row) = (Some(i - 1), 1),
+                Some(_) if in_a_row < N && moved => in_a_row += 1,
+                Some(_) if in_a_row < N => return false,
+                _ => {}
+            }
+        }
+        let Some(first) = first.filter(|_| in_a_row == N) else {
+            return false;
+        };
+        // Frame `first` is the frame of tick `start`.
+        let Some(oldest) = start.checked_sub(first as u64) else {
+            return false;
+        };
+        let kept = std::mem::take(&mut self.unlocked);
+        let mut newest = None;
+        let shown = kept.iter().filter(|entry| robot(entry).is_some());
+        for (index, (arrival, frame)) in shown.enumerate() {
+            // One a tick, but never younger than it arrived.
+            let capture = (oldest + index as u64).min(*arrival);
+            if self.last_capture.is_some_and(|last| capture <= last) {
+                continue;
+            }
+            self.last_capture = Some(capture);
+            self.ready.push_back(FrameFeatures {
+                seq: capture,
+                ..*frame
+            });
+            newest = Some((*arrival, capture, frame.robot));
+        }
+        self.unlocked = kept;
+        self.unlocked.clear();
+        let Some((arrival, capture, Some(image))) = newest else {
+            return false;
+        };
+        self.age = (arrival - capture) as usize;
+        // The newest frame's age, with a tick either way as likely as a jitter makes it.
+        let mut belief = [f64::NEG_INFINITY; MAX_AGE + 1];
+        for (d, b) in belief.iter_mut().enumerate().take(self.max_age + 1) {
+            *b = match d.abs_diff(self.age) {
+                0 => 0.0,
+                1 => JITTER_PRIOR,
+                _ => LOCK_PRIOR,
+            };
+        }
+        self.reference = Some(Reference {
+            arrival,
+            image,
+            belief,
+        });
+        true
     }
 
     /// Locks the ages once one candidate explains the kept frames' motion and no other comes
@@ -451,43 +542,45 @@ mod tests {
         a * (2.0 * x - 1.0)
     }
 
-    /// Runs `ticks` ticks of a camera `j` whose frame of tick c arrives at c + `delay(c)`
-    /// (none when that would repeat one), every frame numbered 0; returns each taken frame as
-    /// (arrival, true capture, estimated capture).
+    /// Runs `ticks` ticks of a camera `j` whose frame of tick c arrives at tick `arrival(c)`
+    /// (non-decreasing: two can come in one tick), every frame numbered 0, the exploratory
+    /// moves (from tick 5) told when `told_moves`; returns each taken frame as (arrival, true
+    /// capture, estimated capture).
     fn run(
         j: Matrix2<f64>,
-        delay: impl Fn(u64) -> u64,
+        arrival: impl Fn(u64) -> u64,
         ticks: u64,
         speed: f64,
+        told_moves: bool,
     ) -> Vec<(u64, u64, u64)> {
         let mut ages = FrameAgeEstimator::<2, 2>::new(AgeConfig::default(), 16);
         let mut odometry = OdometryRing::<2>::new(64);
         let mut out = Vec::new();
-        let mut last_sent: Option<u64> = None;
+        let mut next = 0u64;
         for k in 0..ticks {
             odometry.push(OdometryReading {
                 seq: k,
                 position: path(k, 400.0, speed),
             });
-            // The frame due now: the newest capture c with c + delay(c) ≤ k.
-            let due = (0..=k).rev().find(|&c| c + delay(c) <= k);
-            let Some(c) = due.filter(|&c| last_sent.is_none_or(|s| c > s)) else {
-                continue;
-            };
-            last_sent = Some(c);
-            let f = j * path(c, 400.0, speed)
-                + Vector2::new(320.0 + noise(c, 0, 0.5), 240.0 + noise(c, 1, 0.5));
-            // The true capture rides in the target's place, which the estimator never reads.
-            let frame = FrameFeatures {
-                seq: 0,
-                robot: Some(f),
-                target: Some(Vector2::new(c as f64, 0.0)),
-            };
-            let servoing = k >= 14;
-            ages.take(&frame, k, servoing.then_some(&j), &odometry);
-            while let Some(f) = ages.pop_ready() {
-                let truth = f.target.map_or(u64::MAX, |t| t.x as u64);
-                out.push((k, truth, f.seq));
+            while arrival(next) <= k {
+                let c = next;
+                next += 1;
+                let f = j * path(c, 400.0, speed)
+                    + Vector2::new(320.0 + noise(c, 0, 0.5), 240.0 + noise(c, 1, 0.5));
+                // The true capture rides in the target's place, which the estimator never
+                // reads.
+                let frame = FrameFeatures {
+                    seq: 0,
+                    robot: Some(f),
+                    target: Some(Vector2::new(c as f64, 0.0)),
+                };
+                let servoing = k >= 14;
+                let moves_from = (told_moves && !servoing).then_some(5);
+                ages.take(&frame, k, servoing.then_some(&j), moves_from, &odometry);
+                while let Some(f) = ages.pop_ready() {
+                    let truth = f.target.map_or(u64::MAX, |t| t.x as u64);
+                    out.push((k, truth, f.seq));
+                }
             }
         }
         out
@@ -497,13 +590,28 @@ mod tests {
     fn locks_on_the_exploratory_moves_and_follows_a_longer_delay_at_once() {
         let j = Matrix2::new(0.44, 0.05, -0.03, 0.31);
         // 3 ticks, then 5 from the frame of tick 40 on: ticks 43 and 44 bring nothing.
-        let out = run(j, |c| if c < 40 { 3 } else { 5 }, 80, 15.0);
+        let out = run(j, |c| c + if c < 40 { 3 } else { 5 }, 80, 15.0, false);
         let first = out.first().expect("locked");
         assert!(first.0 <= 5 + 3 + 2, "locked at tick {}", first.0);
         for &(arrival, truth, estimated) in &out {
             assert_eq!(estimated, truth, "the frame that arrived at tick {arrival}");
         }
         assert!(out.iter().any(|&(a, c, _)| a == 45 && c == 40));
+    }
+
+    #[test]
+    fn the_moves_lock_a_jittered_delay_and_every_frame_gets_its_capture() {
+        let j = Matrix2::new(0.44, 0.05, -0.03, 0.31);
+        // 2 or 3 ticks, drawn per frame, in order: two frames often arrive in one tick.
+        let age = |c: u64| 2 + (noise(c, 2, 1.0) > 0.0) as u64;
+        let arrival = |c: u64| (0..=c).map(|i| i + age(i)).max().unwrap_or(0);
+        let together = (0..60u64).filter(|&c| arrival(c) == arrival(c + 1)).count();
+        assert!(together >= 3, "{together} pairs of frames share a tick");
+        let out = run(j, arrival, 60, 15.0, true);
+        assert!(out.first().is_some_and(|f| f.0 <= 7 + 3 + 1), "{out:?}");
+        assert!(out.len() >= 50, "{} frames taken", out.len());
+        let wrong: Vec<_> = out.iter().filter(|(_, c, e)| c != e).collect();
+        assert!(wrong.is_empty(), "{wrong:?}");
     }
 
     #[test]
@@ -521,7 +629,7 @@ mod tests {
                 robot: Some(Vector2::new(noise(k, 0, 0.5), noise(k, 1, 0.5))),
                 target: None,
             };
-            ages.take(&frame, k, Some(&j), &odometry);
+            ages.take(&frame, k, Some(&j), None, &odometry);
             assert!(ages.pop_ready().is_none(), "tick {k}");
         }
         assert!(!ages.locked() && ages.age().is_none());
@@ -541,7 +649,7 @@ mod tests {
         ) {
             let j = Matrix2::new(a, b, c, d);
             prop_assume!(j.determinant().abs() > 0.05);
-            let out = run(j, |_| h, 60, speed);
+            let out = run(j, |c| c + h, 60, speed, false);
             prop_assert!(!out.is_empty());
             prop_assert!(out[0].0 <= 7 + h + 2, "locked at tick {}", out[0].0);
             for &(arrival, truth, estimated) in &out {

@@ -361,7 +361,11 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             if let Some(ages) = &mut self.ages {
                 let servoing = matches!(self.init, Init::Done);
                 let j = servoing.then(|| *self.base.jacobian());
-                ages.take(frame, k, j.as_ref(), &self.odometry);
+                let moves_from = match self.init {
+                    Init::Exploring { start, .. } => start,
+                    Init::Done => None,
+                };
+                ages.take(frame, k, j.as_ref(), moves_from, &self.odometry);
                 while let Some(f) = self.ages.as_mut().and_then(|a| a.pop_ready()) {
                     self.take_frame(&f, k);
                 }
