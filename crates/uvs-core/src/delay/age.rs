@@ -111,6 +111,19 @@ const BELIEF_FLOOR: f64 = -60.0;
 /// Forgetting factor, per frame, of the squared errors seen (`residual_var`).
 const RESIDUAL_FORGETTING: f64 = 0.95;
 
+/// The part of y's variance that the least-squares linear map from x explains, tr(C G⁻¹ Cᵀ),
+/// from the Gram matrix G = Σ x xᵀ and the cross term C = Σ y xᵀ (G barely regularised, so a
+/// direction x never took explains nothing rather than failing).
+fn explained<const R: usize, const C: usize>(
+    gram: &SMatrix<f64, C, C>,
+    cross: &SMatrix<f64, R, C>,
+) -> Option<f64> {
+    let ridge = 1e-9 * gram.trace() + f64::MIN_POSITIVE;
+    (gram + SMatrix::<f64, C, C>::identity() * ridge)
+        .try_inverse()
+        .map(|inv| (cross * inv * cross.transpose()).trace())
+}
+
 /// A frame kept while the ages are not locked: its arrival tick and its features.
 type Arrival<const M: usize> = (u64, FrameFeatures<M>);
 
@@ -228,17 +241,37 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
     /// The frame arrived at `arrival`, given the current age, as ready (unless that would not
     /// be after the frame before: frames come in capture order).
     fn release(&mut self, arrival: u64, frame: &FrameFeatures<M>) {
-        let Some(capture) = arrival.checked_sub(self.age as u64) else {
-            return;
-        };
+        if let Some(capture) = arrival.checked_sub(self.age as u64) {
+            self.push_ready(capture, frame);
+        }
+    }
+
+    /// The frame, captured at `capture`, as ready, if that is after the frame before (frames
+    /// come in capture order). True if it was.
+    fn push_ready(&mut self, capture: u64, frame: &FrameFeatures<M>) -> bool {
         if self.last_capture.is_some_and(|last| capture <= last) {
-            return;
+            return false;
         }
         self.last_capture = Some(capture);
         self.ready.push_back(FrameFeatures {
             seq: capture,
             ..*frame
         });
+        true
+    }
+
+    /// A belief over ages: `age` certain up to `neighbours` for the ages a tick off and
+    /// [`LOCK_PRIOR`] for the others.
+    fn belief_around(&self, age: usize, neighbours: f64) -> [f64; MAX_AGE + 1] {
+        let mut belief = [f64::NEG_INFINITY; MAX_AGE + 1];
+        for (d, b) in belief.iter_mut().enumerate().take(self.max_age + 1) {
+            *b = match d.abs_diff(age) {
+                0 => 0.0,
+                1 => neighbours,
+                _ => LOCK_PRIOR,
+            };
+        }
+        belief
     }
 
     /// The odometry at candidate capture tick `capture` (before the first tick, the robot
@@ -275,21 +308,9 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             // Every motion paired with stillness.
             return Some((2.0, f64::INFINITY));
         }
-        let explained = |s: SMatrix<f64, N, N>, c: SMatrix<f64, M, N>| {
-            let ridge = 1e-9 * s.trace() + f64::MIN_POSITIVE;
-            (s + SMatrix::<f64, N, N>::identity() * ridge)
-                .try_inverse()
-                .map(|inv| (c * inv * c.transpose()).trace())
-        };
-        let explained_t = |s: SMatrix<f64, M, M>, c: SMatrix<f64, N, M>| {
-            let ridge = 1e-9 * s.trace() + f64::MIN_POSITIVE;
-            (s + SMatrix::<f64, M, M>::identity() * ridge)
-                .try_inverse()
-                .map(|inv| (c * inv * c.transpose()).trace())
-        };
-        let unexplained = (tf - explained(spp, sfp)?).max(0.0);
+        let unexplained = (tf - explained(&spp, &sfp)?).max(0.0);
         let rf = unexplained / tf;
-        let rp = (tp - explained_t(sff, sfp.transpose())?).max(0.0) / tp;
+        let rp = (tp - explained(&sff, &sfp.transpose())?).max(0.0) / tp;
         let mse = unexplained / (pairs.max(1) * M) as f64;
         Some(((rf + rp).min(2.0), mse)).filter(|(s, _)| s.is_finite())
     }
@@ -335,15 +356,9 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         for (index, (arrival, frame)) in shown.enumerate() {
             // One a tick, but never younger than it arrived.
             let capture = (oldest + index as u64).min(*arrival);
-            if self.last_capture.is_some_and(|last| capture <= last) {
-                continue;
+            if self.push_ready(capture, frame) {
+                newest = Some((*arrival, capture, frame.robot));
             }
-            self.last_capture = Some(capture);
-            self.ready.push_back(FrameFeatures {
-                seq: capture,
-                ..*frame
-            });
-            newest = Some((*arrival, capture, frame.robot));
         }
         self.unlocked = kept;
         self.unlocked.clear();
@@ -352,18 +367,10 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         };
         self.age = (arrival - capture) as usize;
         // The newest frame's age, with a tick either way as likely as a jitter makes it.
-        let mut belief = [f64::NEG_INFINITY; MAX_AGE + 1];
-        for (d, b) in belief.iter_mut().enumerate().take(self.max_age + 1) {
-            *b = match d.abs_diff(self.age) {
-                0 => 0.0,
-                1 => JITTER_PRIOR,
-                _ => LOCK_PRIOR,
-            };
-        }
         self.reference = Some(Reference {
             arrival,
             image,
-            belief,
+            belief: self.belief_around(self.age, JITTER_PRIOR),
         });
         true
     }
@@ -412,28 +419,26 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         if !(best_score < LOCK_SCORE && clear) {
             return;
         }
-        let mut belief = [f64::NEG_INFINITY; MAX_AGE + 1];
-        for (d, b) in belief.iter_mut().enumerate().take(self.max_age + 1) {
-            *b = if d == best { 0.0 } else { LOCK_PRIOR };
-        }
         self.age = best;
         // The noise the still frames showed, the error floor to begin with.
         self.residual_var = mse[best];
         let kept = std::mem::take(&mut self.unlocked);
-        let mut reference = None;
         for (arrival, frame) in &kept {
-            if let Some(f) = frame.robot.filter(crate::all_finite) {
-                reference = Some(Reference {
-                    arrival: *arrival,
-                    image: f,
-                    belief,
-                });
-            }
             self.release(*arrival, frame);
         }
+        let belief = self.belief_around(best, LOCK_PRIOR);
+        self.reference = kept.iter().rev().find_map(|(arrival, frame)| {
+            frame
+                .robot
+                .filter(crate::all_finite)
+                .map(|image| Reference {
+                    arrival: *arrival,
+                    image,
+                    belief,
+                })
+        });
         self.unlocked = kept;
         self.unlocked.clear();
-        self.reference = reference;
     }
 
     /// One Viterbi step of the age over the pair (reference frame, this frame).
@@ -451,6 +456,14 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         let change_cost = -cfg.change_prob.clamp(1e-12, 0.5).ln();
         let var_px = 2.0 * cfg.pixel_sigma_px * cfg.pixel_sigma_px + 1e-9;
         let df = image - reference.image;
+        // The reference frame's candidate captures and their odometry, once.
+        let mut before: [Option<(i64, SVector<f64, N>)>; MAX_AGE + 1] = [None; MAX_AGE + 1];
+        for (d0, slot) in before.iter_mut().enumerate().take(self.max_age + 1) {
+            let capture0 = reference.arrival as i64 - d0 as i64;
+            if reference.belief[d0] != f64::NEG_INFINITY {
+                *slot = Self::position(odometry, capture0).map(|p0| (capture0, p0));
+            }
+        }
         let mut belief = [f64::NEG_INFINITY; MAX_AGE + 1];
         // Each age's best predecessor's squared error per coordinate.
         let mut errors = [0.0; MAX_AGE + 1];
@@ -462,14 +475,14 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             let Some(p) = Self::position(odometry, capture) else {
                 continue;
             };
-            for (d0, &prior) in reference.belief.iter().enumerate().take(self.max_age + 1) {
-                let capture0 = reference.arrival as i64 - d0 as i64;
-                if prior == f64::NEG_INFINITY || capture0 >= capture {
-                    continue;
-                }
-                let Some(p0) = Self::position(odometry, capture0) else {
+            for (d0, slot) in before.iter().enumerate().take(self.max_age + 1) {
+                let Some((capture0, p0)) = *slot else {
                     continue;
                 };
+                if capture0 >= capture {
+                    continue;
+                }
+                let prior = reference.belief[d0];
                 let predicted = jacobian * (p - p0);
                 let rel = cfg.motion_rel * predicted.norm();
                 let var = (var_px + rel * rel).max(self.residual_var);
