@@ -268,8 +268,32 @@ fn long_run(prefix: &str, out: &Path) -> (std::process::Child, Vec<(String, i32)
     }
     std::thread::spawn(move || lines.for_each(drop));
     assert_eq!(pids.len(), 6);
-    std::thread::sleep(std::time::Duration::from_millis(500));
+    wait_recorded(prefix, 10);
     (child, pids)
+}
+
+/// Waits (at most 60 s) until the supervisor says it has recorded every sample of tick `upto`:
+/// a test that stops a run early asserts on what was recorded, and a busy machine may take
+/// seconds to get a run going, so no fixed sleep stands for progress.
+fn wait_recorded(prefix: &str, upto: u64) {
+    use uvs_msg::{NO_TICK, Recorded, topic};
+    let bus = uvs_bus::Bus::open(prefix, "test-watch").expect("watch node");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let mut tap = None;
+    let mut newest = NO_TICK;
+    while std::time::Instant::now() < deadline {
+        if tap.is_none() {
+            tap = bus.tap::<Recorded>(topic::RECORDED).expect("tap");
+        }
+        while let Some(r) = tap.as_ref().and_then(|t| t.receive().expect("receive")) {
+            newest = r.upto;
+        }
+        if newest != NO_TICK && newest >= upto {
+            return;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    panic!("the run recorded no tick {upto} within 60 s (newest {newest:#x})");
 }
 
 fn assert_all_gone(pids: &[(String, i32)], prefix: &str) {

@@ -213,6 +213,22 @@ fn qos(scenario: &Scenario, route: &Route) -> uvs_bus::Qos {
     }
 }
 
+/// What Zenoh does with a message of `route` that finds its transmission queue full: the run's
+/// control always waits for room, and so does every sample in lock-step (a lost truth or frame
+/// stalls a lock-step run for good); real-time data is dropped instead (after Zenoh's
+/// `wait_before_drop`, 1 ms): a late sample is worth less than a publisher that keeps up.
+pub fn congestion_control(scenario: &Scenario, route: &Route) -> zenoh::qos::CongestionControl {
+    let control = matches!(
+        route.carries,
+        Carries::Control | Carries::Ready | Carries::Recorded
+    );
+    if control || !scenario.realtime() {
+        zenoh::qos::CongestionControl::Block
+    } else {
+        zenoh::qos::CongestionControl::Drop
+    }
+}
+
 /// One topic leaving this host: its local subscriber.
 enum Outbound {
     Control(Subscriber<Control>),
@@ -626,17 +642,9 @@ pub fn run(args: &BridgeArgs) -> Result<()> {
     let publishers: Vec<zenoh::pubsub::Publisher<'_>> = leaving
         .iter()
         .map(|r| {
-            let urgent = matches!(
-                r.carries,
-                Carries::Control | Carries::Ready | Carries::Recorded
-            );
             session
                 .declare_publisher(key(me, r.topic))
-                .congestion_control(if urgent {
-                    zenoh::qos::CongestionControl::Block
-                } else {
-                    zenoh::qos::CongestionControl::Drop
-                })
+                .congestion_control(congestion_control(&scenario, r))
                 .express(true)
                 .wait()
                 .map_err(|e| anyhow::anyhow!("zenoh publisher for {}: {e}", r.topic))
@@ -790,6 +798,28 @@ mod tests {
         assert_eq!(json("connect/endpoints"), "[\"tcp/10.77.0.1:7447\"]");
         assert_eq!(json("scouting/multicast/enabled"), "false");
         assert!(zenoh_config(&s, "nowhere").is_err());
+    }
+
+    #[test]
+    fn lockstep_samples_wait_for_room_and_real_time_data_is_dropped() {
+        use zenoh::qos::CongestionControl::{Block, Drop};
+        for (mode, data) in [("lockstep", Block), ("realtime", Drop)] {
+            let s = scenario(&[&format!("pipeline.mode=\"{mode}\"")]);
+            let all = routes(&s);
+            assert!(!all.is_empty());
+            for r in &all {
+                let control = matches!(
+                    r.carries,
+                    Carries::Control | Carries::Ready | Carries::Recorded
+                );
+                let want = if control { Block } else { data };
+                assert_eq!(congestion_control(&s, r), want, "{} ({mode})", r.topic);
+            }
+            assert!(
+                all.iter()
+                    .any(|r| matches!(r.carries, Carries::Frame | Carries::Truth))
+            );
+        }
     }
 
     #[test]
