@@ -15,10 +15,15 @@
 //!   unexplained and how much of the odometry a linear map of the image motion leaves
 //!   unexplained: s(d) = R_f/‖ΔF‖² + R_p/‖ΔP‖² ∈ [0, 2]. Only the true age pairs motion with
 //!   motion and stillness with stillness. Neither needs Ĵ.
-//! * **Follow.** Then the age is a hidden state that a Viterbi filter follows frame by frame
-//!   (an age that changes costs −ln `change_prob` per tick of change): the likelihood of a
-//!   pair of frames is that of their image change given Ĵ·(p_c − p_c') for candidate capture
-//!   ticks c' < c, with noise 2σ² + (`motion_rel`·‖Ĵ Δp‖)². A moving robot's image places a
+//! * **Follow.** Then the age is a hidden state that a Viterbi filter follows frame by frame.
+//!   The state is a jitter window's base b and the age d ∈ b … b + w: ages within the window
+//!   are free (a jittered link brings ages that differ frame to frame), a base that changes
+//!   costs −ln `change_prob` (whatever the size of the change). w is one less than the most
+//!   frames that came in one tick (at most [`MAX_JITTER`]): 0 for a constant delay, where the
+//!   state is the age alone. The likelihood of a pair of frames is that of their image change
+//!   given Ĵ·(p_c − p_c') for candidate capture ticks c' < c, with noise 2σ² +
+//!   (`motion_rel`·‖Ĵ Δp‖)²; evidence within [`EVIDENCE_DEAD_ZONE`] of the best pair's is
+//!   taken as none, so that the small biases of smooth motion do not add up into a drift. A moving robot's image places a
 //!   frame on its own path to a fraction of a tick, so a delay that changes mid-run is followed
 //!   within a frame or two; a still robot leaves the belief as it was (and its age does not
 //!   matter then). Every hypothesis is kept within a floor of the best, so a wrong one can be
@@ -54,8 +59,8 @@ impl Alignment {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AgeConfig {
-    /// Prior probability, per frame, that the age changes by one tick (each further tick of
-    /// change multiplies it again), in (0, 1).
+    /// Prior probability, per frame, that the delay changes (by one tick or several: one
+    /// event; the ages a jitter makes differ frame to frame cost nothing), in (0, 1).
     pub change_prob: f64,
     /// Noise of each image coordinate the estimator assumes, px.
     pub pixel_sigma_px: f64,
@@ -105,6 +110,14 @@ const JITTER_PRIOR: f64 = -3.0;
 /// A frame of the exploratory moves moved by this many sigmas of an image change's noise.
 const MOVE_SIGMAS: f64 = 3.0;
 
+/// A pair of ages whose log-likelihood is within this of the best pair's is taken as as
+/// likely (see [`FrameAgeEstimator::follow`]).
+pub const EVIDENCE_DEAD_ZONE: f64 = 1.0;
+
+/// Log-cost of each tick of a change of the base beyond its first (a delay that changes, by
+/// one tick or by several, is one event: its cost is −ln `change_prob` and this a tick more).
+const EXTRA_TICK_COST: f64 = 0.1;
+
 /// No age's log-belief falls further below the best than this.
 const BELIEF_FLOOR: f64 = -60.0;
 
@@ -124,6 +137,12 @@ fn explained<const R: usize, const C: usize>(
         .map(|inv| (cross * inv * cross.transpose()).trace())
 }
 
+/// The widest jitter window, ticks: ages base … base + this are the window's.
+pub const MAX_JITTER: usize = 3;
+
+/// ln P(base = b, age = b + o), up to a constant, indexed `[b][o]`; −∞ for states not possible.
+type Belief = [[f64; MAX_JITTER + 1]; MAX_AGE + 1];
+
 /// A frame kept while the ages are not locked: its arrival tick and its features.
 type Arrival<const M: usize> = (u64, FrameFeatures<M>);
 
@@ -133,8 +152,8 @@ type Arrival<const M: usize> = (u64, FrameFeatures<M>);
 struct Reference<const M: usize> {
     arrival: u64,
     image: SVector<f64, M>,
-    /// ln P(age = d), up to a constant; −∞ for ages not possible.
-    belief: [f64; MAX_AGE + 1],
+    /// Over the (base, age) states of that frame.
+    belief: Belief,
 }
 
 /// Estimates the age of frames that carry no trustworthy stamp (see the module docs).
@@ -149,6 +168,14 @@ pub struct FrameAgeEstimator<const M: usize, const N: usize> {
     reference: Option<Reference<M>>,
     /// The age of the newest frame.
     age: usize,
+    /// The base of the newest frame's jitter window (its age is base … base + `jitter`).
+    base: usize,
+    /// The jitter window's width, ticks: one less than the most frames that arrived in one
+    /// tick (a camera one frame a tick brings two in one tick only when its frames' ages
+    /// differ), at most [`MAX_JITTER`].
+    jitter: usize,
+    /// The newest arrival tick and how many frames came in it.
+    in_tick: (u64, usize),
     /// The capture tick given to the newest frame.
     last_capture: Option<u64>,
     /// The mean squared error per image coordinate of the chosen ages' pairs, forgotten by
@@ -169,6 +196,9 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             unlocked: VecDeque::with_capacity(keep),
             reference: None,
             age: 0,
+            base: 0,
+            jitter: 0,
+            in_tick: (u64::MAX, 0),
             last_capture: None,
             residual_var: 0.0,
             ready: VecDeque::with_capacity(keep),
@@ -202,6 +232,11 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         moves_from: Option<u64>,
         odometry: &OdometryRing<N>,
     ) {
+        self.in_tick = match self.in_tick {
+            (tick, n) if tick == arrival => (tick, n + 1),
+            _ => (arrival, 1),
+        };
+        self.jitter = self.jitter.max(self.in_tick.1 - 1).min(MAX_JITTER);
         if self.reference.is_none() {
             if self.unlocked.len() == self.unlocked.capacity() {
                 self.unlocked.pop_front();
@@ -234,6 +269,9 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         self.ready.clear();
         self.reference = None;
         self.age = 0;
+        self.base = 0;
+        self.jitter = 0;
+        self.in_tick = (u64::MAX, 0);
         self.last_capture = None;
         self.residual_var = 0.0;
     }
@@ -260,16 +298,22 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         true
     }
 
-    /// A belief over ages: `age` certain up to `neighbours` for the ages a tick off and
-    /// [`LOCK_PRIOR`] for the others.
-    fn belief_around(&self, age: usize, neighbours: f64) -> [f64; MAX_AGE + 1] {
-        let mut belief = [f64::NEG_INFINITY; MAX_AGE + 1];
-        for (d, b) in belief.iter_mut().enumerate().take(self.max_age + 1) {
-            *b = match d.abs_diff(age) {
-                0 => 0.0,
-                1 => neighbours,
-                _ => LOCK_PRIOR,
-            };
+    /// A belief over (base, age) states: `age` and `base` certain up to `neighbours` for
+    /// either a tick off and [`LOCK_PRIOR`] for further, a state as likely as the less likely
+    /// of its age and its base (without jitter the two are one: a belief over ages).
+    fn belief_around(&self, age: usize, base: usize, neighbours: f64) -> Belief {
+        let prior = |x: usize, at: usize| match x.abs_diff(at) {
+            0 => 0.0,
+            1 => neighbours,
+            _ => LOCK_PRIOR,
+        };
+        let mut belief = [[f64::NEG_INFINITY; MAX_JITTER + 1]; MAX_AGE + 1];
+        for (b, row) in belief.iter_mut().enumerate().take(self.max_age + 1) {
+            for (o, state) in row.iter_mut().enumerate().take(self.jitter + 1) {
+                if b + o <= self.max_age {
+                    *state = prior(b + o, age).min(prior(b, base));
+                }
+            }
         }
         belief
     }
@@ -352,12 +396,14 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         };
         let kept = std::mem::take(&mut self.unlocked);
         let mut newest = None;
+        let mut youngest = usize::MAX;
         let shown = kept.iter().filter(|entry| robot(entry).is_some());
         for (index, (arrival, frame)) in shown.enumerate() {
             // One a tick, but never younger than it arrived.
             let capture = (oldest + index as u64).min(*arrival);
             if self.push_ready(capture, frame) {
                 newest = Some((*arrival, capture, frame.robot));
+                youngest = youngest.min((arrival - capture) as usize);
             }
         }
         self.unlocked = kept;
@@ -366,11 +412,20 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             return false;
         };
         self.age = (arrival - capture) as usize;
+        // The window's base: the youngest age of the moves' frames (the ages they showed widen
+        // the window too).
+        self.jitter = self
+            .jitter
+            .max(self.age - youngest.min(self.age))
+            .min(MAX_JITTER);
+        self.base = youngest
+            .min(self.age)
+            .max(self.age.saturating_sub(self.jitter));
         // The newest frame's age, with a tick either way as likely as a jitter makes it.
         self.reference = Some(Reference {
             arrival,
             image,
-            belief: self.belief_around(self.age, JITTER_PRIOR),
+            belief: self.belief_around(self.age, self.base, JITTER_PRIOR),
         });
         true
     }
@@ -420,13 +475,14 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             return;
         }
         self.age = best;
+        self.base = best;
         // The noise the still frames showed, the error floor to begin with.
         self.residual_var = mse[best];
         let kept = std::mem::take(&mut self.unlocked);
         for (arrival, frame) in &kept {
             self.release(*arrival, frame);
         }
-        let belief = self.belief_around(best, LOCK_PRIOR);
+        let belief = self.belief_around(best, best, LOCK_PRIOR);
         self.reference = kept.iter().rev().find_map(|(arrival, frame)| {
             frame
                 .robot
@@ -441,7 +497,11 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         self.unlocked.clear();
     }
 
-    /// One Viterbi step of the age over the pair (reference frame, this frame).
+    /// One Viterbi step over the pair (reference frame, this frame). The state is the jitter
+    /// window's base b and the age d ∈ b … b + `jitter`: a base that changes costs −ln
+    /// `change_prob` a tick; within the window every age is as likely a priori (a jittered
+    /// link brings ages that differ frame to frame, and a cost on each would drag the filter
+    /// off the true ages whenever two frames share a tick).
     fn follow(
         &mut self,
         arrival: u64,
@@ -456,18 +516,22 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         let change_cost = -cfg.change_prob.clamp(1e-12, 0.5).ln();
         let var_px = 2.0 * cfg.pixel_sigma_px * cfg.pixel_sigma_px + 1e-9;
         let df = image - reference.image;
+        let ages = self.max_age + 1;
         // The reference frame's candidate captures and their odometry, once.
         let mut before: [Option<(i64, SVector<f64, N>)>; MAX_AGE + 1] = [None; MAX_AGE + 1];
-        for (d0, slot) in before.iter_mut().enumerate().take(self.max_age + 1) {
+        for (d0, slot) in before.iter_mut().enumerate().take(ages) {
             let capture0 = reference.arrival as i64 - d0 as i64;
-            if reference.belief[d0] != f64::NEG_INFINITY {
+            let possible = (0..=d0.min(MAX_JITTER))
+                .any(|o0| reference.belief[d0 - o0][o0] != f64::NEG_INFINITY);
+            if possible {
                 *slot = Self::position(odometry, capture0).map(|p0| (capture0, p0));
             }
         }
-        let mut belief = [f64::NEG_INFINITY; MAX_AGE + 1];
-        // Each age's best predecessor's squared error per coordinate.
-        let mut errors = [0.0; MAX_AGE + 1];
-        for (d, b) in belief.iter_mut().enumerate().take(self.max_age + 1) {
+        // The log-likelihood of each pair of ages (this frame's, the reference's) and its
+        // squared error per coordinate.
+        let mut log_l = [[f64::NEG_INFINITY; MAX_AGE + 1]; MAX_AGE + 1];
+        let mut errors = [[0.0; MAX_AGE + 1]; MAX_AGE + 1];
+        for d in 0..ages {
             let capture = arrival as i64 - d as i64;
             if capture < 0 {
                 continue;
@@ -475,28 +539,64 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             let Some(p) = Self::position(odometry, capture) else {
                 continue;
             };
-            for (d0, slot) in before.iter().enumerate().take(self.max_age + 1) {
+            for (d0, slot) in before.iter().enumerate().take(ages) {
                 let Some((capture0, p0)) = *slot else {
                     continue;
                 };
                 if capture0 >= capture {
                     continue;
                 }
-                let prior = reference.belief[d0];
                 let predicted = jacobian * (p - p0);
                 let rel = cfg.motion_rel * predicted.norm();
                 let var = (var_px + rel * rel).max(self.residual_var);
                 let e2 = (df - predicted).norm_squared();
-                let log_l = -0.5 * e2 / var - 0.5 * M as f64 * var.ln();
-                let cost = change_cost * (d as f64 - d0 as f64).abs();
-                let score = prior - cost + log_l;
-                if score > *b {
-                    *b = score;
-                    errors[d] = e2 / M as f64;
+                log_l[d][d0] = -0.5 * e2 / var - 0.5 * M as f64 * var.ln();
+                errors[d][d0] = e2 / M as f64;
+            }
+        }
+        // Evidence within EVIDENCE_DEAD_ZONE of the best pair's is none: under smooth motion
+        // the ages a tick apart fit equally well but for small biases (Ĵ's error, the
+        // noise's growth with the motion) that would add up frame by frame into a drift; a
+        // delay that really changes misfits by far more.
+        let most = log_l
+            .iter()
+            .flatten()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        for l in log_l.iter_mut().flatten().filter(|l| l.is_finite()) {
+            *l = (*l + EVIDENCE_DEAD_ZONE).min(most);
+        }
+        let mut belief = [[f64::NEG_INFINITY; MAX_JITTER + 1]; MAX_AGE + 1];
+        // Each state's best predecessor's squared error per coordinate.
+        let mut error = [[0.0; MAX_JITTER + 1]; MAX_AGE + 1];
+        for b in 0..ages {
+            for o in 0..=self.jitter.min(self.max_age - b) {
+                let d = b + o;
+                for b0 in 0..ages {
+                    for o0 in 0..=MAX_JITTER.min(self.max_age - b0) {
+                        let prior = reference.belief[b0][o0];
+                        let l = log_l[d][b0 + o0];
+                        if prior == f64::NEG_INFINITY || l == f64::NEG_INFINITY {
+                            continue;
+                        }
+                        let cost = match b.abs_diff(b0) {
+                            0 => 0.0,
+                            n => change_cost + EXTRA_TICK_COST * (n - 1) as f64,
+                        };
+                        let score = prior - cost + l;
+                        if score > belief[b][o] {
+                            belief[b][o] = score;
+                            error[b][o] = errors[d][b0 + o0];
+                        }
+                    }
                 }
             }
         }
-        let best = belief.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let best = belief
+            .iter()
+            .flatten()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
         if !best.is_finite() {
             // No candidate fits the odometry kept: the age holds.
             self.reference = Some(Reference {
@@ -506,19 +606,21 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             });
             return;
         }
-        for b in belief.iter_mut().filter(|b| b.is_finite()) {
+        for b in belief.iter_mut().flatten().filter(|b| b.is_finite()) {
             *b = (*b - best).max(BELIEF_FLOOR);
         }
-        // The best age; the current one on a tie (a still robot leaves it).
-        let mut age = self.age;
-        for (d, &b) in belief.iter().enumerate() {
-            if b > belief[age] + 1e-9 {
-                age = d;
+        // The best state; the current one on a tie (a still robot leaves it).
+        let (mut base, mut offset) = (self.base, self.age - self.base);
+        for (b, row) in belief.iter().enumerate() {
+            for (o, &v) in row.iter().enumerate() {
+                if v > belief[base][offset] + 1e-9 {
+                    (base, offset) = (b, o);
+                }
             }
         }
-        self.age = age;
-        self.residual_var =
-            RESIDUAL_FORGETTING * self.residual_var + (1.0 - RESIDUAL_FORGETTING) * errors[age];
+        (self.base, self.age) = (base, base + offset);
+        self.residual_var = RESIDUAL_FORGETTING * self.residual_var
+            + (1.0 - RESIDUAL_FORGETTING) * error[base][offset];
         self.reference = Some(Reference {
             arrival,
             image: *image,
@@ -566,6 +668,18 @@ mod tests {
         speed: f64,
         told_moves: bool,
     ) -> Vec<(u64, u64, u64)> {
+        run_with(j, j, arrival, ticks, speed, told_moves)
+    }
+
+    /// [`run`] with the follower given `j_hat` for Ĵ.
+    fn run_with(
+        j: Matrix2<f64>,
+        j_hat: Matrix2<f64>,
+        arrival: impl Fn(u64) -> u64,
+        ticks: u64,
+        speed: f64,
+        told_moves: bool,
+    ) -> Vec<(u64, u64, u64)> {
         let mut ages = FrameAgeEstimator::<2, 2>::new(AgeConfig::default(), 16);
         let mut odometry = OdometryRing::<2>::new(64);
         let mut out = Vec::new();
@@ -589,7 +703,7 @@ mod tests {
                 };
                 let servoing = k >= 14;
                 let moves_from = (told_moves && !servoing).then_some(5);
-                ages.take(&frame, k, servoing.then_some(&j), moves_from, &odometry);
+                ages.take(&frame, k, servoing.then_some(&j_hat), moves_from, &odometry);
                 while let Some(f) = ages.pop_ready() {
                     let truth = f.target.map_or(u64::MAX, |t| t.x as u64);
                     out.push((k, truth, f.seq));
@@ -625,6 +739,37 @@ mod tests {
         assert!(out.len() >= 50, "{} frames taken", out.len());
         let wrong: Vec<_> = out.iter().filter(|(_, c, e)| c != e).collect();
         assert!(wrong.is_empty(), "{wrong:?}");
+    }
+
+    /// Slow smooth motion leaves ages a tick apart nearly as likely, and the small biases of
+    /// a Ĵ 10 % off (and turned) must not add up into a drift over a long run: with ages
+    /// jittered 2 or 3 ticks a frame, a frame given a wrong capture is one of at most 4 in a
+    /// row, and 95 % keep their own. (Measured: 9 wrong, in three runs of 3; a filter
+    /// that charges each change of age, as before the jitter window, drifted from tick 22 on
+    /// and gave 350 wrong.)
+    #[test]
+    fn a_jittered_delay_does_not_drift_over_a_long_smooth_run_with_a_biased_jacobian() {
+        let j = Matrix2::new(0.44, 0.05, -0.03, 0.31);
+        let turn = nalgebra::Rotation2::new(0.1);
+        let j_hat = turn.matrix() * j * 0.9;
+        let age = |c: u64| 2 + (noise(c, 2, 1.0) > 0.0) as u64;
+        let arrival = |c: u64| (0..=c).map(|i| i + age(i)).max().unwrap_or(0);
+        let out = run_with(j, j_hat, arrival, 400, 4.0, true);
+        assert!(out.len() >= 350, "{} frames taken", out.len());
+        let wrong: Vec<_> = out.iter().filter(|(_, c, e)| c != e).collect();
+        assert!(
+            wrong.len() * 20 <= out.len(),
+            "{} wrong: {wrong:?}",
+            wrong.len()
+        );
+        let longest = out
+            .iter()
+            .fold((0, 0), |(run, most), (_, c, e)| {
+                let run = if c != e { run + 1 } else { 0 };
+                (run, most.max(run))
+            })
+            .1;
+        assert!(longest <= 4, "{longest} wrong in a row: {wrong:?}");
     }
 
     #[test]
