@@ -32,6 +32,13 @@ pub enum Carries {
     Frame,
 }
 
+impl Carries {
+    /// True for the run's control (`Control`, `Ready`, `Recorded`), false for its data.
+    pub fn is_control(self) -> bool {
+        matches!(self, Carries::Control | Carries::Ready | Carries::Recorded)
+    }
+}
+
 /// One topic of a pipeline: what it carries, who publishes it, who reads it (by service name;
 /// the supervisor is `supervisor`).
 #[derive(Debug, Clone, PartialEq, Eq)]

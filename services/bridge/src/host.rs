@@ -207,7 +207,7 @@ pub struct Counts {
 
 fn qos(scenario: &Scenario, route: &Route) -> uvs_bus::Qos {
     match route.carries {
-        Carries::Control | Carries::Ready | Carries::Recorded => uvs_service::control_qos(),
+        c if c.is_control() => uvs_service::control_qos(),
         Carries::Frame => uvs_service::frame_qos(scenario),
         _ => uvs_service::data_qos(scenario),
     }
@@ -218,11 +218,7 @@ fn qos(scenario: &Scenario, route: &Route) -> uvs_bus::Qos {
 /// stalls a lock-step run for good); real-time data is dropped instead (after Zenoh's
 /// `wait_before_drop`, 1 ms): a late sample is worth less than a publisher that keeps up.
 pub fn congestion_control(scenario: &Scenario, route: &Route) -> zenoh::qos::CongestionControl {
-    let control = matches!(
-        route.carries,
-        Carries::Control | Carries::Ready | Carries::Recorded
-    );
-    if control || !scenario.realtime() {
+    if route.carries.is_control() || !scenario.realtime() {
         zenoh::qos::CongestionControl::Block
     } else {
         zenoh::qos::CongestionControl::Drop
@@ -808,11 +804,7 @@ mod tests {
             let all = routes(&s);
             assert!(!all.is_empty());
             for r in &all {
-                let control = matches!(
-                    r.carries,
-                    Carries::Control | Carries::Ready | Carries::Recorded
-                );
-                let want = if control { Block } else { data };
+                let want = if r.carries.is_control() { Block } else { data };
                 assert_eq!(congestion_control(&s, r), want, "{} ({mode})", r.topic);
             }
             assert!(

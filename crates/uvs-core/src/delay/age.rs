@@ -23,8 +23,9 @@
 //!   state is the age alone. The likelihood of a pair of frames is that of their image change
 //!   given Ĵ·(p_c − p_c') for candidate capture ticks c' < c, with noise 2σ² +
 //!   (`motion_rel`·‖Ĵ Δp‖)²; evidence within [`EVIDENCE_DEAD_ZONE`] of the best pair's is
-//!   taken as none, so that the small biases of smooth motion do not add up into a drift. A moving robot's image places a
-//!   frame on its own path to a fraction of a tick, so a delay that changes mid-run is followed
+//!   taken as none, so that the small biases of smooth motion do not add up into a drift. A
+//!   moving robot's image places a frame on its own path to a fraction of a tick, so a delay
+//!   that changes mid-run is followed
 //!   within a frame or two; a still robot leaves the belief as it was (and its age does not
 //!   matter then). Every hypothesis is kept within a floor of the best, so a wrong one can be
 //!   left again once the motion shows it (the degenerate motion of Li & Mourikis, IJRR 2014,
@@ -499,7 +500,8 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
 
     /// One Viterbi step over the pair (reference frame, this frame). The state is the jitter
     /// window's base b and the age d ∈ b … b + `jitter`: a base that changes costs −ln
-    /// `change_prob` a tick; within the window every age is as likely a priori (a jittered
+    /// `change_prob` (and [`EXTRA_TICK_COST`] a further tick); within the window every age is
+    /// as likely a priori (a jittered
     /// link brings ages that differ frame to frame, and a cost on each would drag the filter
     /// off the true ages whenever two frames share a tick).
     fn follow(
@@ -726,12 +728,18 @@ mod tests {
         assert!(out.iter().any(|&(a, c, _)| a == 45 && c == 40));
     }
 
+    /// The arrival tick of the frame of tick c whose age is drawn 2 or 3 ticks per frame, in
+    /// capture order (a frame never overtakes the one before).
+    fn jittered_arrival(c: u64) -> u64 {
+        let age = |c: u64| 2 + (noise(c, 2, 1.0) > 0.0) as u64;
+        (0..=c).map(|i| i + age(i)).max().unwrap_or(0)
+    }
+
     #[test]
     fn the_moves_lock_a_jittered_delay_and_every_frame_gets_its_capture() {
         let j = Matrix2::new(0.44, 0.05, -0.03, 0.31);
         // 2 or 3 ticks, drawn per frame, in order: two frames often arrive in one tick.
-        let age = |c: u64| 2 + (noise(c, 2, 1.0) > 0.0) as u64;
-        let arrival = |c: u64| (0..=c).map(|i| i + age(i)).max().unwrap_or(0);
+        let arrival = jittered_arrival;
         let together = (0..60u64).filter(|&c| arrival(c) == arrival(c + 1)).count();
         assert!(together >= 3, "{together} pairs of frames share a tick");
         let out = run(j, arrival, 60, 15.0, true);
@@ -744,17 +752,15 @@ mod tests {
     /// Slow smooth motion leaves ages a tick apart nearly as likely, and the small biases of
     /// a Ĵ 10 % off (and turned) must not add up into a drift over a long run: with ages
     /// jittered 2 or 3 ticks a frame, a frame given a wrong capture is one of at most 4 in a
-    /// row, and 95 % keep their own. (Measured: 9 wrong, in three runs of 3; a filter
-    /// that charges each change of age, as before the jitter window, drifted from tick 22 on
-    /// and gave 350 wrong.)
+    /// row, and 95 % keep their own. (Measured: 9 of 392 wrong; a filter that charges each
+    /// change of age, as before the jitter window, drifted from tick 22 on and gave 350
+    /// wrong.)
     #[test]
     fn a_jittered_delay_does_not_drift_over_a_long_smooth_run_with_a_biased_jacobian() {
         let j = Matrix2::new(0.44, 0.05, -0.03, 0.31);
         let turn = nalgebra::Rotation2::new(0.1);
         let j_hat = turn.matrix() * j * 0.9;
-        let age = |c: u64| 2 + (noise(c, 2, 1.0) > 0.0) as u64;
-        let arrival = |c: u64| (0..=c).map(|i| i + age(i)).max().unwrap_or(0);
-        let out = run_with(j, j_hat, arrival, 400, 4.0, true);
+        let out = run_with(j, j_hat, jittered_arrival, 400, 4.0, true);
         assert!(out.len() >= 350, "{} frames taken", out.len());
         let wrong: Vec<_> = out.iter().filter(|(_, c, e)| c != e).collect();
         assert!(
