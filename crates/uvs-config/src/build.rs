@@ -202,6 +202,7 @@ impl Scenario {
             tracking: self.compensation.tracking,
             init,
             min_step_mm: e.min_step_mm,
+            accumulate: e.accumulate,
             max_delay_ticks: self.compensation.max_delay_ticks,
             alignment: self.compensation.alignment,
             age: self.compensation.age,

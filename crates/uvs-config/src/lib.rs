@@ -5,7 +5,8 @@
 //! three steps, each with one-line errors that name the key and what is allowed:
 //!
 //! 1. parse the TOML, lay it over the base it extends ([`overlay`]), and apply `--set key=value`
-//!    overrides (dotted keys, TOML values);
+//!    overrides (dotted keys, TOML values), and turn quantities stated in physical units
+//!    (seconds, mm/s, ms) into ticks of `pipeline.period_ms` ([`units`]);
 //! 2. deserialize with unknown keys rejected ([`serde_path_to_error`] names the full key);
 //! 3. [`Scenario::validate`] checks every range.
 //!
@@ -18,6 +19,7 @@ mod build;
 mod error;
 pub mod overlay;
 mod sections;
+pub mod units;
 mod validate;
 
 pub use build::STAGE_SERVICES;
@@ -67,6 +69,7 @@ impl Scenario {
         for o in overrides {
             apply_override(&mut table, o)?;
         }
+        units::resolve(&mut table)?;
         let scenario: Scenario = serde_path_to_error::deserialize(toml::Value::Table(table))
             .map_err(|e| ConfigError::Key {
                 key: e.path().to_string(),

@@ -5,7 +5,8 @@
 //! base may extend another. [`read_layered`] reads the chain and lays each file over its base:
 //! a key the file sets replaces the base's, tables merge key by key, and a table whose `kind`
 //! differs from the base's (another plant, path or initial Jacobian) replaces the base's whole,
-//! since its other keys belong to the other variant. A base that cannot be read and a chain
+//! since its other keys belong to the other variant; a quantity stated in other units than the
+//! base's ([`crate::units`]) replaces the base's spelling of it. A base that cannot be read and a chain
 //! that comes back to a file are one-line errors. Overrides are applied after the chain.
 
 use crate::ConfigError;
@@ -91,14 +92,27 @@ pub fn read_layered(path: &Path) -> Result<toml::Table, ConfigError> {
 }
 
 /// Lays `over` on `base`: its keys replace the base's, tables merge key by key, and a table of
-/// another `kind` replaces the base's whole.
+/// another `kind` replaces the base's whole. A key with a twin in other units
+/// ([`crate::units`]) drops the base's twin: the quantity stated last wins, in either unit.
 pub fn lay_over(base: &mut toml::Table, over: toml::Table) {
+    lay_over_at(base, over, "")
+}
+
+fn lay_over_at(base: &mut toml::Table, over: toml::Table, path: &str) {
     for (key, value) in over {
         match (base.get_mut(&key), value) {
             (Some(toml::Value::Table(b)), toml::Value::Table(o)) if same_kind(b, &o) => {
-                lay_over(b, o)
+                let inner = if path.is_empty() {
+                    key.clone()
+                } else {
+                    format!("{path}.{key}")
+                };
+                lay_over_at(b, o, &inner)
             }
             (_, value) => {
+                if let Some(twin) = crate::units::twin_of(path, &key) {
+                    base.remove(twin);
+                }
                 base.insert(key, value);
             }
         }
@@ -131,6 +145,7 @@ pub fn apply_override(root: &mut toml::Table, assignment: &str) -> Result<(), Co
         .unwrap_or_else(|| toml::Value::String(raw.to_owned()));
     let mut parts: Vec<&str> = key.split('.').collect();
     let last = parts.pop().unwrap_or_default();
+    let path = parts.join(".");
     let mut table = root;
     for part in parts {
         let entry = table
@@ -140,6 +155,9 @@ pub fn apply_override(root: &mut toml::Table, assignment: &str) -> Result<(), Co
             key: key.to_owned(),
             reason: format!("{part} is not a table"),
         })?;
+    }
+    if let Some(twin) = crate::units::twin_of(&path, last) {
+        table.remove(twin);
     }
     table.insert(last.to_owned(), value);
     Ok(())

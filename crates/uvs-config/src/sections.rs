@@ -283,6 +283,12 @@ pub struct EstimatorSection {
     pub kind: String,
     /// Updates with ‖Δp‖ below this are skipped, mm.
     pub min_step_mm: f64,
+    /// Motion below `min_step_mm` adds up: a frame too close to the last one used is compared
+    /// with the same one again at the next frame, until the robot has moved enough (default
+    /// false: each pair of frames is one update or none, as in the paper). At a high rate each
+    /// tick moves far less than a frame's noise shows.
+    #[serde(default)]
+    pub accumulate: bool,
     /// Where the initial Ĵ comes from.
     pub init: InitSection,
     /// Broyden's step α ∈ (0, 1].

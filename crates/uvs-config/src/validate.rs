@@ -713,6 +713,13 @@ impl Scenario {
                 &format!("{need} ≤ window ≤ {MAX_WINDOW} for model {:?}", t.model),
             ));
         }
+        if !(1..=1_000_000).contains(&t.spacing) {
+            return Err(range(
+                "compensation.target.spacing",
+                t.spacing,
+                "1 ≤ frames a point ≤ 1000000",
+            ));
+        }
         Ok(())
     }
 }

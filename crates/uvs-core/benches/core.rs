@@ -40,10 +40,12 @@ fn config(method: Method) -> CompensatorConfig<2, 2> {
         target: TargetConfig {
             model: TargetModel::ConstantAcceleration,
             window: 10,
+            spacing: 1,
         },
         tracking: Default::default(),
         init: InitialJacobian::Guess(Matrix2::new(0.4, 0.05, 0.06, -0.35)),
         min_step_mm: 1.0,
+        accumulate: false,
         max_delay_ticks: 16,
         alignment: Default::default(),
         age: Default::default(),

@@ -45,6 +45,9 @@ pub struct CompensatorConfig<const M: usize, const N: usize> {
     pub init: InitialJacobian<M, N>,
     /// Updates with ‖Δp‖ below this (mm) are skipped.
     pub min_step_mm: f64,
+    /// Motion below `min_step_mm` adds up until it is enough for an update (off: each pair of
+    /// frames is one update or none).
+    pub accumulate: bool,
     /// Largest frame delay, in ticks, that odometry is kept for.
     pub max_delay_ticks: usize,
     /// How frames are matched with the odometry of their capture.
@@ -216,7 +219,11 @@ pub struct DelayCompensator<const M: usize, const N: usize> {
     fit: JacobianFit<M, N>,
     target: TargetPredictor<M>,
     init: Init<M, N>,
+    /// The newest frame that showed the robot: (frame number, robot).
     last_robot: Option<(u64, SVector<f64, M>)>,
+    /// The frame the next update's motion is measured from: the newest, or with
+    /// `accumulate` the last one that was followed by enough motion.
+    reference: Option<(u64, SVector<f64, M>)>,
     last_seq: Option<u64>,
     last_outcome: Option<UpdateOutcome>,
     /// The current plan of exploratory moves (columns, mm).
@@ -302,6 +309,7 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             target: TargetPredictor::new(config.target),
             init,
             last_robot: None,
+            reference: None,
             last_seq: None,
             last_outcome: None,
             moves: match &config.init {
@@ -413,7 +421,8 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         {
             seen.push((i, f));
         }
-        if let (Init::Done, Some((s_prev, f_prev))) = (&self.init, self.last_robot) {
+        let mut keep_reference = false;
+        if let (Init::Done, Some((s_prev, f_prev))) = (&self.init, self.reference) {
             let gap = frame.seq - s_prev;
             let df = f - f_prev;
             let aligned = self
@@ -431,10 +440,17 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             if let Some((dp, at)) = dp {
                 let outcome = self.base.update(&df, &dp);
                 self.last_outcome = Some(outcome);
+                // Too little motion to learn from: with `accumulate`, the next frame is compared
+                // with the same reference, so motion adds up until it is informative.
+                keep_reference =
+                    self.config.accumulate && outcome == UpdateOutcome::SkippedSmallMotion;
                 if outcome == UpdateOutcome::Applied && self.config.compensation.fit {
                     self.fit.push(at, *self.base.jacobian());
                 }
             }
+        }
+        if !keep_reference {
+            self.reference = Some((frame.seq, f));
         }
         self.last_robot = Some((frame.seq, f));
     }

@@ -1,6 +1,8 @@
 //! The target predictor: the target is seen in the same delayed frame as the robot, so its
 //! current image position (and its motion over the next tick, the controller's feed-forward) is
-//! predicted with a polynomial in time fitted to its newest observations.
+//! predicted with a polynomial in time fitted to its newest observations. At a high frame rate
+//! each point of the fit is the mean of `spacing` frames, so that a window of at most
+//! [`MAX_WINDOW`] points spans the same time at any rate (and its noise averages out).
 
 use crate::polyfit::{MAX_WINDOW, PolyDesign, PolyFit};
 use nalgebra::SVector;
@@ -34,8 +36,16 @@ impl TargetModel {
 pub struct TargetConfig {
     /// The motion model.
     pub model: TargetModel,
-    /// How many of the newest target observations the model is fitted to.
+    /// How many of the newest points (each the mean of `spacing` frames) the model is fitted
+    /// to.
     pub window: usize,
+    /// Frames averaged into one point of the window (default 1: each frame is a point).
+    #[serde(default = "one")]
+    pub spacing: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl Default for TargetConfig {
@@ -43,6 +53,7 @@ impl Default for TargetConfig {
         Self {
             model: TargetModel::ConstantVelocity,
             window: 4,
+            spacing: 1,
         }
     }
 }
@@ -51,13 +62,19 @@ impl Default for TargetConfig {
 #[derive(Debug, Clone)]
 pub struct TargetPredictor<const M: usize> {
     config: TargetConfig,
-    seqs: [u64; MAX_WINDOW],
+    /// The window's points: the mean frame number and the mean image position of each.
+    times: [f64; MAX_WINDOW],
     points: [SVector<f64, M>; MAX_WINDOW],
     len: usize,
+    /// The frames of the point being gathered: the sums of their numbers and positions, and
+    /// how many.
+    gathering: (f64, SVector<f64, M>, usize),
+    /// The newest frame seen.
+    latest: Option<(u64, SVector<f64, M>)>,
     fits: Option<[PolyFit; M]>,
-    /// The design of the last fit and the frame offsets it was made for: frames usually arrive
+    /// The design of the last fit and the point offsets it was made for: points usually come
     /// evenly spaced, so the design is reused.
-    design: Option<([u64; MAX_WINDOW], usize, PolyDesign)>,
+    design: Option<([f64; MAX_WINDOW], usize, PolyDesign)>,
 }
 
 impl<const M: usize> TargetPredictor<M> {
@@ -65,9 +82,11 @@ impl<const M: usize> TargetPredictor<M> {
     pub fn new(config: TargetConfig) -> Self {
         Self {
             config,
-            seqs: [0; MAX_WINDOW],
+            times: [0.0; MAX_WINDOW],
             points: [SVector::zeros(); MAX_WINDOW],
             len: 0,
+            gathering: (0.0, SVector::zeros(), 0),
+            latest: None,
             fits: None,
             design: None,
         }
@@ -75,23 +94,41 @@ impl<const M: usize> TargetPredictor<M> {
 
     /// Adds an observation of the target in frame `seq`.
     pub fn observe(&mut self, seq: u64, g: SVector<f64, M>) {
+        self.latest = Some((seq, g));
+        let spacing = self.config.spacing.max(1);
+        if spacing == 1 {
+            return self.push(seq as f64, g);
+        }
+        let (times, sum, n) = &mut self.gathering;
+        *times += seq as f64;
+        *sum += g;
+        *n += 1;
+        if *n == spacing {
+            let (t, p) = (*times / spacing as f64, *sum / spacing as f64);
+            self.gathering = (0.0, SVector::zeros(), 0);
+            self.push(t, p);
+        }
+    }
+
+    /// Adds a point at time `t` (ticks) to the window and fits the model again.
+    fn push(&mut self, t: f64, g: SVector<f64, M>) {
         let w = self.config.window.clamp(1, MAX_WINDOW);
         if self.len == w {
-            self.seqs.copy_within(1..w, 0);
+            self.times.copy_within(1..w, 0);
             self.points.copy_within(1..w, 0);
             self.len -= 1;
         }
-        self.seqs[self.len] = seq;
+        self.times[self.len] = t;
         self.points[self.len] = g;
         self.len += 1;
         self.fits = None;
         if self.config.model != TargetModel::None && self.len >= 2 {
-            let newest = self.seqs[self.len - 1];
-            let mut key = [0u64; MAX_WINDOW];
+            let newest = self.times[self.len - 1];
+            let mut key = [0.0; MAX_WINDOW];
             let mut xs = [0.0; MAX_WINDOW];
             for i in 0..self.len {
-                key[i] = newest - self.seqs[i];
-                xs[i] = -(key[i] as f64);
+                key[i] = newest - self.times[i];
+                xs[i] = -key[i];
             }
             let cached = matches!(&self.design, Some((k, l, _)) if *k == key && *l == self.len);
             if !cached {
@@ -121,18 +158,16 @@ impl<const M: usize> TargetPredictor<M> {
 
     /// The newest observation, if any.
     pub fn newest(&self) -> Option<(u64, SVector<f64, M>)> {
-        self.len
-            .checked_sub(1)
-            .map(|i| (self.seqs[i], self.points[i]))
+        self.latest
     }
 
     /// Predicted position at tick `at` and motion over the tick after it.
     pub fn predict(&self, at: u64) -> Option<(SVector<f64, M>, SVector<f64, M>)> {
-        let (newest, g) = self.newest()?;
+        let (_, g) = self.newest()?;
         match &self.fits {
             None => Some((g, SVector::zeros())),
             Some(fits) => {
-                let t = at as f64 - newest as f64;
+                let t = at as f64 - self.times[self.len - 1];
                 let pos = SVector::from_fn(|m, _| fits[m].eval(t));
                 let next = SVector::from_fn(|m, _| fits[m].eval(t + 1.0));
                 Some((pos, next - pos))

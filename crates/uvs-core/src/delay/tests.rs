@@ -15,6 +15,7 @@ fn config(method: Method) -> CompensatorConfig<2, 2> {
         tracking: Default::default(),
         init: InitialJacobian::Explore(Matrix2::identity() * 20.0),
         min_step_mm: 0.5,
+        accumulate: false,
         max_delay_ticks: 8,
         alignment: Default::default(),
         age: Default::default(),
@@ -49,6 +50,7 @@ fn target_predictor_extrapolates_a_constant_velocity() {
     let mut p = TargetPredictor::<2>::new(TargetConfig {
         model: TargetModel::ConstantVelocity,
         window: 4,
+        spacing: 1,
     });
     for s in 0..6u64 {
         p.observe(s, Vector2::new(10.0 + 2.0 * s as f64, 5.0 - s as f64));
@@ -273,6 +275,7 @@ fn config_1d(method: Method, init: InitialJacobian<1, 1>) -> CompensatorConfig<1
         tracking: Default::default(),
         init,
         min_step_mm: 0.5,
+        accumulate: false,
         max_delay_ticks: 8,
         alignment: Default::default(),
         age: Default::default(),
@@ -835,10 +838,12 @@ fn the_target_models_none_and_constant_acceleration() {
     let mut none = TargetPredictor::<2>::new(TargetConfig {
         model: TargetModel::None,
         window: 6,
+        spacing: 1,
     });
     let mut ca = TargetPredictor::<2>::new(TargetConfig {
         model: TargetModel::ConstantAcceleration,
         window: 6,
+        spacing: 1,
     });
     for s in 0..8 {
         none.observe(s, track(s));
@@ -868,6 +873,7 @@ fn an_overflowing_target_prediction_is_not_used() {
     cfg.target = TargetConfig {
         model: TargetModel::ConstantVelocity,
         window: 4,
+        spacing: 1,
     };
     let mut comp = DelayCompensator::new(cfg).unwrap();
     let mut e = None;
