@@ -172,7 +172,7 @@ fn latency_stages_on_further_links_add_their_delay() {
 /// `pipeline.estimate_on = "frame"`: the estimate is computed when the frame arrives, not at
 /// the next robot tick, so a frame is exactly its injected delay old when taken (40 ms = 2
 /// ticks, not 3), every tick still gets its estimate (the run completes), and the paper's
-/// ordering holds. The camera exposes mid-period here: with the default 1 ms phase each frame is
+/// ordering holds. The camera exposes mid-period here: with the default 0.5 ms phase each frame is
 /// released 1 ms after a tick, and a debug build under load (CI) still lost poses now and then
 /// (paper 112 mm once), though clocked services now wake on time; open, see
 /// docs/performance.md.
@@ -208,5 +208,92 @@ fn estimating_on_the_frame_takes_each_frame_on_arrival() {
     assert!(
         lag < 0.2 && age < 10.0,
         "oracle: lag {lag} ticks, age p50 {age} ms: {o}"
+    );
+}
+
+/// The config states its scenario in physical units (README "One scenario at any rate"), so
+/// `pipeline.period_ms` = 20, 10 or 1 is the same motion at 50 Hz, 100 Hz and 1 kHz, the camera
+/// at the same rate: every rate servos, each within 2× of the next slower one. The issue's
+/// 1.5× holds in lock-step (1.05×, asserted in `uvs-inprocess` tests/rates.rs), not always here:
+/// a frame delivered 40.5 ms after its exposure waits for the next tick, so it is taken 60 / 50
+/// / 41 ms after capture at 20 / 10 / 1 ms, and the faster loop is better by that much (3 seeds:
+/// 20 ms 8.4–11.0 mm, 10 ms 6.9–8.5, 1 kHz 5.7–7.4; 20 against 10 ms up to 1.51×).
+/// 1 kHz only in a release build (`cargo test --release`): the debug services of the suite keep
+/// up with 100 Hz but not with 1 kHz (seen: 630–1163 of 2000 periods without a fresh command,
+/// 4–52 ticks skipped). Its gaps are printed, not asserted: on this VM a release 1 kHz run
+/// skipped no tick in most runs but up to 23 in some, and went without a fresh command for
+/// 0.2–8 % of its ticks (README "One scenario at any rate").
+#[test]
+fn the_same_scenario_servos_alike_at_20_10_and_1_ms() {
+    let periods: &[u64] = if cfg!(debug_assertions) {
+        eprintln!("1 kHz skipped: a debug build's pipeline does not keep a 1 ms period");
+        &[20, 10]
+    } else {
+        &[20, 10, 1]
+    };
+    let mut steady = Vec::new();
+    for &period in periods {
+        // One seed at 1 kHz, three at the others (a run the machine did not let keep its
+        // timing is run again, as everywhere here).
+        let seeds = if period == 1 { "1" } else { "3" };
+        let s = run(
+            &format!("rtr{period}x{}", std::process::id()),
+            &[
+                "--seeds",
+                seeds,
+                "--method",
+                "paper",
+                "--set",
+                &format!("pipeline.period_ms={period}"),
+            ],
+        );
+        let paper = num(&s, &["methods", "paper", "steady_rms_mm"]);
+        for r in s["runs"].as_array().expect("runs") {
+            eprintln!("{period} ms: seed {}, gaps {}", r["seed"], r["gaps"]);
+            assert_eq!(r["ticks"].as_u64(), Some(2000 / period), "{period} ms: {r}");
+            assert_eq!(r["complete"], true, "{period} ms: {r}");
+        }
+        eprintln!("{period} ms: paper {paper:.2} mm");
+        assert!(paper < 20.0, "{period} ms: paper {paper} mm");
+        steady.push(paper);
+    }
+    for (w, p) in steady.windows(2).zip(periods.windows(2)) {
+        let (lo, hi) = (w[0].min(w[1]), w[0].max(w[1]));
+        assert!(
+            hi <= 2.0 * lo,
+            "paper {} mm at {} ms, {} mm at {} ms: beyond 2x",
+            w[0],
+            p[0],
+            w[1],
+            p[1]
+        );
+    }
+}
+
+/// `tracking` keeps its lead over `smith` in real time with the camera edge's jitter (40 ± 10
+/// ms) and 10 % of the frames lost (README "Beyond the paper": 2.48 vs 8.10 mm over 5 seeds).
+#[test]
+fn tracking_keeps_its_lead_with_jitter_and_drops() {
+    let s = run(
+        &format!("rtt{}", std::process::id()),
+        &[
+            "--seeds",
+            "1",
+            "--method",
+            "smith",
+            "--method",
+            "tracking",
+            "--set",
+            "pipeline.latency.jitter_ms=10",
+            "--set",
+            "pipeline.latency.drop=0.1",
+        ],
+    );
+    let smith = num(&s, &["methods", "smith", "steady_rms_mm"]);
+    let tracking = num(&s, &["methods", "tracking", "steady_rms_mm"]);
+    eprintln!("jitter 10 ms, 10 % dropped: smith {smith:.2} mm, tracking {tracking:.2} mm");
+    assert!(
+        tracking < 0.6 * smith && tracking < 10.0,
+        "tracking {tracking} mm vs smith {smith} mm"
     );
 }
