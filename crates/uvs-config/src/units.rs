@@ -290,4 +290,48 @@ mod tests {
         assert_eq!(twin_of("estimator.init", "step_mm"), None);
         assert_eq!(twin_of("controller", "sigma_floor"), None);
     }
+
+    mod properties {
+        use super::*;
+        use proptest::prelude::*;
+
+        proptest! {
+            /// Whatever the period, the ticks mean the physical quantity: a duration within half
+            /// a tick, a step of exactly speed × T, a gain that leaves e^(−T/τ) of the error,
+            /// a window of points that spans the stated time within one point.
+            #[test]
+            fn ticks_follow_the_period(
+                period in 0.1f64..100.0,
+                duration in 0.5f64..60.0,
+                speed in 0.0f64..5000.0,
+                tau in 0.001f64..10.0,
+                window in 0.01f64..2.0,
+            ) {
+                let text = format!(
+                    "[pipeline]\nperiod_ms = {period:?}\n[run]\nduration_s = {duration:?}\n\
+                     [target.path]\nspeed_mm_s = {speed:?}\n\
+                     [controller]\ntime_constant_s = {tau:?}\n\
+                     [compensation.target]\nwindow_s = {window:?}\n"
+                );
+                let t = resolved(&text);
+                let tick = period / 1000.0;
+                let steps = t["run"]["steps"].as_integer().unwrap() as f64;
+                prop_assert!((steps * tick - duration).abs() <= tick / 2.0 + 1e-9);
+                let step = t["target"]["path"]["step_mm"].as_float().unwrap();
+                prop_assert!((step - speed * tick).abs() <= 1e-9 * (1.0 + speed));
+                let gain = t["controller"]["gain"].as_float().unwrap();
+                prop_assert!(gain > 0.0 && gain < 1.0);
+                prop_assert!(((1.0 - gain).ln() + tick / tau).abs() <= 1e-9 * (1.0 + tick / tau));
+                let target = &t["compensation"]["target"];
+                let (points, spacing) = (
+                    target["window"].as_integer().unwrap(),
+                    target["spacing"].as_integer().unwrap(),
+                );
+                prop_assert!((1..=MAX_WINDOW as i64).contains(&points) && spacing >= 1);
+                let frames = (window / tick).round().max(1.0);
+                let spanned = (points * spacing) as f64;
+                prop_assert!((spanned - frames).abs() <= spacing as f64 / 2.0 + 1e-9);
+            }
+        }
+    }
 }
