@@ -105,13 +105,14 @@ pub const TWINS: &[Twin] = &[
 
 /// The twin of the key `key` in the table `table` (dotted), if it has one.
 pub fn twin_of(table: &str, key: &str) -> Option<&'static str> {
-    TWINS.iter().find_map(|t| {
-        (t.table == table).then_some(()).and_then(|()| match key {
+    TWINS
+        .iter()
+        .filter(|t| t.table == table)
+        .find_map(|t| match key {
             k if k == t.ticks => Some(t.physical),
             k if k == t.physical => Some(t.ticks),
             _ => None,
         })
-    })
 }
 
 /// Turns every physical spelling in `root` into its per-tick twin (see the module's

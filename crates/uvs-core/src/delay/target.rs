@@ -96,9 +96,6 @@ impl<const M: usize> TargetPredictor<M> {
     pub fn observe(&mut self, seq: u64, g: SVector<f64, M>) {
         self.latest = Some((seq, g));
         let spacing = self.config.spacing.max(1);
-        if spacing == 1 {
-            return self.push(seq as f64, g);
-        }
         let (times, sum, n) = &mut self.gathering;
         *times += seq as f64;
         *sum += g;

@@ -60,6 +60,34 @@ fn target_predictor_extrapolates_a_constant_velocity() {
     assert!((motion - Vector2::new(2.0, -1.0)).norm() < 1e-9);
 }
 
+/// Points of several frames each (a high frame rate): a quadratic track is still predicted
+/// exactly from the means, and the newest frame is the one not yet in a point.
+#[test]
+fn target_predictor_averages_spacing_frames_into_each_point() {
+    let mut p = TargetPredictor::<2>::new(TargetConfig {
+        model: TargetModel::ConstantAcceleration,
+        window: 5,
+        spacing: 4,
+    });
+    let track = |s: f64| Vector2::new(3.0 + 0.5 * s + 0.01 * s * s, 7.0 - 0.2 * s);
+    for s in 0..42u64 {
+        p.observe(s, track(s as f64));
+    }
+    assert_eq!(p.newest(), Some((41, track(41.0))));
+    let (pos, motion) = p.predict(60).unwrap();
+    // The mean of four frames of a quadratic is off its midpoint by a × var(t) = 0.01 × 1.25.
+    let bias = Vector2::new(0.01 * 1.25, 0.0);
+    assert!(
+        (pos - track(60.0) - bias).norm() < 1e-6,
+        "{pos} vs {}",
+        track(60.0)
+    );
+    assert!(
+        (motion - (track(61.0) - track(60.0))).norm() < 1e-6,
+        "{motion}"
+    );
+}
+
 /// Drives a compensator on a linear camera (constant J) with delay h, robot moving along a
 /// curve, and returns the estimate at the end.
 fn run_linear(method: Method, h: u64) -> (Estimate<2, 2>, Matrix2<f64>, Vector2<f64>) {
