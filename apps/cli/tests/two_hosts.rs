@@ -195,10 +195,10 @@ fn a_camera_on_another_host_servos_over_zenoh_tcp() {
 }
 
 /// With the camera host's clock 37 ms ahead, the bridge measures the offset within 1 ms, the
-/// probe's table says so, and the frames' ages on arrival are within 1 ms of those of the run
-/// without the offset. The latency stage releases a frame 40 ms after its stamp, so the ages
-/// alone would not see a stamp left 37 ms ahead; the `camera → bridge` hop would (negative,
-/// read as 0), so it is checked too.
+/// probe's table says so, and the frames' ages on arrival are within the offsets' bounds (and
+/// 2 ms) of those of the run without the offset. The latency stage releases a frame 40 ms
+/// after its stamp, so the ages alone would not see a stamp left 37 ms ahead; the
+/// `camera → bridge` hop would (negative, read as 0), so it is checked too.
 #[test]
 fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_hosts_clock() {
     let Some(hosts) = hosts("o") else { return };
@@ -255,9 +255,14 @@ fn a_camera_hosts_clock_37_ms_ahead_is_measured_and_its_stamps_read_on_this_host
         age(&plain, "arrival_ms_p50"),
         age(&skewed, "arrival_ms_p50"),
     );
+    // Each offset is known within its bound, and a debug build's hops vary by about a ms from
+    // run to run (CI saw 41.92 against 42.99 ms, with bounds of 1.04 and 1.14 ms): the ages
+    // may differ by the bounds and 2 ms more, far below the 37 ms a stamp read unconverted
+    // would add.
+    let tolerance = b0 + b37 + 2.0;
     assert!(
-        (a37 - a0).abs() < 1.0,
-        "ages on arrival p50 {a37} ms with the offset, {a0} ms without"
+        (a37 - a0).abs() < tolerance,
+        "ages on arrival p50 {a37} ms with the offset, {a0} ms without (tolerance {tolerance} ms)"
     );
     // A frame crosses the link in no time at all only if its stamp were read 37 ms ahead.
     assert!(hop > 0.0, "camera → bridge p50 {hop} µs with the offset");
