@@ -297,3 +297,64 @@ fn tracking_keeps_its_lead_with_jitter_and_drops() {
         "tracking {tracking} mm vs smith {smith} mm"
     );
 }
+
+/// Frame ages estimated in real time (issue 15, item 4): the camera's numbers scrambled, the
+/// link jittered (40 ± 10 ms) and lossy (10 %), `compensation.alignment = "estimated"` finds
+/// each frame's capture from the image motion, the odometry and where in its tick the frame
+/// arrived, and servos as well as the same run aligned by honest numbers. The camera exposes
+/// 5 ms into the robot's tick: at 0.5 ms a robot tick that starts a little late leaves some
+/// exposures showing the pose before it, a frame whose image lags its exposure by a tick
+/// (README "Frame ages in real time").
+#[test]
+fn estimated_ages_servo_as_honest_numbers_do_with_jitter_and_drops() {
+    let link = [
+        "--set",
+        "pipeline.latency.jitter_ms=10",
+        "--set",
+        "pipeline.latency.drop=0.1",
+        "--set",
+        "pipeline.camera_phase_ms=5",
+    ];
+    let methods = ["--seeds", "3", "--method", "smith", "--method", "tracking"];
+    let args = |extra: &[&'static str]| -> Vec<&'static str> {
+        methods.iter().chain(&link).chain(extra).copied().collect()
+    };
+    let honest = run(&format!("rtah{}", std::process::id()), &args(&[]));
+    let estimated = run(
+        &format!("rtae{}", std::process::id()),
+        &args(&[
+            "--set",
+            "camera.sequence=\"scrambled\"",
+            "--set",
+            "compensation.alignment=\"estimated\"",
+        ]),
+    );
+    for m in ["smith", "tracking"] {
+        let (s, e) = (
+            num(&honest, &["methods", m, "steady_rms_mm"]),
+            num(&estimated, &["methods", m, "steady_rms_mm"]),
+        );
+        let lag = |v: &serde_json::Value, end: &str| num(v, &["measured_delay", m, end]);
+        eprintln!(
+            "{m}: steady {s:.2} mm with honest numbers, {e:.2} mm estimated; ticks a frame waited {}–{} and {}–{}",
+            lag(&honest, "lag_ticks_min"),
+            lag(&honest, "lag_ticks_max"),
+            lag(&estimated, "lag_ticks_min"),
+            lag(&estimated, "lag_ticks_max"),
+        );
+        assert_eq!(
+            num(&estimated, &["methods", m, "diverged_runs"]),
+            0.0,
+            "{m}: {estimated}"
+        );
+        // A frame is never taken in the tick it was captured in, nor given a capture after it
+        // arrived: the youngest a frame can be given is a tick.
+        assert!(lag(&estimated, "lag_ticks_min") >= 1.0, "{m}: {estimated}");
+        // Within 10 %, and half a millimetre more: two real-time runs of one scenario differ
+        // by about that much (tracking, honest numbers, 3 seeds: 2.33–2.68 mm here).
+        assert!(
+            e <= 1.1 * s + 0.5,
+            "{m}: {e} mm estimated vs {s} mm with honest numbers"
+        );
+    }
+}

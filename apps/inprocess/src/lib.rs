@@ -79,6 +79,7 @@ impl Eye {
                     seq: k,
                     robot: seen.and_then(|d| d.robot.ok()).map(|d| d.centroid),
                     target: seen.and_then(|d| d.target.ok()).map(|d| d.centroid),
+                    arrival: None,
                 }
             }
         }

@@ -67,6 +67,7 @@ fn steady_state_ticks_allocate_nothing() {
                         seq: k,
                         robot: d.robot.ok().map(|d| d.centroid),
                         target: d.target.ok().map(|d| d.centroid),
+                        arrival: None,
                     }
                 } else {
                     direct.observe(k, &robot, &target)

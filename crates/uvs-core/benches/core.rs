@@ -71,6 +71,7 @@ fn bench_compensator(c: &mut Criterion) {
                         seq: s,
                         robot: Some(image(&ring(s))),
                         target: Some(image(&ring(s)) + Vector2::new(1.0, 1.0)),
+                        arrival: None,
                     };
                     let odo = OdometryReading {
                         seq: k,

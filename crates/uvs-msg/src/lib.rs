@@ -680,6 +680,7 @@ impl Features {
             seq,
             robot: (self.robot_found != 0).then(|| Vec2::from(self.robot)),
             target: (self.target_found != 0).then(|| Vec2::from(self.target)),
+            arrival: None,
         })
     }
 
@@ -862,8 +863,12 @@ pub struct FrameRecord {
     pub robot_found: u8,
     /// 1 if the target marker was found.
     pub target_found: u8,
+    /// 1 if `arrival` holds the frame's arrival.
+    pub arrival_known: u8,
     /// Padding.
-    pub reserved: [u8; 6],
+    pub reserved: [u8; 5],
+    /// When the frame reached the estimator, ticks (see [`FrameFeatures::arrival`]).
+    pub arrival: f64,
 }
 
 impl FrameRecord {
@@ -875,7 +880,9 @@ impl FrameRecord {
             target: f.target.map_or([0.0; 2], |v| [v.x, v.y]),
             robot_found: f.robot.is_some() as u8,
             target_found: f.target.is_some() as u8,
-            reserved: [0; 6],
+            arrival_known: f.arrival.is_some() as u8,
+            reserved: [0; 5],
+            arrival: f.arrival.unwrap_or(0.0),
         }
     }
 
@@ -885,6 +892,7 @@ impl FrameRecord {
             seq: self.seq,
             robot: (self.robot_found != 0).then(|| Vec2::from(self.robot)),
             target: (self.target_found != 0).then(|| Vec2::from(self.target)),
+            arrival: (self.arrival_known != 0).then_some(self.arrival),
         }
     }
 }
@@ -999,6 +1007,7 @@ mod tests {
             seq: 4,
             robot: Some(Vec2::new(1.0, 2.0)),
             target: None,
+            arrival: None,
         };
         let mut h = Header::new(6);
         h.frame_seq = 4;

@@ -61,6 +61,8 @@ pub struct JournalFrame {
     pub robot: Option<[f64; 2]>,
     /// Target marker, px.
     pub target: Option<[f64; 2]>,
+    /// When it reached the estimator, ticks (real time).
+    pub arrival: Option<f64>,
 }
 
 /// One tick of the estimator's journal: what its stage took.
@@ -88,6 +90,7 @@ impl JournalStep {
                     seq: f.seq,
                     robot: f.robot.map(|v| [v.x, v.y]),
                     target: f.target.map(|v| [v.x, v.y]),
+                    arrival: f.arrival,
                 })
                 .collect(),
             true_j: (input.has_true_j != 0).then_some(input.true_j),
@@ -110,6 +113,7 @@ impl JournalStep {
                 seq: f.seq,
                 robot: f.robot.map(Vec2::from),
                 target: f.target.map(Vec2::from),
+                arrival: f.arrival,
             })
             .collect()
     }
@@ -143,7 +147,7 @@ pub struct Resume {
 }
 
 /// Magic and version at the start of a resume file.
-const MAGIC: &[u8; 8] = b"uvsres01";
+const MAGIC: &[u8; 8] = b"uvsres02";
 
 impl Resume {
     /// The run's method.
@@ -215,6 +219,7 @@ mod tests {
                     seq: 0,
                     robot: Some([320.125, 1.0 / 7.0]),
                     target: None,
+                    arrival: Some(2.0 + 1.0 / 3.0),
                 }],
                 true_j: Some([1.0, 2.0, 3.0, 4.0]),
             }],
@@ -225,7 +230,7 @@ mod tests {
         let path = dir.join("r.bin");
         r.write(&path).expect("write");
         assert_eq!(Resume::read(&path).expect("read"), r);
-        std::fs::write(&path, b"uvsres01\xff\xff").expect("write");
+        std::fs::write(&path, b"uvsres02\xff\xff").expect("write");
         assert!(matches!(
             Resume::read(&path),
             Err(ResumeError::Format { .. })

@@ -57,7 +57,12 @@ impl DirectCamera {
     pub fn observe(&mut self, seq: u64, robot: &Vec2, target: &Vec2) -> FrameFeatures<2> {
         let robot = self.see(robot);
         let target = self.see(target);
-        FrameFeatures { seq, robot, target }
+        FrameFeatures {
+            seq,
+            robot,
+            target,
+            arrival: None,
+        }
     }
 }
 

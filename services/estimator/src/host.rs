@@ -37,6 +37,9 @@ struct Run {
     truths: [Option<Truth>; TRUTHS],
     /// Real time: the frames that arrived since the last tick, oldest first.
     pending: Vec<FrameFeatures<2>>,
+    /// Real time: when tick 0 began on the robot's clock (from the odometry's tick stamps, which
+    /// keep to a grid of periods), once an odometry sample came.
+    origin_ns: Option<u64>,
     /// Real time, frame mode: when the run's last tick ends (CLOCK_MONOTONIC ns), while it
     /// waits for its frame (no next tick will end it).
     last_end_ns: Option<u64>,
@@ -114,6 +117,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     truth: None,
                     truths: [None; TRUTHS],
                     pending: Vec::with_capacity(MAX_PENDING),
+                    origin_ns: None,
                     last_end_ns: None,
                 });
             }
@@ -133,8 +137,13 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             }
             if realtime {
                 // Real time: every frame since the last tick is taken, in order; the
-                // newest one's header goes on with the estimate.
-                if let Some(frame) = f.to_frame() {
+                // newest one's header goes on with the estimate. Each keeps when it came (its
+                // last hop's publication), in ticks of the robot's clock.
+                if let Some(mut frame) = f.to_frame() {
+                    frame.arrival = r
+                        .origin_ns
+                        .zip(f.header.hops().last())
+                        .map(|(o, h)| (h.publish_ns as i64 - o as i64) as f64 / period_ns as f64);
                     if r.pending.len() == MAX_PENDING {
                         r.pending.remove(0);
                     }
@@ -223,6 +232,9 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             while let Some(o) = odometry.receive()? {
                 if o.run != r.run || o.header.tick < r.next_tick {
                     continue;
+                }
+                if r.origin_ns.is_none() && o.header.tick_ns != 0 {
+                    r.origin_ns = Some(o.header.tick_ns - o.header.tick * period_ns);
                 }
                 match estimate_on {
                     // With the newest features there are.

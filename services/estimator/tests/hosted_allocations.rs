@@ -61,6 +61,7 @@ fn a_real_time_estimator_with_its_journal_allocates_only_inside_iceoryx2() {
                 seq,
                 robot: Some(Vec2::new(300.0 + seq as f64, 200.0)),
                 target: Some(Vec2::new(310.0, 190.0 + seq as f64)),
+                arrival: None,
             };
             features
                 .send(Features::from_frame(h, 0, Some(&frame)))

@@ -69,6 +69,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                                 seq,
                                 robot: d.robot.ok().map(|d| d.centroid),
                                 target: d.target.ok().map(|d| d.centroid),
+                                arrival: None,
                             }),
                             Err(e) => {
                                 bad_frames += 1;
@@ -77,6 +78,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                                     seq,
                                     robot: None,
                                     target: None,
+                                    arrival: None,
                                 })
                             }
                         }
@@ -93,6 +95,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                             seq,
                             robot: None,
                             target: None,
+                            arrival: None,
                         })
                     }
                     _ => None,

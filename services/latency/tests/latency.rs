@@ -93,6 +93,7 @@ fn direct_features_are_delayed_too_and_the_oracle_gets_them_undelayed() {
                 seq: k,
                 robot: Some(uvs_core::Vec2::new(k as f64 + 0.25, 1.0 / (k as f64 + 3.0))),
                 target: None,
+                arrival: None,
             };
             input
                 .send(Features::from_frame(header, run, Some(&f)))
@@ -164,6 +165,7 @@ fn real_time_releases_each_sample_its_delay_after_capture_and_drops_what_the_see
             seq: k,
             robot: Some(uvs_core::Vec2::new(k as f64, 0.5)),
             target: None,
+            arrival: None,
         };
         input
             .send(Features::from_frame(header, 0, Some(&f)))

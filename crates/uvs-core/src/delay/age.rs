@@ -108,6 +108,10 @@ const LOCK_PRIOR: f64 = -20.0;
 /// Log-belief of the ages a tick off the one locked on the exploratory moves.
 const JITTER_PRIOR: f64 = -3.0;
 
+/// The most ticks after its tick that the robot may execute the first exploratory move (a
+/// command that came late) for a lock on the moves.
+const MAX_LATE_MOVE: u64 = 4;
+
 /// A frame of the exploratory moves moved by this many sigmas of an image change's noise.
 const MOVE_SIGMAS: f64 = 3.0;
 
@@ -121,6 +125,22 @@ const EXTRA_TICK_COST: f64 = 0.1;
 
 /// No age's log-belief falls further below the best than this.
 const BELIEF_FLOOR: f64 = -60.0;
+
+/// Forgetting factor, per frame, of the arrival phase's mean and variance ([`ArrivalPhase`]).
+const PHASE_FORGETTING: f64 = 0.95;
+
+/// The arrival phase's variance never falls below this, ticks² (a twentieth of a tick).
+const PHASE_VAR_FLOOR: f64 = 0.05 * 0.05;
+
+/// The most an arrival phase that misfits costs a state, nats: enough to settle the ages that
+/// the motion leaves as likely (within [`EVIDENCE_DEAD_ZONE`]), too little to overrule a clear
+/// fit of the motion (a frame held up on its way has a phase far off the usual).
+const PHASE_COST_CAP: f64 = 4.0;
+
+/// A phase residual is clipped to this many standard deviations before it updates the mean and
+/// variance (a frame held up once moves them little; a latency that really changed, over a few
+/// frames).
+const PHASE_CLIP_SIGMAS: f64 = 3.0;
 
 /// Forgetting factor, per frame, of the squared errors seen (`residual_var`).
 const RESIDUAL_FORGETTING: f64 = 0.95;
@@ -157,6 +177,79 @@ struct Reference<const M: usize> {
     belief: Belief,
 }
 
+/// Where in its tick a frame arrives, given its place in the jitter window (real time only):
+/// for a frame taken at tick k with offset o = age − base, its phase is `arrival − k + o`
+/// (its latency less the base, ticks), the same for every frame but for the link's jitter.
+/// The motion tells ages apart only relative to one another (a whole run of frames a tick
+/// off fits the motion as well, but for the path's curvature); the phase tells them apart
+/// absolutely, so the frames of a jittered link keep their own ages within the window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ArrivalPhase {
+    /// Its mean, ticks.
+    mean: f64,
+    /// Its variance, ticks² (at least [`PHASE_VAR_FLOOR`]).
+    var: f64,
+    /// The frames it was drawn from (while few, each weighs as much as every other).
+    frames: usize,
+}
+
+impl ArrivalPhase {
+    /// The phase of the frames given their captures at a lock, from their latencies
+    /// (arrival − capture, ticks) and the jitter window's base. `None` without arrival times
+    /// (lock-step). A window wider than one age spreads the phase over about a tick.
+    fn at_lock(latencies: &Moments, base: usize, jitter: usize) -> Option<Self> {
+        let (mean, sample) = latencies.mean_var()?;
+        let spread = if jitter > 0 { 1.0 / 12.0 } else { 0.0 };
+        Some(Self {
+            mean: mean - base as f64,
+            var: sample.max(spread).max(PHASE_VAR_FLOOR),
+            frames: latencies.n,
+        })
+    }
+
+    /// The log-cost of a frame that arrived at `arrived` and was taken at tick `taken` having
+    /// offset `offset` in its window: half its squared z-score, at most [`PHASE_COST_CAP`].
+    fn cost(&self, arrived: f64, taken: u64, offset: usize) -> f64 {
+        let r = arrived - taken as f64 + offset as f64 - self.mean;
+        (0.5 * r * r / self.var).min(PHASE_COST_CAP)
+    }
+
+    /// Takes the phase of a frame given its offset (its residual clipped first).
+    fn update(&mut self, arrived: f64, taken: u64, offset: usize) {
+        let limit = PHASE_CLIP_SIGMAS * self.var.sqrt();
+        let r = (arrived - taken as f64 + offset as f64 - self.mean).clamp(-limit, limit);
+        self.frames += 1;
+        let a = (1.0 - PHASE_FORGETTING).max(1.0 / self.frames as f64);
+        self.mean += a * r;
+        self.var = ((1.0 - a) * self.var + a * r * r).max(PHASE_VAR_FLOOR);
+    }
+}
+
+/// Count, sum and sum of squares of some numbers.
+#[derive(Debug, Clone, Copy, Default)]
+struct Moments {
+    n: usize,
+    sum: f64,
+    sum_sq: f64,
+}
+
+impl Moments {
+    /// Adds `x`.
+    fn push(&mut self, x: f64) {
+        self.n += 1;
+        self.sum += x;
+        self.sum_sq += x * x;
+    }
+
+    /// The mean and the (population) variance, if any number was added.
+    fn mean_var(&self) -> Option<(f64, f64)> {
+        (self.n > 0).then(|| {
+            let mean = self.sum / self.n as f64;
+            (mean, (self.sum_sq / self.n as f64 - mean * mean).max(0.0))
+        })
+    }
+}
+
 /// Estimates the age of frames that carry no trustworthy stamp (see the module docs).
 #[derive(Debug, Clone)]
 pub struct FrameAgeEstimator<const M: usize, const N: usize> {
@@ -182,6 +275,8 @@ pub struct FrameAgeEstimator<const M: usize, const N: usize> {
     /// The mean squared error per image coordinate of the chosen ages' pairs, forgotten by
     /// [`RESIDUAL_FORGETTING`] a frame: the noise actually seen, when it exceeds the model's.
     residual_var: f64,
+    /// Real time: where in their tick the frames arrive (from the lock on).
+    phase: Option<ArrivalPhase>,
     /// Frames given their capture tick, waiting to be taken.
     ready: VecDeque<FrameFeatures<M>>,
 }
@@ -202,6 +297,7 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             in_tick: (u64::MAX, 0),
             last_capture: None,
             residual_var: 0.0,
+            phase: None,
             ready: VecDeque::with_capacity(keep),
         }
     }
@@ -243,18 +339,45 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
                 self.unlocked.pop_front();
             }
             self.unlocked.push_back((arrival, *frame));
-            if !moves_from.is_some_and(|start| self.lock_on_moves(start)) {
+            // Frames that carry their arrival times (real time) lock on the moves alone while
+            // a round of them is under way: the candidates' scores assume one age for all the
+            // kept frames, and the captures of a jittered link's frames that this gets wrong
+            // would anchor the arrival phase a fraction of a tick off.
+            let locked = match moves_from {
+                Some(start) => self.lock_on_moves(start, odometry) || frame.arrival.is_some(),
+                None => false,
+            };
+            if !locked {
                 self.try_lock(odometry);
             }
             return;
         }
         let robot = frame.robot.filter(crate::all_finite);
         if let (Some(j), Some(f)) = (jacobian, robot) {
-            self.follow(arrival, &f, j, odometry);
-        } else if let (Some(reference), Some(f)) = (&mut self.reference, robot) {
-            // Exploring still (no Ĵ yet): the locked age holds.
-            reference.arrival = arrival;
-            reference.image = f;
+            self.follow(arrival, frame.arrival, &f, j, odometry);
+        } else if let Some(f) = robot.filter(|_| self.reference.is_some()) {
+            // Exploring still (no Ĵ yet): the locked base holds, and the arrival phase (real
+            // time) places the frame within its window.
+            let mut placed = false;
+            if let (Some(phase), Some(arrived)) = (self.phase.as_mut(), frame.arrival) {
+                let fits = |o: usize| phase.cost(arrived, arrival, o);
+                let causal = |&o: &usize| (arrival as f64 - (self.base + o) as f64) <= arrived;
+                let offset = (0..=self.jitter.min(self.max_age - self.base))
+                    .filter(causal)
+                    .min_by(|&a, &b| fits(a).total_cmp(&fits(b)))
+                    .unwrap_or(0);
+                phase.update(arrived, arrival, offset);
+                self.age = self.base + offset;
+                placed = true;
+            }
+            let belief = self.belief_around(self.age, self.base, JITTER_PRIOR);
+            if let Some(reference) = self.reference.as_mut() {
+                reference.arrival = arrival;
+                reference.image = f;
+                if placed {
+                    reference.belief = belief;
+                }
+            }
         }
         self.release(arrival, frame);
     }
@@ -275,6 +398,7 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         self.in_tick = (u64::MAX, 0);
         self.last_capture = None;
         self.residual_var = 0.0;
+        self.phase = None;
     }
 
     /// The frame arrived at `arrival`, given the current age, as ready (unless that would not
@@ -362,12 +486,13 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
 
     /// Locks on a round of N exploratory moves that began at tick `start`: among the robot's
     /// frames that arrived since, the first N in a row that each moved (by more than
-    /// [`MOVE_SIGMAS`] noise sigmas of an image change) are the frames of ticks start + 1 …
-    /// start + N, the one before them that of tick `start`, and those after them follow one a
-    /// tick. True if it locked. Unlike the candidates' scores this needs no constant delay:
+    /// [`MOVE_SIGMAS`] noise sigmas of an image change) are the frames of the N ticks at which
+    /// the odometry moved (start + 1 … start + N, or later by up to [`MAX_LATE_MOVE`] ticks
+    /// when the robot executed the first move late), the one before them that of the tick
+    /// before, and those after them follow one a tick. True if it locked. Unlike the candidates' scores this needs no constant delay:
     /// a jitter that brings two frames in one tick changes nothing. A frame of the moves that
     /// was lost merges two moves into one, and nothing is locked on that round.
-    fn lock_on_moves(&mut self, start: u64) -> bool {
+    fn lock_on_moves(&mut self, start: u64, odometry: &OdometryRing<N>) -> bool {
         let threshold = MOVE_SIGMAS * std::f64::consts::SQRT_2 * self.config.pixel_sigma_px;
         let robot = |(arrival, frame): &Arrival<M>| {
             (*arrival >= start)
@@ -391,13 +516,28 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         let Some(first) = first.filter(|_| in_a_row == N) else {
             return false;
         };
-        // Frame `first` is the frame of tick `start`.
-        let Some(oldest) = start.checked_sub(first as u64) else {
+        // The moves as the odometry saw them: N ticks in a row from the first that moved (the
+        // move of tick `start` shows at start + 1 unless the robot executed it late).
+        let moved_at = |t: u64| {
+            t.checked_sub(1)
+                .and_then(|before| Some((odometry.get(t)?, odometry.get(before)?)))
+                .is_some_and(|(p, p0)| p != p0)
+        };
+        let Some(first_move) = (start + 1..=start + 1 + MAX_LATE_MOVE).find(|&t| moved_at(t))
+        else {
+            return false;
+        };
+        if !(first_move..first_move + N as u64).all(moved_at) {
+            return false;
+        }
+        // Frame `first` is the frame of the tick before the first move.
+        let Some(oldest) = (first_move - 1).checked_sub(first as u64) else {
             return false;
         };
         let kept = std::mem::take(&mut self.unlocked);
         let mut newest = None;
         let mut youngest = usize::MAX;
+        let mut latencies = Moments::default();
         let shown = kept.iter().filter(|entry| robot(entry).is_some());
         for (index, (arrival, frame)) in shown.enumerate() {
             // One a tick, but never younger than it arrived.
@@ -405,6 +545,14 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             if self.push_ready(capture, frame) {
                 newest = Some((*arrival, capture, frame.robot));
                 youngest = youngest.min((arrival - capture) as usize);
+                // The latencies of the frames whose captures are certain: the moves' and the
+                // one before them.
+                if let Some(arrived) = frame
+                    .arrival
+                    .filter(|_| (first..=first + N).contains(&index))
+                {
+                    latencies.push(arrived - capture as f64);
+                }
             }
         }
         self.unlocked = kept;
@@ -422,6 +570,7 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         self.base = youngest
             .min(self.age)
             .max(self.age.saturating_sub(self.jitter));
+        self.time_window(&latencies);
         // The newest frame's age, with a tick either way as likely as a jitter makes it.
         self.reference = Some(Reference {
             arrival,
@@ -429,6 +578,26 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             belief: self.belief_around(self.age, self.base, JITTER_PRIOR),
         });
         true
+    }
+
+    /// At a lock, with the latencies (arrival − capture, ticks) of the frames given their
+    /// captures: where the frames carry arrival times (real time), the jitter window is made
+    /// as wide as it may be ([`MAX_JITTER`]) and centred on the ages those latencies make
+    /// (a frame is taken at the first tick after it arrived, half a tick later on average),
+    /// and the arrival phase is anchored there. The phase, not the window's edges, then tells
+    /// the ages within it apart: the few frames of a lock need not show the window's width,
+    /// nor where it begins.
+    fn time_window(&mut self, latencies: &Moments) {
+        let Some((mean, _)) = latencies.mean_var() else {
+            return;
+        };
+        let width = MAX_JITTER.min(self.max_age);
+        let centred = (mean + 0.5 - width as f64 / 2.0).round().max(0.0) as usize;
+        let base = centred.min(self.max_age - width);
+        // The newest frame's age stays within the window.
+        self.base = base.max(self.age.saturating_sub(width)).min(self.age);
+        self.jitter = width;
+        self.phase = ArrivalPhase::at_lock(latencies, self.base, self.jitter);
     }
 
     /// Locks the ages once one candidate explains the kept frames' motion and no other comes
@@ -480,10 +649,15 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         // The noise the still frames showed, the error floor to begin with.
         self.residual_var = mse[best];
         let kept = std::mem::take(&mut self.unlocked);
+        let mut latencies = Moments::default();
         for (arrival, frame) in &kept {
             self.release(*arrival, frame);
+            if let Some(arrived) = frame.arrival {
+                latencies.push(arrived - *arrival as f64 + best as f64);
+            }
         }
-        let belief = self.belief_around(best, best, LOCK_PRIOR);
+        self.time_window(&latencies);
+        let belief = self.belief_around(self.age, self.base, LOCK_PRIOR);
         self.reference = kept.iter().rev().find_map(|(arrival, frame)| {
             frame
                 .robot
@@ -503,10 +677,13 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
     /// `change_prob` (and [`EXTRA_TICK_COST`] a further tick); within the window every age is
     /// as likely a priori (a jittered
     /// link brings ages that differ frame to frame, and a cost on each would drag the filter
-    /// off the true ages whenever two frames share a tick).
+    /// off the true ages whenever two frames share a tick). In real time, where the frame
+    /// `arrived` at a known time, each state also costs its misfit of the arrival phase
+    /// ([`ArrivalPhase::cost`]), which tells the ages within the window apart.
     fn follow(
         &mut self,
         arrival: u64,
+        arrived: Option<f64>,
         image: &SVector<f64, M>,
         jacobian: &SMatrix<f64, M, N>,
         odometry: &OdometryRing<N>,
@@ -535,7 +712,8 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         let mut errors = [[0.0; MAX_AGE + 1]; MAX_AGE + 1];
         for d in 0..ages {
             let capture = arrival as i64 - d as i64;
-            if capture < 0 {
+            // Never captured after it arrived (real time: its arrival time says when).
+            if capture < 0 || arrived.is_some_and(|a| (capture as f64) > a) {
                 continue;
             }
             let Some(p) = Self::position(odometry, capture) else {
@@ -568,6 +746,13 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         for l in log_l.iter_mut().flatten().filter(|l| l.is_finite()) {
             *l = (*l + EVIDENCE_DEAD_ZONE).min(most);
         }
+        // The arrival phase's misfit of each offset within the window (none in lock-step).
+        let mut phase_cost = [0.0; MAX_JITTER + 1];
+        if let (Some(phase), Some(arrived)) = (self.phase, arrived) {
+            for (o, c) in phase_cost.iter_mut().enumerate().take(self.jitter + 1) {
+                *c = phase.cost(arrived, arrival, o);
+            }
+        }
         let mut belief = [[f64::NEG_INFINITY; MAX_JITTER + 1]; MAX_AGE + 1];
         // Each state's best predecessor's squared error per coordinate.
         let mut error = [[0.0; MAX_JITTER + 1]; MAX_AGE + 1];
@@ -585,7 +770,7 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
                             0 => 0.0,
                             n => change_cost + EXTRA_TICK_COST * (n - 1) as f64,
                         };
-                        let score = prior - cost + l;
+                        let score = prior - cost + l - phase_cost[o];
                         if score > belief[b][o] {
                             belief[b][o] = score;
                             error[b][o] = errors[d][b0 + o0];
@@ -621,6 +806,9 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             }
         }
         (self.base, self.age) = (base, base + offset);
+        if let (Some(phase), Some(arrived)) = (self.phase.as_mut(), arrived) {
+            phase.update(arrived, arrival, offset);
+        }
         self.residual_var = RESIDUAL_FORGETTING * self.residual_var
             + (1.0 - RESIDUAL_FORGETTING) * error[base][offset];
         self.reference = Some(Reference {
@@ -682,6 +870,19 @@ mod tests {
         speed: f64,
         told_moves: bool,
     ) -> Vec<(u64, u64, u64)> {
+        run_timed(j, j_hat, arrival, |_| None, ticks, speed, told_moves)
+    }
+
+    /// [`run_with`] with each frame of tick c stamped as arrived at `arrived(c)` (ticks).
+    fn run_timed(
+        j: Matrix2<f64>,
+        j_hat: Matrix2<f64>,
+        arrival: impl Fn(u64) -> u64,
+        arrived: impl Fn(u64) -> Option<f64>,
+        ticks: u64,
+        speed: f64,
+        told_moves: bool,
+    ) -> Vec<(u64, u64, u64)> {
         let mut ages = FrameAgeEstimator::<2, 2>::new(AgeConfig::default(), 16);
         let mut odometry = OdometryRing::<2>::new(64);
         let mut out = Vec::new();
@@ -702,6 +903,7 @@ mod tests {
                     seq: 0,
                     robot: Some(f),
                     target: Some(Vector2::new(c as f64, 0.0)),
+                    arrival: arrived(c),
                 };
                 let servoing = k >= 14;
                 let moves_from = (told_moves && !servoing).then_some(5);
@@ -778,6 +980,59 @@ mod tests {
         assert!(longest <= 4, "{longest} wrong in a row: {wrong:?}");
     }
 
+    /// A link of 30–50 ms at 20 ms ticks, in capture order: the frame of tick c arrives at
+    /// c + 1.5 + u (u drawn in [0, 1) per frame, never before the frame before) and is taken
+    /// at the first tick from then on.
+    fn timed_arrival(c: u64) -> f64 {
+        (0..=c)
+            .map(|i| i as f64 + 1.5 + uniform(i))
+            .fold(0.0, f64::max)
+    }
+
+    /// A number in [0, 1) drawn for `i` (splitmix64), independent from one `i` to the next.
+    fn uniform(i: u64) -> f64 {
+        let mut z = i.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        (z ^ (z >> 31)) as f64 / 2f64.powi(64)
+    }
+
+    /// The jitter of [`timed_arrival`] over a long, slow, smooth run with a biased Ĵ: the
+    /// motion tells ages a tick apart from one another only relatively, so without arrival
+    /// times a run of frames a tick off goes unnoticed until the window's edge; where in its
+    /// tick each frame arrived tells them apart.
+    #[test]
+    fn arrival_times_keep_every_jittered_frame_at_its_own_age() {
+        let j = Matrix2::new(0.44, 0.05, -0.03, 0.31);
+        let turn = nalgebra::Rotation2::new(0.1);
+        let j_hat = turn.matrix() * j * 0.9;
+        let taken = |c: u64| timed_arrival(c).ceil() as u64;
+        let wrong = |out: &[(u64, u64, u64)]| out.iter().filter(|(_, c, e)| c != e).count();
+        let blind = run_with(j, j_hat, taken, 400, 4.0, true);
+        let timed = run_timed(j, j_hat, taken, |c| Some(timed_arrival(c)), 400, 4.0, true);
+        eprintln!(
+            "wrong: {} of {} without arrival times, {} of {} with",
+            wrong(&blind),
+            blind.len(),
+            wrong(&timed),
+            timed.len()
+        );
+        assert!(timed.len() >= 380, "{} frames taken", timed.len());
+        // A latency within a tenth of a tick of either end of the link's range reads as well
+        // one tick the other way (1.45 for 2.45): the phase cannot place that frame, and the
+        // motion, while the robot holds still or moves smoothly, may not either.
+        for &(arrival, truth, given) in timed.iter().filter(|(_, c, e)| c != e) {
+            let latency = timed_arrival(truth) - truth as f64;
+            assert!(
+                !(1.6..=2.4).contains(&latency),
+                "the frame of tick {truth} (latency {latency:.3} ticks, taken at {arrival}) given {given}"
+            );
+        }
+        assert!(wrong(&timed) * 100 <= timed.len(), "{timed:?}");
+        // Measured: 17 of 385 wrong without arrival times, 2 of 393 with.
+        assert!(wrong(&timed) * 4 <= wrong(&blind));
+    }
+
     #[test]
     fn a_still_robot_locks_nothing() {
         let j = Matrix2::new(0.44, 0.05, -0.03, 0.31);
@@ -792,6 +1047,7 @@ mod tests {
                 seq: k,
                 robot: Some(Vector2::new(noise(k, 0, 0.5), noise(k, 1, 0.5))),
                 target: None,
+                arrival: None,
             };
             ages.take(&frame, k, Some(&j), None, &odometry);
             assert!(ages.pop_ready().is_none(), "tick {k}");

@@ -12,6 +12,10 @@ pub struct FrameFeatures<const M: usize> {
     pub robot: Option<SVector<f64, M>>,
     /// The target's image features, if found.
     pub target: Option<SVector<f64, M>>,
+    /// When the frame reached the estimator, in ticks of the robot's clock (tick k begins at
+    /// k): real time only, where a frame comes at any time between two ticks. `None` in
+    /// lock-step, where every frame is taken at a tick.
+    pub arrival: Option<f64>,
 }
 
 /// One odometry reading.

@@ -101,6 +101,7 @@ fn run_linear(method: Method, h: u64) -> (Estimate<2, 2>, Matrix2<f64>, Vector2<
             seq: k,
             robot: Some(j * p),
             target: Some(Vector2::new(100.0, 50.0)),
+            arrival: None,
         });
         let frame = k.checked_sub(h).map(|s| frames[s as usize]);
         let e = comp.step(
@@ -162,6 +163,7 @@ fn precompensation_predicts_the_current_image() {
             seq: k,
             robot: Some(j * p),
             target: None,
+            arrival: None,
         });
         let frame = k.checked_sub(h).map(|s| frames[s as usize]);
         let e = comp.step(
@@ -202,6 +204,7 @@ fn collinear_exploration_is_retried_with_a_turned_plan() {
             seq: k,
             robot: Some(j * p),
             target: None,
+            arrival: None,
         });
         let frame = k.checked_sub(2).map(|s| frames[s as usize]);
         let e = comp.step(
@@ -250,6 +253,7 @@ fn a_robot_that_never_moves_yields_no_nan() {
             seq: k,
             robot: Some(Vector2::new(100.0, 100.0)),
             target: Some(Vector2::new(100.0, 100.0)),
+            arrival: None,
         };
         let e = comp.step(
             Some(&f),
@@ -327,6 +331,7 @@ fn run_1d(method: Method, h: u64) -> (DelayCompensator<1, 1>, Estimate<1, 1>, f6
             seq: k,
             robot: Some(Vector1::new(f1(p))),
             target: None,
+            arrival: None,
         });
         let frame = k.checked_sub(h).map(|s| frames[s as usize]);
         let e = comp.step(
@@ -490,6 +495,7 @@ fn explore_losing(
             seq: k,
             robot: Some(j * p),
             target: None,
+            arrival: None,
         });
         let frame = k
             .checked_sub(2)
@@ -666,6 +672,7 @@ fn traditional_pairs_the_frames_change_with_the_newest_motion() {
                 seq: s,
                 robot: Some(Vector1::new(f1(ps[s as usize]))),
                 target: None,
+                arrival: None,
             });
             last = Some(comp.step(
                 frame.as_ref(),
@@ -712,6 +719,7 @@ fn the_oracle_and_the_unpredicted_methods_keep_what_they_see_where_they_saw_it()
                 seq: s,
                 robot: Some(j * Vector2::new(10.0 * s as f64, 5.0 * s as f64)),
                 target: Some(Vector2::new(3.0 * s as f64, 100.0 - 2.0 * s as f64)),
+                arrival: None,
             });
             last = Some(comp.step(
                 frame.as_ref(),
@@ -772,6 +780,7 @@ fn a_frame_is_taken_once_and_the_last_outcome_is_reported() {
                 seq: k,
                 robot: Some(j * p),
                 target: Some(Vector2::new(k as f64, 2.0 * k as f64)),
+                arrival: None,
             };
             let frames = if twice { vec![f, f] } else { vec![f] };
             e = Some(comp.step_frames(
@@ -910,6 +919,7 @@ fn an_overflowing_target_prediction_is_not_used() {
             seq: k as u64,
             robot: Some(Vector2::new(k as f64, 0.0)),
             target: Some(Vector2::new(x, 0.0)),
+            arrival: None,
         };
         e = Some(comp.step(
             Some(&frame),
