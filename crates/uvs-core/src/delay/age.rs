@@ -210,19 +210,30 @@ impl ArrivalPhase {
     /// The log-cost of a frame that arrived at `arrived` and was taken at tick `taken` having
     /// offset `offset` in its window: half its squared z-score, at most [`PHASE_COST_CAP`].
     fn cost(&self, arrived: f64, taken: u64, offset: usize) -> f64 {
-        let r = arrived - taken as f64 + offset as f64 - self.mean;
+        let r = self.residual(arrived, taken, offset);
         (0.5 * r * r / self.var).min(PHASE_COST_CAP)
+    }
+
+    /// The phase of a frame less the mean, ticks.
+    fn residual(&self, arrived: f64, taken: u64, offset: usize) -> f64 {
+        arrived - taken as f64 + offset as f64 - self.mean
     }
 
     /// Takes the phase of a frame given its offset (its residual clipped first).
     fn update(&mut self, arrived: f64, taken: u64, offset: usize) {
         let limit = PHASE_CLIP_SIGMAS * self.var.sqrt();
-        let r = (arrived - taken as f64 + offset as f64 - self.mean).clamp(-limit, limit);
+        let r = self.residual(arrived, taken, offset).clamp(-limit, limit);
         self.frames += 1;
         let a = (1.0 - PHASE_FORGETTING).max(1.0 / self.frames as f64);
         self.mean += a * r;
         self.var = ((1.0 - a) * self.var + a * r * r).max(PHASE_VAR_FLOOR);
     }
+}
+
+/// Whether a frame taken at tick `taken` that arrived at `arrived` (ticks) may be `age` ticks
+/// old: not captured after it arrived.
+fn causal(taken: u64, age: usize, arrived: f64) -> bool {
+    taken as f64 - age as f64 <= arrived
 }
 
 /// Count, sum and sum of squares of some numbers.
@@ -358,25 +369,23 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         } else if let Some(f) = robot.filter(|_| self.reference.is_some()) {
             // Exploring still (no Ĵ yet): the locked base holds, and the arrival phase (real
             // time) places the frame within its window.
-            let mut placed = false;
             if let (Some(phase), Some(arrived)) = (self.phase.as_mut(), frame.arrival) {
+                let base = self.base;
                 let fits = |o: usize| phase.cost(arrived, arrival, o);
-                let causal = |&o: &usize| (arrival as f64 - (self.base + o) as f64) <= arrived;
-                let offset = (0..=self.jitter.min(self.max_age - self.base))
-                    .filter(causal)
+                let offset = (0..=self.jitter.min(self.max_age - base))
+                    .filter(|&o| causal(arrival, base + o, arrived))
                     .min_by(|&a, &b| fits(a).total_cmp(&fits(b)))
                     .unwrap_or(0);
                 phase.update(arrived, arrival, offset);
-                self.age = self.base + offset;
-                placed = true;
+                self.age = base + offset;
+                let belief = self.belief_around(self.age, base, JITTER_PRIOR);
+                if let Some(reference) = self.reference.as_mut() {
+                    reference.belief = belief;
+                }
             }
-            let belief = self.belief_around(self.age, self.base, JITTER_PRIOR);
             if let Some(reference) = self.reference.as_mut() {
                 reference.arrival = arrival;
                 reference.image = f;
-                if placed {
-                    reference.belief = belief;
-                }
             }
         }
         self.release(arrival, frame);
@@ -489,8 +498,9 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
     /// [`MOVE_SIGMAS`] noise sigmas of an image change) are the frames of the N ticks at which
     /// the odometry moved (start + 1 … start + N, or later by up to [`MAX_LATE_MOVE`] ticks
     /// when the robot executed the first move late), the one before them that of the tick
-    /// before, and those after them follow one a tick. True if it locked. Unlike the candidates' scores this needs no constant delay:
-    /// a jitter that brings two frames in one tick changes nothing. A frame of the moves that
+    /// before, and those after them follow one a tick. True if it locked. Unlike the
+    /// candidates' scores this needs no constant delay: a jitter that brings two frames in one
+    /// tick changes nothing. A frame of the moves that
     /// was lost merges two moves into one, and nothing is locked on that round.
     fn lock_on_moves(&mut self, start: u64, odometry: &OdometryRing<N>) -> bool {
         let threshold = MOVE_SIGMAS * std::f64::consts::SQRT_2 * self.config.pixel_sigma_px;
@@ -675,11 +685,11 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
     /// One Viterbi step over the pair (reference frame, this frame). The state is the jitter
     /// window's base b and the age d ∈ b … b + `jitter`: a base that changes costs −ln
     /// `change_prob` (and [`EXTRA_TICK_COST`] a further tick); within the window every age is
-    /// as likely a priori (a jittered
-    /// link brings ages that differ frame to frame, and a cost on each would drag the filter
-    /// off the true ages whenever two frames share a tick). In real time, where the frame
-    /// `arrived` at a known time, each state also costs its misfit of the arrival phase
-    /// ([`ArrivalPhase::cost`]), which tells the ages within the window apart.
+    /// as likely a priori (a jittered link brings ages that differ frame to frame, and a cost
+    /// on each would drag the filter off the true ages whenever two frames share a tick). In
+    /// real time, where the frame `arrived` at a known time, each state also costs its misfit
+    /// of the arrival phase ([`ArrivalPhase::cost`]), which tells the ages within the window
+    /// apart.
     fn follow(
         &mut self,
         arrival: u64,
@@ -713,7 +723,7 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         for d in 0..ages {
             let capture = arrival as i64 - d as i64;
             // Never captured after it arrived (real time: its arrival time says when).
-            if capture < 0 || arrived.is_some_and(|a| (capture as f64) > a) {
+            if capture < 0 || arrived.is_some_and(|a| !causal(arrival, d, a)) {
                 continue;
             }
             let Some(p) = Self::position(odometry, capture) else {
