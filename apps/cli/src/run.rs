@@ -208,8 +208,13 @@ pub fn run(args: RunArgs) -> Result<()> {
     {
         println!("probe: {} (see {})", probe_line(&report), json.display());
     }
+    let frames = if records.iter().any(|r| !r.frames.is_empty()) {
+        "frames.csv,"
+    } else {
+        ""
+    };
     println!(
-        "{} runs through the pipeline in {:.2} s; wrote {}/{{steps.csv,summary.json,trajectory.svg,error.svg}}",
+        "{} runs through the pipeline in {:.2} s; wrote {}/{{steps.csv,{frames}summary.json,trajectory.svg,error.svg}}",
         records.len(),
         started.elapsed().as_secs_f64(),
         out.display()

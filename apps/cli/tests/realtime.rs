@@ -18,11 +18,16 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 /// did not is named, with what it lost, and run again. A machine that never lets it run on time
 /// fails the test.
 fn run(prefix: &str, extra: &[&str]) -> serde_json::Value {
+    run_with_frames(prefix, extra).0
+}
+
+/// [`run`], with the run's `frames.csv` (each frame the estimator took, as measured).
+fn run_with_frames(prefix: &str, extra: &[&str]) -> (serde_json::Value, String) {
     for attempt in 1..=3 {
         let s = run_once(prefix, extra);
         // A run that kept its timing but whose paper did not servo (`off_band`: seen once in CI
         // with 20 % of the frames dropped, 76 mm) is run again too.
-        match late(&s).or_else(|| off_band(&s)) {
+        match late(&s.0).or_else(|| off_band(&s.0)) {
             None => return s,
             Some(why) if attempt < 3 => {
                 eprintln!(
@@ -38,7 +43,7 @@ fn run(prefix: &str, extra: &[&str]) -> serde_json::Value {
     unreachable!()
 }
 
-fn run_once(prefix: &str, extra: &[&str]) -> serde_json::Value {
+fn run_once(prefix: &str, extra: &[&str]) -> (serde_json::Value, String) {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = tmp(prefix);
     let mut args = vec!["run", REALTIME, "--prefix", prefix];
@@ -57,8 +62,12 @@ fn run_once(prefix: &str, extra: &[&str]) -> serde_json::Value {
         uvs_bus::run_files(prefix)
     );
     let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    let frames = std::fs::read_to_string(out.join("frames.csv")).expect("frames.csv");
     let _ = std::fs::remove_dir_all(&out);
-    serde_json::from_str(&text).expect("summary.json is JSON")
+    (
+        serde_json::from_str(&text).expect("summary.json is JSON"),
+        frames,
+    )
 }
 
 fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
@@ -357,4 +366,88 @@ fn estimated_ages_servo_as_honest_numbers_do_with_jitter_and_drops() {
             "{m}: {e} mm estimated vs {s} mm with honest numbers"
         );
     }
+}
+
+/// A real-time delay that changes mid-run (issue 15, item 4): 40 ± 10 ms, then 80 ± 10 ms for
+/// the frames of the ticks from 1 s (tick 50) on (`pipeline.latency.changes`), the camera's
+/// numbers scrambled. The estimated ages follow it: every frame from the tenth tick after the
+/// first frame of the new delay on is given its own capture tick (p90 over the seeds), no
+/// run diverges, and the error stays that of the same run with honest numbers.
+#[test]
+fn a_real_time_delay_that_changes_from_40_to_80_ms_is_followed_within_10_ticks() {
+    let extra = [
+        "--seeds",
+        "3",
+        "--method",
+        "tracking",
+        "--set",
+        "pipeline.latency={ delay_ms = 40.0, jitter_ms = 10.0, changes = [{ at_s = 1.0, delay_ms = 80.0 }] }",
+        "--set",
+        "pipeline.camera_phase_ms=5",
+    ];
+    let with = |more: &[&'static str]| -> Vec<&'static str> {
+        extra.iter().chain(more).copied().collect()
+    };
+    let honest = run(&format!("rtch{}", std::process::id()), &with(&[]));
+    let (estimated, frames) = run_with_frames(
+        &format!("rtce{}", std::process::id()),
+        &with(&[
+            "--set",
+            "camera.sequence=\"scrambled\"",
+            "--set",
+            "compensation.alignment=\"estimated\"",
+        ]),
+    );
+    // seed, step, given_tick, frame_tick of each frame whose own tick the recorder saw.
+    let rows: Vec<(u64, u64, u64, u64)> = frames
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            let n = |i: usize| c[i].parse::<u64>().ok();
+            Some((n(0)?, n(2)?, n(3)?, n(4)?))
+        })
+        .collect();
+    let mut relocks = Vec::new();
+    for seed in 1..=3u64 {
+        let run: Vec<_> = rows.iter().filter(|r| r.0 == seed).collect();
+        // The first frame of the new delay, and the last frame after it given another tick.
+        let first_new = run
+            .iter()
+            .find(|r| r.3 >= 50)
+            .unwrap_or_else(|| panic!("seed {seed}: no frame of the new delay: {frames}"));
+        assert!(
+            first_new.1 - first_new.3 >= 4,
+            "seed {seed}: the delay changed as configured: {first_new:?}"
+        );
+        let last_wrong = run
+            .iter()
+            .filter(|r| r.1 >= first_new.1 && r.2 != r.3)
+            .map(|r| r.1)
+            .max();
+        let relock = last_wrong.map_or(0, |t| t + 1 - first_new.1);
+        eprintln!(
+            "seed {seed}: first frame of 80 ms taken at tick {}, every frame right after {relock} ticks",
+            first_new.1
+        );
+        relocks.push(relock);
+    }
+    relocks.sort_unstable();
+    let p90 = relocks[(relocks.len() * 9).div_ceil(10) - 1];
+    assert!(p90 <= 10, "re-locked after {relocks:?} ticks");
+    let (s, e) = (
+        num(&honest, &["methods", "tracking", "steady_rms_mm"]),
+        num(&estimated, &["methods", "tracking", "steady_rms_mm"]),
+    );
+    eprintln!("40 → 80 ms: tracking {s:.2} mm with honest numbers, {e:.2} mm estimated");
+    assert_eq!(
+        num(&estimated, &["methods", "tracking", "diverged_runs"]),
+        0.0
+    );
+    assert!(num(&estimated, &["measured_delay", "tracking", "lag_ticks_max"]) >= 4.0);
+    // Within 10 %, and the half millimetre two real-time runs of one scenario differ by.
+    assert!(
+        e <= 1.1 * s + 0.5,
+        "{e} mm estimated vs {s} mm with honest numbers"
+    );
 }

@@ -4,7 +4,7 @@
 //! their stages through these, so both build them the same way.
 
 use crate::error::range;
-use crate::{ConfigError, InitSection, Link, PipelineMode, Scenario};
+use crate::{ConfigError, InitSection, LatencySection, Link, PipelineMode, Scenario};
 use uvs_core::Vec2;
 use uvs_core::camera::{Camera, Distortion, Intrinsics, Pose};
 use uvs_core::delay::{Compensation, CompensatorConfig, InitialJacobian, Method};
@@ -28,9 +28,8 @@ impl Scenario {
     /// jitter, one camera period of exposure phase, one tick of waiting for the next estimate).
     pub fn realtime_delay_ticks(&self) -> usize {
         let p = &self.pipeline;
-        let link = |l: Link| p.links.get(&l).map_or(0.0, |l| l.delay_ms + l.jitter_ms);
-        let worst_ms =
-            p.latency.delay_ms + p.latency.jitter_ms + p.camera_period_ms + link(Link::Features);
+        let link = |l: Link| p.links.get(&l).map_or(0.0, LatencySection::worst_ms);
+        let worst_ms = p.latency.worst_ms() + p.camera_period_ms + link(Link::Features);
         (worst_ms / p.period_ms).ceil() as usize + 1
     }
 
@@ -43,7 +42,7 @@ impl Scenario {
                 Link::Features => p.camera_period_ms,
                 _ => p.period_ms,
             };
-            ((l.delay_ms + l.jitter_ms) / period).ceil() as usize + 1
+            (l.worst_ms() / period).ceil() as usize + 1
         });
         links.fold(self.frames_in_flight(), usize::max)
     }
@@ -55,8 +54,7 @@ impl Scenario {
             PipelineMode::Lockstep => self.max_delay(),
             PipelineMode::Realtime => {
                 let p = &self.pipeline;
-                ((p.latency.delay_ms + p.latency.jitter_ms) / p.camera_period_ms).ceil() as usize
-                    + 1
+                (p.latency.worst_ms() / p.camera_period_ms).ceil() as usize + 1
             }
         }
     }
@@ -170,6 +168,20 @@ impl Scenario {
             .delay_changes
             .iter()
             .map(|c| (c.tick, c.delay_ticks))
+            .collect()
+    }
+
+    /// A real-time delay's changes mid-run, as (first tick, delay ms) in tick order: `at_s`
+    /// on the robot's tick clock (`pipeline.period_ms`), rounded to the nearest tick (validated
+    /// in time order).
+    pub fn latency_changes(&self, latency: &LatencySection) -> Vec<(u64, f64)> {
+        latency
+            .changes
+            .iter()
+            .map(|c| {
+                let tick = (c.at_s * 1000.0 / self.pipeline.period_ms).round();
+                (tick.max(0.0) as u64, c.delay_ms)
+            })
             .collect()
     }
 

@@ -240,6 +240,30 @@ mod tests {
             let e = links(o).unwrap_err().to_string();
             assert!(e.contains(want), "{o}: {e}");
         }
+        // A delay that changes mid-run: its tick on the robot's clock, its longest delay sizes
+        // the line and the odometry kept.
+        let s = links("pipeline.latency.changes=[{ at_s = 1.0, delay_ms = 80.0 }, { at_s = 1.51, delay_ms = 20.0 }]")
+            .unwrap();
+        assert_eq!(
+            s.latency_changes(&s.pipeline.latency),
+            vec![(50, 80.0), (76, 20.0)]
+        );
+        assert_eq!(s.frames_in_flight(), 5, "80 ms of 20 ms frames: 4 held + 1");
+        assert_eq!(s.realtime_delay_ticks(), 6, "(80 + 20) / 20 + 1");
+        for (o, want) in [
+            (
+                "pipeline.latency.changes=[{ at_s = 1.0, delay_ms = 80.0 }, { at_s = 0.5, delay_ms = 20.0 }]",
+                "pipeline.latency.changes[1].at_s = 0.5 is out of range: allowed > 1: changes in time order",
+            ),
+            (
+                "pipeline.latency={ delay_ms = 40.0, jitter_ms = 10.0, changes = [{ at_s = 1.0, delay_ms = 5.0 }] }",
+                "pipeline.latency.changes[0].delay_ms = 5 is out of range: allowed jitter_ms = 10 ≤ ms",
+            ),
+            ("pipeline.latency.changes=[{ at_s = 1.0 }]", "delay_ms"),
+        ] {
+            let e = links(o).unwrap_err().to_string();
+            assert!(e.contains(want), "{o}: {e}");
+        }
         let e = Scenario::load(Path::new(rt), &["pipeline.latency.delay_ms=400".to_owned()])
             .unwrap_err()
             .to_string();

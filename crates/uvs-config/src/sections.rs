@@ -408,8 +408,8 @@ pub enum EstimateOn {
 
 /// The real-time network camera's delay: each frame is released `delay_ms` after its capture,
 /// plus a uniform jitter in ±`jitter_ms`, in capture order; a frame is lost with probability
-/// `drop`. Jitter and drops are drawn from the run's seed.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// `drop`. Jitter and drops are drawn from the run's seed. `changes` change the delay mid-run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LatencySection {
     /// Delay from capture to release, ms.
@@ -418,6 +418,9 @@ pub struct LatencySection {
     pub jitter_ms: f64,
     /// Probability that a frame is lost, 0 ≤ drop < 1.
     pub drop: f64,
+    /// The delay changes mid-run, in time order (real time's `run.delay_changes`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub changes: Vec<LatencyChange>,
 }
 
 impl Default for LatencySection {
@@ -426,8 +429,39 @@ impl Default for LatencySection {
             delay_ms: 40.0,
             jitter_ms: 0.0,
             drop: 0.0,
+            changes: Vec::new(),
         }
     }
+}
+
+impl LatencySection {
+    /// The longest delay of the run, ms: the first or a changed one.
+    pub fn longest_delay_ms(&self) -> f64 {
+        self.changes
+            .iter()
+            .map(|c| c.delay_ms)
+            .fold(self.delay_ms, f64::max)
+    }
+
+    /// The latest a sample can be released after it was produced, ms: the longest delay and
+    /// the jitter.
+    pub fn worst_ms(&self) -> f64 {
+        self.longest_delay_ms() + self.jitter_ms
+    }
+}
+
+/// A change of a real-time delay mid-run (`pipeline.latency.changes`, or a link's): the
+/// samples of the ticks from `at_s` on (a frame's tick is the robot's tick it shows) take
+/// `delay_ms`. Samples keep their order: a shorter delay releases the samples it would
+/// overtake with the first of its own, a longer one leaves a gap (a network camera that falls
+/// behind).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LatencyChange {
+    /// When the new delay begins, s from the run's first tick.
+    pub at_s: f64,
+    /// The new delay, ms (the jitter and drops stay).
+    pub delay_ms: f64,
 }
 
 /// An edge of the pipeline a further latency stage can be injected on (real time). The camera

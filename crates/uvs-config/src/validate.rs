@@ -46,7 +46,7 @@ impl Scenario {
                 return Err(range(
                     &key,
                     change.tick,
-                    "lock-step only (pipeline.mode = \"lockstep\"): a real-time delay is pipeline.latency's",
+                    "lock-step only (pipeline.mode = \"lockstep\"): a real-time delay changes by pipeline.latency.changes",
                 ));
             }
             last_change = Some(change.tick);
@@ -214,6 +214,30 @@ impl Scenario {
             }
             if !(0.0..1.0).contains(&l.drop) {
                 return Err(range(&format!("{key}.drop"), l.drop, "0 ≤ drop < 1"));
+            }
+            for (i, c) in l.changes.iter().enumerate() {
+                let after = i.checked_sub(1).map_or(0.0, |j| l.changes[j].at_s);
+                if i > 0 && c.at_s <= after {
+                    return Err(range(
+                        &format!("{key}.changes[{i}].at_s"),
+                        c.at_s,
+                        &format!("> {after}: changes in time order"),
+                    ));
+                }
+                if !(0.0..=1.0e6).contains(&c.at_s) {
+                    return Err(range(
+                        &format!("{key}.changes[{i}].at_s"),
+                        c.at_s,
+                        "0 ≤ s ≤ 1e6",
+                    ));
+                }
+                if !(l.jitter_ms..=10_000.0).contains(&c.delay_ms) {
+                    return Err(range(
+                        &format!("{key}.changes[{i}].delay_ms"),
+                        c.delay_ms,
+                        &format!("jitter_ms = {} ≤ ms ≤ 10000", l.jitter_ms),
+                    ));
+                }
             }
             Ok(())
         }

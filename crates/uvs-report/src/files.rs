@@ -121,9 +121,47 @@ pub fn measured_delays(
             };
             let mut d = summarize_frame_delays(frames().map(|f| (f.lag_ticks, f.age_ns)))?;
             d.arrival_ms_p50 = median_ms(frames().filter_map(|f| f.arrival_ns));
+            d.misaged = frames().any(|f| f.frame_tick.is_some()).then(|| {
+                frames()
+                    .filter(|f| f.frame_tick.is_some_and(|t| t != f.given_tick))
+                    .count()
+            });
             Some((m.name().to_owned(), d))
         })
         .collect()
+}
+
+/// The header of `frames.csv`.
+pub const FRAMES_HEADER: &str =
+    "seed,method,step,given_tick,frame_tick,lag_ticks,age_ms,arrival_ms";
+
+/// Writes `frames.csv`: each frame an estimator took in real time, with the capture tick it
+/// was given and its own (empty where unknown), and its ages as measured.
+pub fn write_frames_csv(
+    out: &mut impl std::io::Write,
+    records: &[RunRecord],
+) -> std::io::Result<()> {
+    writeln!(out, "{FRAMES_HEADER}")?;
+    for r in records {
+        for f in &r.frames {
+            let own = f.frame_tick.map(|t| t.to_string()).unwrap_or_default();
+            let arrival = f
+                .arrival_ns
+                .map(|a| (a as f64 / 1e6).to_string())
+                .unwrap_or_default();
+            writeln!(
+                out,
+                "{},{},{},{},{own},{},{},{arrival}",
+                r.seed,
+                r.method.name(),
+                f.tick,
+                f.given_tick,
+                f.lag_ticks,
+                f.age_ns as f64 / 1e6
+            )?;
+        }
+    }
+    Ok(())
 }
 
 /// The measured delays as a table.
@@ -164,6 +202,13 @@ pub fn write_sim(
     write_steps_csv(&mut out, records.iter().flat_map(|r| r.rows.iter()))
         .and_then(|()| out.flush())
         .map_err(io(&csv))?;
+    if records.iter().any(|r| !r.frames.is_empty()) {
+        let csv = dir.join("frames.csv");
+        let mut out = BufWriter::new(File::create(&csv).map_err(io(&csv))?);
+        write_frames_csv(&mut out, records)
+            .and_then(|()| out.flush())
+            .map_err(io(&csv))?;
+    }
     let summaries = method_summaries(methods, records);
     let delays = measured_delays(methods, records);
     let file = SummaryFile {

@@ -37,6 +37,14 @@ pub struct RunRecord {
 /// How old a frame was when the estimator took it, measured from the samples' stamps.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameDelay {
+    /// The tick that took it.
+    pub tick: u64,
+    /// The capture tick the estimator gave it (its number, or with `camera.sequence` other
+    /// than `"counted"` the age it estimated).
+    pub given_tick: u64,
+    /// The frame's own tick (the robot's tick it shows), found by its capture time; `None`
+    /// when the recorder did not see it.
+    pub frame_tick: Option<u64>,
     /// The tick that took it minus the frame's own tick (with `camera.sequence` other than
     /// `"counted"`, minus the capture tick the estimator gave it).
     pub lag_ticks: i64,

@@ -121,6 +121,9 @@ pub struct FrameDelaySummary {
     /// From capture to the frame's features being published, median, ms: the age on arrival,
     /// before the frame waits for the estimator's tick (`None` where no stage stamped it).
     pub arrival_ms_p50: Option<f64>,
+    /// Frames given a capture tick other than their own (a camera that numbers uselessly and
+    /// estimated ages; `None` where their own ticks were not seen).
+    pub misaged: Option<usize>,
 }
 
 /// Summarises (lag in ticks, age in ns) pairs; `None` when there are none.
@@ -148,6 +151,7 @@ pub fn summarize_frame_delays(
         age_ms_mean: ages.iter().sum::<f64>() / n as f64,
         age_ms_max: ages[n - 1],
         arrival_ms_p50: None,
+        misaged: None,
     })
 }
 

@@ -3,8 +3,9 @@
 //!
 //! * Lock-step: republishes the input of tick k − h as the output of tick k ("no frame yet" for
 //!   the first h ticks).
-//! * Real time: releases each input `pipeline.latency.delay_ms` after its capture time, with the
-//!   configured jitter and drops (seeded by the run), waking exactly when the next one is due.
+//! * Real time: releases each input `pipeline.latency.delay_ms` after its capture time (changed
+//!   from a tick on by `pipeline.latency.changes`), with the configured jitter and drops
+//!   (seeded by the run), waking exactly when the next one is due.
 //!
 //! Frames wait in shared memory, borrowed from the camera's publisher; republishing copies each
 //! frame once into this stage's own loaned slice (iceoryx2 cannot forward a sample of one service
@@ -37,6 +38,14 @@ impl<T> Line<T> {
 /// Wake when the line's next sample is due.
 fn wake_when_due<T>(line: &TimedDelayLine<T>, now: u64) -> Flow {
     line.due_in(now).map_or(Flow::Continue, Flow::WakeIn)
+}
+
+/// A real-time delay's changes as (first tick, delay ns).
+fn timed_changes(s: &uvs_config::Scenario, l: &uvs_config::LatencySection) -> Vec<(u64, u64)> {
+    s.latency_changes(l)
+        .into_iter()
+        .map(|(tick, ms)| (tick, crate::ms_to_ns(ms)))
+        .collect()
 }
 
 /// Republishes one frame (or "no frame yet") as the output of tick `tick`.
@@ -91,7 +100,7 @@ where
     let name = format!("latency-{}", link.name());
     let svc = start_instance(args, StageId::Latency, link.code(), &name)?;
     let s = &svc.scenario;
-    let Some(l) = s.pipeline.links.get(&link).copied() else {
+    let Some(l) = s.pipeline.links.get(&link).cloned() else {
         return Err(UsageError(format!(
             "--link {}: the config has no pipeline.links.{}",
             link.name(),
@@ -100,6 +109,7 @@ where
         .into());
     };
     let delay = TimedDelay::from(&l);
+    let changes = timed_changes(s, &l);
     let qos = uvs_service::data_qos(s);
     let (from, to) = uvs_service::link_topics(link);
     let input = svc.bus.subscriber::<T>(from, &qos)?;
@@ -110,7 +120,8 @@ where
         if let Wake::Control(event) = wake {
             if let RunEvent::Start { run, seed, .. } = *event {
                 let seed = seed ^ (u64::from(link.code()) << 48);
-                current = Some((run, TimedDelayLine::new(delay, seed, capacity)));
+                let line = TimedDelayLine::with_changes(delay, changes.clone(), seed, capacity);
+                current = Some((run, line));
             }
             return Ok(Flow::Continue);
         }
@@ -126,7 +137,7 @@ where
             let h = x.header();
             // The link's delay runs from when the producer published the sample.
             let born = h.hops().last().map_or(recv_ns, |hop| hop.publish_ns);
-            if line.push((recv_ns, x), born) == Admission::Dropped {
+            if line.push((recv_ns, x), h.tick, born) == Admission::Dropped {
                 tracing::debug!(tick = h.tick, link = link.name(), "sample dropped");
             }
         }
@@ -186,6 +197,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         (None, None)
     };
     let timed = TimedDelay::from(&s.pipeline.latency);
+    let timed_changes = timed_changes(s, &s.pipeline.latency);
     let in_flight = s.frames_in_flight() + 1;
     let mut run = None;
     let mut features_line: Line<Features> = Line::Ticks(DelayLine::new(0));
@@ -202,15 +214,20 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             } = *event
             {
                 if s.realtime() {
-                    let delay = if method.sees_undelayed_frames() {
-                        TimedDelay::NONE
+                    let (delay, changes) = if method.sees_undelayed_frames() {
+                        (TimedDelay::NONE, Vec::new())
                     } else {
-                        timed
+                        (timed, timed_changes.clone())
                     };
-                    features_line =
-                        Line::Timed(Box::new(TimedDelayLine::new(delay, seed, in_flight)));
-                    frames_line =
-                        Line::Timed(Box::new(TimedDelayLine::new(delay, seed, in_flight)));
+                    features_line = Line::Timed(Box::new(TimedDelayLine::with_changes(
+                        delay,
+                        changes.clone(),
+                        seed,
+                        in_flight,
+                    )));
+                    frames_line = Line::Timed(Box::new(TimedDelayLine::with_changes(
+                        delay, changes, seed, in_flight,
+                    )));
                 } else {
                     let (h, changes) = if method.sees_undelayed_frames() {
                         (0, Vec::new())
@@ -240,7 +257,8 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                         send_features(output, out, k, arrived)?;
                     }
                     Line::Timed(line) => {
-                        if line.push((recv_ns, f), f.header.capture_ns) == Admission::Dropped {
+                        let (k, at) = (f.header.tick, f.header.capture_ns);
+                        if line.push((recv_ns, f), k, at) == Admission::Dropped {
                             tracing::debug!(seq = k, "features dropped");
                         }
                     }
@@ -297,7 +315,8 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                         }
                     },
                     Line::Timed(line) => {
-                        if line.push((recv_ns, frame), h.header.capture_ns) == Admission::Dropped {
+                        if line.push((recv_ns, frame), k, h.header.capture_ns) == Admission::Dropped
+                        {
                             tracing::debug!(seq = k, "frame dropped");
                         }
                     }

@@ -97,13 +97,16 @@ pub struct TimedDelay {
     pub drop: f64,
 }
 
+/// A duration in ms as ns (negative: zero).
+pub fn ms_to_ns(ms: f64) -> u64 {
+    std::time::Duration::from_secs_f64(ms.max(0.0) / 1000.0).as_nanos() as u64
+}
+
 impl From<&uvs_config::LatencySection> for TimedDelay {
     fn from(l: &uvs_config::LatencySection) -> Self {
-        let ns =
-            |ms: f64| std::time::Duration::from_secs_f64(ms.max(0.0) / 1000.0).as_nanos() as u64;
         Self {
-            delay_ns: ns(l.delay_ms),
-            jitter_ns: ns(l.jitter_ms),
+            delay_ns: ms_to_ns(l.delay_ms),
+            jitter_ns: ms_to_ns(l.jitter_ms),
             drop: l.drop,
         }
     }
@@ -127,14 +130,18 @@ pub enum Admission {
     Dropped,
 }
 
-/// A real-time delay line over samples stamped with their capture time.
+/// A real-time delay line over samples stamped with their tick and capture time.
 ///
 /// Every sample draws two numbers from the run's `Latency` stream (drop, then jitter), held or
 /// not, so the same seed loses the same frames whatever the timing. A sample is due at
 /// max(capture + delay + jitter, the previous sample's due time): never before the one ahead.
+/// The delay may change at given ticks: a sample of a tick from the change on takes the new
+/// one (a shorter delay releases the samples it would overtake with its first; a longer one
+/// leaves a gap).
 #[derive(Debug, Clone)]
 pub struct TimedDelayLine<T> {
     delay: TimedDelay,
+    changes: Vec<(u64, u64)>,
     rng: SimRng,
     queue: VecDeque<(u64, T)>,
     last_due: u64,
@@ -144,8 +151,20 @@ pub struct TimedDelayLine<T> {
 impl<T> TimedDelayLine<T> {
     /// A line with `delay`, its draws seeded by `seed`, room for `capacity` samples in flight.
     pub fn new(delay: TimedDelay, seed: u64, capacity: usize) -> Self {
+        Self::with_changes(delay, Vec::new(), seed, capacity)
+    }
+
+    /// A line with `delay` that changes to each (first tick, delay ns) of `changes`.
+    pub fn with_changes(
+        delay: TimedDelay,
+        mut changes: Vec<(u64, u64)>,
+        seed: u64,
+        capacity: usize,
+    ) -> Self {
+        changes.sort_by_key(|c| c.0);
         Self {
             delay,
+            changes,
             rng: SimRng::new(seed, Stream::Latency),
             queue: VecDeque::with_capacity(capacity.max(1)),
             last_due: 0,
@@ -153,8 +172,17 @@ impl<T> TimedDelayLine<T> {
         }
     }
 
-    /// Takes a sample captured at `capture_ns`.
-    pub fn push(&mut self, sample: T, capture_ns: u64) -> Admission {
+    /// The delay of the samples of tick `tick`, ns.
+    pub fn delay_at(&self, tick: u64) -> u64 {
+        self.changes
+            .iter()
+            .take_while(|c| c.0 <= tick)
+            .last()
+            .map_or(self.delay.delay_ns, |c| c.1)
+    }
+
+    /// Takes the sample of tick `tick`, captured (or produced) at `capture_ns`.
+    pub fn push(&mut self, sample: T, tick: u64, capture_ns: u64) -> Admission {
         let lost = self.rng.uniform() < self.delay.drop;
         let u = self.rng.uniform();
         if lost {
@@ -163,7 +191,7 @@ impl<T> TimedDelayLine<T> {
         }
         let j = self.delay.jitter_ns as f64;
         let jitter = ((2.0 * u - 1.0) * j).round() as i64;
-        let due = (capture_ns + self.delay.delay_ns).saturating_add_signed(jitter);
+        let due = (capture_ns + self.delay_at(tick)).saturating_add_signed(jitter);
         let due = due.max(self.last_due);
         self.last_due = due;
         self.queue.push_back((due, sample));
@@ -221,7 +249,7 @@ mod tests {
         let mut line = TimedDelayLine::new(delay, 1, 4);
         for i in 0..3u64 {
             assert_eq!(
-                line.push(i, i * 20 * MS),
+                line.push(i, i, i * 20 * MS),
                 Admission::Due(i * 20 * MS + 40 * MS)
             );
         }
@@ -235,6 +263,32 @@ mod tests {
     }
 
     #[test]
+    fn a_changed_delay_leaves_a_gap_or_releases_with_the_first_of_its_own() {
+        // 40 ms, 80 ms from tick 10, 20 ms from tick 20; a sample every 20 ms.
+        let delay = TimedDelay {
+            delay_ns: 40 * MS,
+            ..TimedDelay::NONE
+        };
+        let mut line =
+            TimedDelayLine::with_changes(delay, vec![(20, 20 * MS), (10, 80 * MS)], 1, 8);
+        let dues: Vec<u64> = (0..25u64)
+            .map(|k| match line.push(k, k, k * 20 * MS) {
+                Admission::Due(d) => d / MS,
+                Admission::Dropped => panic!("no drops configured"),
+            })
+            .collect();
+        assert_eq!(dues[9], 220, "the old delay up to the change");
+        assert_eq!(dues[10], 280, "a longer delay leaves a 60 ms gap");
+        assert_eq!(dues[19], 460);
+        // Ticks 20 … 22 would be due at 420 … 460, before tick 19: they wait for it.
+        assert_eq!(&dues[20..24], &[460, 460, 460, 480]);
+        assert_eq!(
+            (line.delay_at(9), line.delay_at(10), line.delay_at(99)),
+            (40 * MS, 80 * MS, 20 * MS)
+        );
+    }
+
+    #[test]
     fn drops_about_the_configured_fraction_and_repeats_with_the_seed() {
         let delay = TimedDelay {
             delay_ns: 10 * MS,
@@ -245,7 +299,7 @@ mod tests {
             let mut line = TimedDelayLine::new(delay, seed, 4);
             let dues: Vec<Admission> = (0..10_000u64)
                 .map(|i| {
-                    let a = line.push(i, i * MS);
+                    let a = line.push(i, i, i * MS);
                     while line.pop_due(u64::MAX).is_some() {}
                     a
                 })
@@ -278,7 +332,7 @@ mod tests {
             let mut last = 0u64;
             for (i, g) in gaps.iter().enumerate() {
                 capture += g * MS;
-                let Admission::Due(due) = line.push(i, capture) else {
+                let Admission::Due(due) = line.push(i, i as u64, capture) else {
                     panic!("no drops configured");
                 };
                 prop_assert!(due >= last);

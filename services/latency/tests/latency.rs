@@ -158,7 +158,7 @@ fn real_time_releases_each_sample_its_delay_after_capture_and_drops_what_the_see
         let mut header = Header::new(k);
         header.frame_seq = k;
         header.capture_ns = uvs_msg::monotonic_ns();
-        if let Admission::Due(t) = model.push(k, header.capture_ns) {
+        if let Admission::Due(t) = model.push(k, header.tick, header.capture_ns) {
             due.push((k, t));
         }
         let f = uvs_core::delay::FrameFeatures {

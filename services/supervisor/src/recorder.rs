@@ -36,6 +36,21 @@ fn grow<T: Default + Clone>(v: &mut Vec<T>, k: usize) {
     }
 }
 
+/// Ticks either side of the tick a frame was given where the recorder looks for its own.
+const FRAME_SEARCH_TICKS: u64 = 32;
+
+/// The tick of the frame captured at `capture_ns` (its features are filed under their own
+/// tick), looked for near `given`, the tick it was given; `None` if it is not there.
+fn frame_of_capture(ticks: &[Partial], given: u64, capture_ns: u64) -> Option<u64> {
+    let lo = given.saturating_sub(FRAME_SEARCH_TICKS);
+    let hi = (given + FRAME_SEARCH_TICKS + 1).min(ticks.len() as u64);
+    (lo..hi).find(|&k| {
+        ticks[k as usize]
+            .features
+            .is_some_and(|f| f.header.capture_ns == capture_ns && f.header.frame().is_some())
+    })
+}
+
 /// Lock-step: ticks the pipeline may run ahead of the recorder (its queues hold 64).
 pub const RECORDER_WINDOW: u64 = 4;
 
@@ -350,18 +365,31 @@ impl RunState {
             gaps.command += p.command.is_none() as u64;
             // Lock-step: the features of tick k. Real time: the frame the estimator took at
             // tick k, if it took a new one (features are filed under their frame's tick).
-            let features = if realtime {
-                let seq = p
-                    .estimate
-                    .and_then(|e| e.header.frame())
-                    .filter(|&s| Some(s) != last_seq);
-                if let Some(e) = p.estimate {
-                    last_seq = e.header.frame();
-                }
-                seq.and_then(|s| ticks.get(s as usize))
-                    .and_then(|p| p.features)
+            // With useless numbers the frame is the one of the estimate's capture time, found
+            // near the tick the estimator gave it: its own tick, whatever it was given.
+            let counted = scenario.camera.sequence.is_counted();
+            let seq = p
+                .estimate
+                .and_then(|e| e.header.frame())
+                .filter(|&s| Some(s) != last_seq);
+            if let Some(e) = p.estimate {
+                last_seq = e.header.frame();
+            }
+            let (features, frame_tick) = if realtime {
+                let own = match (seq, p.estimate) {
+                    (Some(s), _) if counted => Some(s),
+                    (Some(s), Some(e)) => frame_of_capture(ticks, s, e.header.capture_ns),
+                    _ => None,
+                };
+                let f = own
+                    .or(seq)
+                    .and_then(|s| ticks.get(s as usize))
+                    .and_then(|p| p.features);
+                (f, own)
             } else {
-                p.features
+                // Lock-step files the features the estimator took under the tick it took them
+                // (the latency stage is upstream): their own tick is not found here.
+                (p.features, None)
             };
             let delivered = features.and_then(|f| f.to_frame());
             let arrival_ns = p.estimate.and_then(|e| {
@@ -373,7 +401,7 @@ impl RunState {
             });
             // A frame's lag by its number; a camera that numbers uselessly (`camera.sequence`)
             // leaves the capture tick the estimator gave it.
-            let numbered = if scenario.camera.sequence.is_counted() {
+            let numbered = if counted {
                 delivered.as_ref().map(|d| d.seq)
             } else {
                 delivered.and(p.estimate.and_then(|e| e.header.frame()))
@@ -389,6 +417,9 @@ impl RunState {
                 }),
             ) {
                 frames.push(FrameDelay {
+                    tick: k as u64,
+                    given_tick: seq,
+                    frame_tick,
                     lag_ticks: k as i64 - seq as i64,
                     age_ns: hop.1.recv_ns.saturating_sub(hop.0),
                     arrival_ns,

@@ -137,6 +137,12 @@ const PHASE_VAR_FLOOR: f64 = 0.05 * 0.05;
 /// fit of the motion (a frame held up on its way has a phase far off the usual).
 const PHASE_COST_CAP: f64 = 4.0;
 
+/// While exploring, the log-cost of placing a frame at or before the capture given to the frame
+/// before (frames come in capture order): as likely as that frame's capture being wrong. Less
+/// than a clear phase misfit ([`PHASE_COST_CAP`]), more than the phase's doubt about a frame
+/// near the middle of two places.
+const ORDER_COST: f64 = 3.0;
+
 /// A phase residual is clipped to this many standard deviations before it updates the mean and
 /// variance (a frame held up once moves them little; a latency that really changed, over a few
 /// frames).
@@ -208,10 +214,20 @@ impl ArrivalPhase {
     }
 
     /// The log-cost of a frame that arrived at `arrived` and was taken at tick `taken` having
-    /// offset `offset` in its window: half its squared z-score, at most [`PHASE_COST_CAP`].
+    /// offset `offset` in its window: half its squared z-score (of the predictive variance),
+    /// at most [`PHASE_COST_CAP`].
     fn cost(&self, arrived: f64, taken: u64, offset: usize) -> f64 {
         let r = self.residual(arrived, taken, offset);
-        (0.5 * r * r / self.var).min(PHASE_COST_CAP)
+        (0.5 * r * r / self.predictive_var()).min(PHASE_COST_CAP)
+    }
+
+    /// The variance of the next frame's phase: the phase's own and its mean's uncertainty,
+    /// var (1 + 1/n) over the n frames it rests on (a lock's few, or the forgetting's
+    /// memory).
+    fn predictive_var(&self) -> f64 {
+        let memory = 1.0 / (1.0 - PHASE_FORGETTING);
+        let n = (self.frames.max(1) as f64).min(memory);
+        self.var * (1.0 + 1.0 / n)
     }
 
     /// The phase of a frame less the mean, ticks.
@@ -369,9 +385,16 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         } else if let Some(f) = robot.filter(|_| self.reference.is_some()) {
             // Exploring still (no Ĵ yet): the locked base holds, and the arrival phase (real
             // time) places the frame within its window.
+            let last = self.last_capture;
             if let (Some(phase), Some(arrived)) = (self.phase.as_mut(), frame.arrival) {
                 let base = self.base;
-                let fits = |o: usize| phase.cost(arrived, arrival, o);
+                // A place at or before the frame given out last costs ORDER_COST: that frame's
+                // capture was wrong, or this one's is.
+                let fits = |o: usize| {
+                    let capture = arrival as i64 - (base + o) as i64;
+                    let out_of_order = last.is_some_and(|l| capture <= l as i64);
+                    phase.cost(arrived, arrival, o) + if out_of_order { ORDER_COST } else { 0.0 }
+                };
                 let offset = (0..=self.jitter.min(self.max_age - base))
                     .filter(|&o| causal(arrival, base + o, arrived))
                     .min_by(|&a, &b| fits(a).total_cmp(&fits(b)))
