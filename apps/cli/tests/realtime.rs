@@ -222,11 +222,14 @@ fn estimating_on_the_frame_takes_each_frame_on_arrival() {
 
 /// The config states its scenario in physical units (README "One scenario at any rate"), so
 /// `pipeline.period_ms` = 20, 10 or 1 is the same motion at 50 Hz, 100 Hz and 1 kHz, the camera
-/// at the same rate: every rate servos, each within 2× of the next slower one. The issue's
-/// 1.5× holds in lock-step (1.05×, asserted in `uvs-inprocess` tests/rates.rs), not always here:
-/// a frame delivered 40.5 ms after its exposure waits for the next tick, so it is taken 60 / 50
-/// / 41 ms after capture at 20 / 10 / 1 ms, and the faster loop is better by that much (3 seeds:
-/// 20 ms 8.4–11.0 mm, 10 ms 6.9–8.5, 1 kHz 5.7–7.4; 20 against 10 ms up to 1.51×).
+/// at the same rate: every rate servos; `tracking` is within the 1.5× at every rate
+/// (3 seeds, twice: 2.71 / 2.73 / 2.79 and 2.42 / 2.77 / 2.87 mm at 20 / 10 / 1 ms), `paper`
+/// within 2× of the next slower rate. The paper's 1.5× holds in lock-step (1.05×, asserted in
+/// `uvs-inprocess` tests/rates.rs), not always here: a frame delivered 40.5 ms after its
+/// exposure waits for the next tick, so it is taken 60 / 50 / 41 ms after capture at 20 / 10 /
+/// 1 ms, and the faster loop is better by that much (3 seeds: 20 ms 8.4–11.0 mm, 10 ms
+/// 6.9–8.5, 1 kHz 5.7–7.4; 20 against 10 ms up to 1.51×); `tracking` predicts the target over
+/// the longer wait as well as over the shorter.
 /// 1 kHz only in a release build (`cargo test --release`): the debug services of the suite keep
 /// up with 100 Hz but not with 1 kHz (seen: 630–1163 of 2000 periods without a fresh command,
 /// 4–52 ticks skipped). Its gaps are printed, not asserted: on this VM a release 1 kHz run
@@ -240,7 +243,7 @@ fn the_same_scenario_servos_alike_at_20_10_and_1_ms() {
     } else {
         &[20, 10, 1]
     };
-    let mut steady = Vec::new();
+    let (mut steady, mut tracked) = (Vec::new(), Vec::new());
     for &period in periods {
         // One seed at 1 kHz, three at the others (a run the machine did not let keep its
         // timing is run again, as everywhere here).
@@ -252,20 +255,33 @@ fn the_same_scenario_servos_alike_at_20_10_and_1_ms() {
                 seeds,
                 "--method",
                 "paper",
+                "--method",
+                "tracking",
                 "--set",
                 &format!("pipeline.period_ms={period}"),
             ],
         );
         let paper = num(&s, &["methods", "paper", "steady_rms_mm"]);
+        let tracking = num(&s, &["methods", "tracking", "steady_rms_mm"]);
         for r in s["runs"].as_array().expect("runs") {
             eprintln!("{period} ms: seed {}, gaps {}", r["seed"], r["gaps"]);
             assert_eq!(r["ticks"].as_u64(), Some(2000 / period), "{period} ms: {r}");
             assert_eq!(r["complete"], true, "{period} ms: {r}");
         }
-        eprintln!("{period} ms: paper {paper:.2} mm");
+        eprintln!("{period} ms: paper {paper:.2} mm, tracking {tracking:.2} mm");
         assert!(paper < 20.0, "{period} ms: paper {paper} mm");
         steady.push(paper);
+        tracked.push(tracking);
     }
+    let (lo, hi) = tracked
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |(lo, hi), &t| {
+            (lo.min(t), hi.max(t))
+        });
+    assert!(
+        hi <= 1.5 * lo,
+        "tracking {tracked:?} mm at {periods:?} ms: beyond 1.5x"
+    );
     for (w, p) in steady.windows(2).zip(periods.windows(2)) {
         let (lo, hi) = (w[0].min(w[1]), w[0].max(w[1]));
         assert!(
