@@ -135,8 +135,8 @@ pub fn measured_delays(
 pub const FRAMES_HEADER: &str =
     "seed,method,step,given_tick,frame_tick,lag_ticks,age_ms,arrival_ms";
 
-/// Writes `frames.csv`: each frame an estimator took in real time, with the capture tick it
-/// was given and its own (empty where unknown), and its ages as measured.
+/// Writes `frames.csv`: each frame an estimator took in the pipeline, with the capture tick it
+/// was given and, in real time, its own (empty where unknown), and its ages as measured.
 pub fn write_frames_csv(
     out: &mut impl std::io::Write,
     records: &[RunRecord],
