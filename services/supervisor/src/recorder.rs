@@ -368,14 +368,14 @@ impl RunState {
             // With useless numbers the frame is the one of the estimate's capture time, found
             // near the tick the estimator gave it: its own tick, whatever it was given.
             let counted = scenario.camera.sequence.is_counted();
-            let seq = p
-                .estimate
-                .and_then(|e| e.header.frame())
-                .filter(|&s| Some(s) != last_seq);
-            if let Some(e) = p.estimate {
-                last_seq = e.header.frame();
-            }
             let (features, frame_tick) = if realtime {
+                let seq = p
+                    .estimate
+                    .and_then(|e| e.header.frame())
+                    .filter(|&s| Some(s) != last_seq);
+                if let Some(e) = p.estimate {
+                    last_seq = e.header.frame();
+                }
                 let own = match (seq, p.estimate) {
                     (Some(s), _) if counted => Some(s),
                     (Some(s), Some(e)) => frame_of_capture(ticks, s, e.header.capture_ns),
