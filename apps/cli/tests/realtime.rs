@@ -327,9 +327,13 @@ fn tracking_keeps_its_lead_with_jitter_and_drops() {
 /// link jittered (40 ± 10 ms) and lossy (10 %), `compensation.alignment = "estimated"` finds
 /// each frame's capture from the image motion, the odometry and where in its tick the frame
 /// arrived, and servos as well as the same run aligned by honest numbers. The camera exposes
-/// 5 ms into the robot's tick: at 0.5 ms a robot tick that starts a little late leaves some
-/// exposures showing the pose before it, a frame whose image lags its exposure by a tick
-/// (README "Frame ages in real time").
+/// 5 ms into the robot's tick. At 0.5 ms a robot tick that starts a little late (a busy
+/// machine's) leaves an exposure showing the pose before it, a stale frame; the ages keep such
+/// frames at their pose's age (`delay::age` unit tests, and the delay-change run at 0.5 ms
+/// beside two busy loops), but a stale exposure among the first exploratory moves' merges two
+/// moves in the image, the lock waits for the next round (about 20 ticks), and the steady
+/// window then holds the approach (beside two busy loops, the median seed of 4 in 13 such
+/// 3-seed runs; README "Stale frames").
 #[test]
 fn estimated_ages_servo_as_honest_numbers_do_with_jitter_and_drops() {
     let link = [
@@ -375,6 +379,13 @@ fn estimated_ages_servo_as_honest_numbers_do_with_jitter_and_drops() {
         // A frame is never taken in the tick it was captured in, nor given a capture after it
         // arrived: the youngest a frame can be given is a tick.
         assert!(lag(&estimated, "lag_ticks_min") >= 1.0, "{m}: {estimated}");
+        // Frames given another capture than their own are few (beside two busy loops: 1–2 of
+        // about 200; a shift of the ages would misage most of the frames after it).
+        let misaged = lag(&estimated, "misaged");
+        assert!(
+            misaged * 20.0 <= lag(&estimated, "frames"),
+            "{m}: {misaged} frames misaged: {estimated}"
+        );
         // Within 10 %, and half a millimetre more: two real-time runs of one scenario differ
         // by about that much (tracking, honest numbers, 3 seeds: 2.33–2.68 mm here).
         assert!(
@@ -386,28 +397,14 @@ fn estimated_ages_servo_as_honest_numbers_do_with_jitter_and_drops() {
 
 /// A real-time delay that changes mid-run (issue 15, item 4): 40 ± 10 ms, then 80 ± 10 ms for
 /// the frames of the ticks from 1 s (tick 50) on (`pipeline.latency.changes`), the camera's
-/// numbers scrambled. What holds on a busy machine too: frames of the new delay reach the
-/// estimator 4 ticks old or older, the recorder finds their own ticks, and no run diverges.
+/// numbers scrambled. Frames of the new delay reach the estimator 4 ticks old or older; within
+/// 10 ticks of the first of them (p90 over the seeds) a stretch of 10 frames begins that are all
+/// given their own capture tick, after it at most one frame in ten is a tick off, no run
+/// diverges, and the error stays that of the same run with honest numbers. (Beside two busy
+/// loops this failed in 7 of 11 runs until a stale frame, exposed just before a late robot tick,
+/// could keep its pose's age: the ages after it settled 1–4 ticks young.)
 #[test]
-fn a_real_time_delay_that_changes_from_40_to_80_ms_is_seen_and_nothing_diverges() {
-    delay_change(false);
-}
-
-/// [`a_real_time_delay_that_changes_from_40_to_80_ms_is_seen_and_nothing_diverges`] on an idle
-/// machine: within 10 ticks of the first frame of the new delay (p90 over the seeds) a stretch
-/// of 10 frames begins that are all given their own capture tick, after it at most one frame in
-/// ten is a tick off, and the error stays that of the same run with honest numbers. Held in
-/// every idle run here (re-lock 0 ticks in each seed); beside two busy loops it failed in 7 of
-/// 11 runs: a seed's estimated ages settled 1–4 ticks young after the change (tracking up to
-/// 12.6 vs 3.1 mm). Not yet fixed (issue 15), so not in the suite.
-#[test]
-#[ignore = "fails beside busy loops: estimated ages may settle 1-4 ticks young after a real-time delay change (issue 15); run on an idle machine with --ignored"]
 fn a_real_time_delay_that_changes_from_40_to_80_ms_is_followed_within_10_ticks() {
-    delay_change(true);
-}
-
-/// The delay-change run, its checks strict (`strict`: the ages follow) or what holds under load.
-fn delay_change(strict: bool) {
     let extra = [
         "--seeds",
         "3",
@@ -458,14 +455,6 @@ fn delay_change(strict: bool) {
             new[0]
         );
         let right = |r: &&(u64, u64, u64, u64)| r.2 == r.3;
-        if !strict {
-            let off = new.iter().filter(|r| !right(r)).count();
-            eprintln!(
-                "seed {seed}: {off} of {} frames of the new delay given another tick",
-                new.len()
-            );
-            continue;
-        }
         let held = (0..new.len())
             .find(|&i| new[i..].iter().take(HELD).all(right))
             .unwrap_or_else(|| panic!("seed {seed}: never {HELD} frames right: {new:?}"));
@@ -493,9 +482,6 @@ fn delay_change(strict: bool) {
         num(&estimated, &["methods", "tracking", "steady_rms_mm"]),
     );
     eprintln!("40 → 80 ms: tracking {s:.2} mm with honest numbers, {e:.2} mm estimated");
-    if !strict {
-        return;
-    }
     relocks.sort_unstable();
     let p90 = relocks[(relocks.len() * 9).div_ceil(10) - 1];
     assert!(p90 <= 10, "re-locked after {relocks:?} ticks");

@@ -27,7 +27,9 @@
 //!   moving robot's image places a frame on its own path to a fraction of a tick, so a delay
 //!   that changes mid-run is followed
 //!   within a frame or two; a still robot leaves the belief as it was (and its age does not
-//!   matter then). Every hypothesis is kept within a floor of the best, so a wrong one can be
+//!   matter then). In real time a frame may be stale, exposed a tick after the pose it
+//!   shows (the robot made its tick late), and two frames may then show one pose: each keeps
+//!   its pose's age, the second is not given out again, and the frames after them keep theirs. Every hypothesis is kept within a floor of the best, so a wrong one can be
 //!   left again once the motion shows it (the degenerate motion of Li & Mourikis, IJRR 2014,
 //!   only delays that).
 
@@ -136,6 +138,15 @@ const PHASE_VAR_FLOOR: f64 = 0.05 * 0.05;
 /// the motion leaves as likely (within [`EVIDENCE_DEAD_ZONE`]), too little to overrule a clear
 /// fit of the motion (a frame held up on its way has a phase far off the usual).
 const PHASE_COST_CAP: f64 = 4.0;
+
+/// The log-cost of a stale frame, exposed a tick after the pose it shows (real time: the
+/// robot made its tick late, after the camera's exposure, and still stood where it was): about
+/// −ln of their share at a camera phase of 0.5 ms (one exposure in 27 idle, one in 13 beside two
+/// busy loops). More than [`EVIDENCE_DEAD_ZONE`], so that the arrival phase still places a frame
+/// the motion leaves open; under [`PHASE_COST_CAP`], so that a frame the motion shows a tick
+/// older than its arrival keeps its pose's age. (Unit test, one exposure in twelve stale: 3 of
+/// 363 frames wrong at 1.0–1.5, 4 at 2.0–2.5, 5–6 at 3.0–3.5, at most two in a row.)
+const STALE_COST: f64 = 2.5;
 
 /// While exploring, the log-cost of placing a frame at or before the capture given to the frame
 /// before (frames come in capture order): as likely as that frame's capture being wrong. Less
@@ -386,6 +397,18 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             // Exploring still (no Ĵ yet): the locked base holds, and the arrival phase (real
             // time) places the frame within its window.
             let last = self.last_capture;
+            // Whether the image moved since the frame before, and where the odometry had the
+            // robot at that frame's capture: a place where the odometry moved since, for an
+            // image that did not (or the other way round), costs PHASE_COST_CAP, a clear misfit
+            // (the robot holds still but for the moves, so this needs no Ĵ).
+            let threshold = MOVE_SIGMAS * std::f64::consts::SQRT_2 * self.config.pixel_sigma_px;
+            let before = self.reference.map(|r| {
+                let capture = r.arrival as i64 - self.age as i64;
+                (
+                    (f - r.image).norm() > threshold,
+                    Self::position(odometry, capture),
+                )
+            });
             if let (Some(phase), Some(arrived)) = (self.phase.as_mut(), frame.arrival) {
                 let base = self.base;
                 // A place at or before the frame given out last costs ORDER_COST: that frame's
@@ -393,7 +416,13 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
                 let fits = |o: usize| {
                     let capture = arrival as i64 - (base + o) as i64;
                     let out_of_order = last.is_some_and(|l| capture <= l as i64);
-                    phase.cost(arrived, arrival, o) + if out_of_order { ORDER_COST } else { 0.0 }
+                    let misfit = match (before, Self::position(odometry, capture)) {
+                        (Some((image_moved, Some(p0))), Some(p)) => image_moved != (p != p0),
+                        _ => false,
+                    };
+                    phase.cost(arrived, arrival, o)
+                        + if out_of_order { ORDER_COST } else { 0.0 }
+                        + if misfit { PHASE_COST_CAP } else { 0.0 }
                 };
                 let offset = (0..=self.jitter.min(self.max_age - base))
                     .filter(|&o| causal(arrival, base + o, arrived))
@@ -535,17 +564,29 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         };
         // The last frame before the first that moved, and how many moved in a row since.
         let (mut first, mut in_a_row) = (None, 0);
+        // The frames between two moves that did not move (bit i: the i-th shown): each repeats
+        // the pose before it, a stale frame (real time: the robot made that move after the
+        // exposure; the odometry says it moved at every tick of the round).
+        let mut repeats = 0u64;
         let mut prev: Option<SVector<f64, M>> = None;
-        for (i, image) in self.unlocked.iter().filter_map(robot).enumerate() {
+        let shown = || {
+            self.unlocked
+                .iter()
+                .filter_map(move |entry| Some((entry, robot(entry)?)))
+        };
+        for (i, ((_, frame), image)) in shown().enumerate() {
             let moved = prev.is_some_and(|p| (image - p).norm() > threshold);
             prev = Some(image);
+            let timed = frame.arrival.is_some();
             match first {
                 None if moved => (first, in_a_row) = (Some(i - 1), 1),
                 Some(_) if in_a_row < N && moved => in_a_row += 1,
+                Some(_) if in_a_row < N && timed && i < 64 => repeats |= 1 << i,
                 Some(_) if in_a_row < N => return false,
                 _ => {}
             }
         }
+        let repeat = |i: usize| i < 64 && (repeats >> i) & 1 == 1;
         let Some(first) = first.filter(|_| in_a_row == N) else {
             return false;
         };
@@ -572,9 +613,12 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         let mut youngest = usize::MAX;
         let mut latencies = Moments::default();
         let shown = kept.iter().filter(|entry| robot(entry).is_some());
+        let moves_end = first + N + repeats.count_ones() as usize;
         for (index, (arrival, frame)) in shown.enumerate() {
-            // One a tick, but never younger than it arrived.
-            let capture = (oldest + index as u64).min(*arrival);
+            // One a tick, but never younger than it arrived; a repeat shows the pose of the
+            // tick before its own (and is not given out again), and the frames after it keep
+            // theirs.
+            let capture = (oldest + index as u64 - repeat(index) as u64).min(*arrival);
             if self.push_ready(capture, frame) {
                 newest = Some((*arrival, capture, frame.robot));
                 youngest = youngest.min((arrival - capture) as usize);
@@ -582,7 +626,7 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
                 // one before them.
                 if let Some(arrived) = frame
                     .arrival
-                    .filter(|_| (first..=first + N).contains(&index))
+                    .filter(|_| (first..=moves_end).contains(&index))
                 {
                     latencies.push(arrived - capture as f64);
                 }
@@ -756,7 +800,9 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
                 let Some((capture0, p0)) = *slot else {
                     continue;
                 };
-                if capture0 >= capture {
+                // Frames come in capture order. In real time two may show one pose: a robot
+                // whose tick came after the camera's exposure still stood where it was.
+                if capture0 > capture || (capture0 == capture && arrived.is_none()) {
                     continue;
                 }
                 let predicted = jacobian * (p - p0);
@@ -780,10 +826,18 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             *l = (*l + EVIDENCE_DEAD_ZONE).min(most);
         }
         // The arrival phase's misfit of each offset within the window (none in lock-step).
+        // A state may also be a stale frame's: exposed a tick after the pose it shows, at
+        // offset o − 1, for STALE_COST more.
         let mut phase_cost = [0.0; MAX_JITTER + 1];
+        let mut stale = [false; MAX_JITTER + 1];
         if let (Some(phase), Some(arrived)) = (self.phase, arrived) {
-            for (o, c) in phase_cost.iter_mut().enumerate().take(self.jitter + 1) {
-                *c = phase.cost(arrived, arrival, o);
+            for o in 0..=self.jitter {
+                let fresh = phase.cost(arrived, arrival, o);
+                let exposed_later = o.checked_sub(1).map_or(f64::INFINITY, |e| {
+                    phase.cost(arrived, arrival, e) + STALE_COST
+                });
+                phase_cost[o] = fresh.min(exposed_later);
+                stale[o] = exposed_later < fresh;
             }
         }
         let mut belief = [[f64::NEG_INFINITY; MAX_JITTER + 1]; MAX_AGE + 1];
@@ -840,7 +894,7 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         }
         (self.base, self.age) = (base, base + offset);
         if let (Some(phase), Some(arrived)) = (self.phase.as_mut(), arrived) {
-            phase.update(arrived, arrival, offset);
+            phase.update(arrived, arrival, offset - stale[offset] as usize);
         }
         self.residual_var = RESIDUAL_FORGETTING * self.residual_var
             + (1.0 - RESIDUAL_FORGETTING) * error[base][offset];
@@ -916,6 +970,22 @@ mod tests {
         speed: f64,
         told_moves: bool,
     ) -> Vec<(u64, u64, u64)> {
+        run_shown(j, j_hat, arrival, arrived, |c| c, ticks, speed, told_moves)
+    }
+
+    /// [`run_timed`] with the exposure of tick c showing the pose of tick `shows(c)` (c, or
+    /// c − 1 where the robot's tick came after the exposure), the frame's true capture.
+    #[allow(clippy::too_many_arguments)]
+    fn run_shown(
+        j: Matrix2<f64>,
+        j_hat: Matrix2<f64>,
+        arrival: impl Fn(u64) -> u64,
+        arrived: impl Fn(u64) -> Option<f64>,
+        shows: impl Fn(u64) -> u64,
+        ticks: u64,
+        speed: f64,
+        told_moves: bool,
+    ) -> Vec<(u64, u64, u64)> {
         let mut ages = FrameAgeEstimator::<2, 2>::new(AgeConfig::default(), 16);
         let mut odometry = OdometryRing::<2>::new(64);
         let mut out = Vec::new();
@@ -926,8 +996,9 @@ mod tests {
                 position: path(k, 400.0, speed),
             });
             while arrival(next) <= k {
-                let c = next;
+                let exposure = next;
                 next += 1;
+                let c = shows(exposure);
                 let f = j * path(c, 400.0, speed)
                     + Vector2::new(320.0 + noise(c, 0, 0.5), 240.0 + noise(c, 1, 0.5));
                 // The true capture rides in the target's place, which the estimator never
@@ -936,7 +1007,7 @@ mod tests {
                     seq: 0,
                     robot: Some(f),
                     target: Some(Vector2::new(c as f64, 0.0)),
-                    arrival: arrived(c),
+                    arrival: arrived(exposure),
                 };
                 let servoing = k >= 14;
                 let moves_from = (told_moves && !servoing).then_some(5);
@@ -948,6 +1019,16 @@ mod tests {
             }
         }
         out
+    }
+
+    /// The most frames in a row given a capture other than their own.
+    fn longest_wrong_run(out: &[(u64, u64, u64)]) -> usize {
+        out.iter()
+            .fold((0, 0), |(run, most), (_, c, e)| {
+                let run = if c != e { run + 1 } else { 0 };
+                (run, most.max(run))
+            })
+            .1
     }
 
     #[test]
@@ -1003,13 +1084,7 @@ mod tests {
             "{} wrong: {wrong:?}",
             wrong.len()
         );
-        let longest = out
-            .iter()
-            .fold((0, 0), |(run, most), (_, c, e)| {
-                let run = if c != e { run + 1 } else { 0 };
-                (run, most.max(run))
-            })
-            .1;
+        let longest = longest_wrong_run(&out);
         assert!(longest <= 4, "{longest} wrong in a row: {wrong:?}");
     }
 
@@ -1064,6 +1139,82 @@ mod tests {
         assert!(wrong(&timed) * 100 <= timed.len(), "{timed:?}");
         // Measured: 17 of 385 wrong without arrival times, 2 of 393 with.
         assert!(wrong(&timed) * 4 <= wrong(&blind));
+    }
+
+    /// A busy machine's robot sometimes makes its tick after the camera's exposure, which then
+    /// shows the pose of the tick before: the frame is stale, and may show the same pose as
+    /// the frame before it. Such a frame keeps the age of its pose, the arrival phase that of
+    /// its exposure, and nothing after it shifts. (Measured: 4 of 362 frames wrong, at most
+    /// two in a row. Before two frames could show one pose, the first stale frame shifted every
+    /// frame after it a tick young: 353 of 384 wrong.)
+    #[test]
+    fn a_stale_frame_keeps_its_poses_age_and_shifts_nothing_after_it() {
+        let j = Matrix2::new(0.44, 0.05, -0.03, 0.31);
+        let turn = nalgebra::Rotation2::new(0.1);
+        let j_hat = turn.matrix() * j * 0.9;
+        let taken = |c: u64| timed_arrival(c).ceil() as u64;
+        // One exposure in twelve, after the moves, drawn.
+        let stale = |c: u64| c > 20 && uniform(c + 7777) < 1.0 / 12.0;
+        let shows = |c: u64| if stale(c) { c - 1 } else { c };
+        let staled = (0..400).filter(|&c| stale(c)).count();
+        assert!(staled >= 20, "{staled} stale exposures");
+        let out = run_shown(
+            j,
+            j_hat,
+            taken,
+            |c| Some(timed_arrival(c)),
+            shows,
+            400,
+            8.0,
+            true,
+        );
+        let wrong: Vec<_> = out.iter().filter(|(_, c, e)| c != e).collect();
+        eprintln!(
+            "{staled} stale exposures; {} of {} frames wrong: {wrong:?}",
+            wrong.len(),
+            out.len()
+        );
+        assert!(out.len() >= 350, "{} frames taken", out.len());
+        assert!(wrong.len() * 50 <= out.len(), "{wrong:?}");
+        let longest = longest_wrong_run(&out);
+        assert!(longest <= 2, "{longest} wrong in a row: {wrong:?}");
+    }
+
+    /// A stale frame among the exploratory moves' (the exposure of tick 7 shows the pose of
+    /// tick 6, the robot's second move made after it) repeats the pose before it: the moves
+    /// still lock, and at once, the repeat is not given out again, and every frame gets a
+    /// capture at which the odometry had the robot where its image shows it. Before repeats
+    /// were allowed, nothing locked on that round. The three frames of a lock also anchor the
+    /// arrival phase a fraction of a tick off here (their latencies 1.67–1.83 ticks, the link's
+    /// 1.5–2.5): with the phase alone, the still frames after the moves were given a tick
+    /// young, and so was every frame after them (48 of 53), until the exploring branch checked
+    /// a still image against the odometry.
+    #[test]
+    fn a_stale_frame_among_the_moves_still_locks_them() {
+        let j = Matrix2::new(0.44, 0.05, -0.03, 0.31);
+        let taken = |c: u64| timed_arrival(c).ceil() as u64;
+        let shows = |c: u64| if c == 7 { 6 } else { c };
+        let out = run_shown(
+            j,
+            j,
+            taken,
+            |c| Some(timed_arrival(c)),
+            shows,
+            60,
+            15.0,
+            true,
+        );
+        assert!(out.first().is_some_and(|f| f.0 <= 7 + 3 + 1), "{out:?}");
+        assert_eq!(out.iter().filter(|(_, c, _)| *c == 6).count(), 1, "{out:?}");
+        assert!(out.len() >= 45, "{} frames taken", out.len());
+        let pose = |c: u64| path(c, 400.0, 15.0);
+        let misplaced: Vec<_> = out
+            .iter()
+            .filter(|(_, c, e)| pose(*c) != pose(*e))
+            .collect();
+        assert!(misplaced.is_empty(), "{misplaced:?}");
+        let wrong = out.iter().filter(|(_, c, e)| c != e).count();
+        assert!(wrong <= 1, "{wrong} given another capture: {out:?}");
     }
 
     #[test]
