@@ -4,7 +4,9 @@
 //! while the loop is open, the tracking recovers within 10 ticks of the rejoin (or as many as
 //! the loop was open, when a busy machine kept it open longer), and a warm
 //! estimator does not explore again; a 2 s SIGSTOP of the estimator or the controller is ridden
-//! out; with `restart = "never"` the kill ends the run `failed` with its outputs up to the kill.
+//! out, and with `robot.hold_ms` a stopped controller's last command is held as long as that
+//! allows, no longer; with `restart = "never"` the kill ends the run `failed` with its outputs
+//! up to the kill.
 //!
 //! What is asserted holds however late a process runs on a busy machine: the run's own record
 //! (which ticks had what, what the robot executed and why), never wall time. Recovery within
@@ -52,6 +54,11 @@ impl Outcome {
 }
 
 fn run(tag: &str, fault: &str, restart: &str) -> Outcome {
+    run_with(tag, fault, restart, &[])
+}
+
+/// [`run`] with further arguments (`--set` overrides).
+fn run_with(tag: &str, fault: &str, restart: &str, extra: &[&str]) -> Outcome {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let prefix = format!("flt{tag}{}", std::process::id());
     let out = tmp(&format!("faults-{tag}"));
@@ -60,6 +67,7 @@ fn run(tag: &str, fault: &str, restart: &str) -> Outcome {
         .args(["--prefix", &prefix, "--fault", fault])
         .args(["--set", STEPS, "--set"])
         .arg(format!("pipeline.restart=\"{restart}\""))
+        .args(extra)
         .arg("--out")
         .arg(&out)
         .output()
@@ -126,14 +134,15 @@ fn jacobian_change(o: &Outcome, a: u64, b: u64) -> f64 {
     (diff / norm).sqrt()
 }
 
-/// What holds in every run: the robot moves only on a fresh or a late (younger than the
-/// timeout) command, and only commands estimates whose frame the compensation reaches.
+/// What holds in every run: the robot moves only on a fresh, a late (younger than the
+/// timeout) or a held (within `robot.hold_ms`) command, and only commands estimates whose
+/// frame the compensation reaches.
 fn assert_safe(o: &Outcome, what: &str) {
     for k in 0..o.rows.len() as u64 {
         let (moved, why) = executed(o, k);
         if moved {
             assert!(
-                why == "fresh" || why == "late",
+                why == "fresh" || why == "late" || why == "held",
                 "{what}: tick {k} moved on {why}"
             );
         }
@@ -277,6 +286,50 @@ fn a_stopped_estimator_is_ridden_out() {
 #[test]
 fn a_stopped_controller_is_ridden_out() {
     stopped_for_two_seconds("controller");
+}
+
+/// With `robot.hold_ms = 50` (20 ms ticks), a controller stopped for 200 ms: through the
+/// periods without a command the robot holds the command it executed last, the same
+/// displacement, while that command's tick began at most 50 ms ago (one period here: at the
+/// next it is 60 ms old), and then stands still until commands come again.
+#[test]
+fn a_held_command_is_repeated_only_while_it_is_younger_than_hold_ms() {
+    let o = run_with(
+        "hold",
+        &format!("controller@{FAULT_TICK}:stop=200"),
+        "on-failure",
+        &["--set", "robot.hold_ms=50"],
+    );
+    assert_eq!(o.status, Some(0), "{}", o.stdout);
+    assert_safe(&o, "hold");
+    let (at, continued) = (o.tick("tick"), o.tick("continued_at_tick"));
+    assert!(continued >= at + 9, "{}", o.fault());
+    let exec = |k: u64| (o.num(k, "exec_x"), o.num(k, "exec_y"));
+    let why = |k: u64| o.row(k)["exec"].clone();
+    let held: Vec<u64> = (at..continued).filter(|&k| why(k) == "held").collect();
+    assert!(
+        !held.is_empty(),
+        "nothing held while stopped: {:?}",
+        (at..continued).map(why).collect::<Vec<_>>()
+    );
+    for &k in &held {
+        // The period before executed that very command, fresh or late (a held command is never
+        // held twice at 20 ms ticks with a 50 ms hold).
+        assert!(
+            why(k - 1) == "fresh" || why(k - 1) == "late",
+            "tick {k} held after {}",
+            why(k - 1)
+        );
+        assert_eq!(exec(k), exec(k - 1), "tick {k}: the held displacement");
+    }
+    // Later in the stop the robot stood still.
+    let still = (held[held.len() - 1] + 1..continued)
+        .filter(|&k| !executed(&o, k).0)
+        .count() as u64;
+    assert!(
+        still + 2 >= continued - held[held.len() - 1],
+        "{still} still periods after the hold, up to tick {continued}"
+    );
 }
 
 #[test]

@@ -423,7 +423,8 @@ mod properties {
                 "pipeline.restart", "pipeline.service_restart", "pipeline.max_restarts",
                 "pipeline.restart_backoff_ms", "pipeline.stall_ms", "pipeline.estimate_max_age_ms",
                 "pipeline.restart_ramp_ticks", "pipeline.frame_queue_ms", "pipeline.period_ms",
-                "pipeline.mode", "pipeline.links", "robot.command_timeout_ms", "noise.pixel_sigma_px",
+                "pipeline.mode", "pipeline.links", "robot.command_timeout_ms", "robot.hold_ms",
+                "noise.pixel_sigma_px",
                 "camera.width", "render.noise_sigma",
             ]),
             value in prop_oneof![

@@ -215,9 +215,19 @@ pub struct RobotConfig {
     pub odometry_noise_frac: f64,
     /// Real time: a command computed for a tick that began longer ago than this is never
     /// executed (the robot stands still instead), ms; the robot also stands still through any
-    /// period in which no command arrived. Default 100.
+    /// period in which no command arrived, unless it holds one (`hold_ms`). Default 100.
     #[serde(default = "default_command_timeout_ms")]
     pub command_timeout_ms: f64,
+    /// Real time: through a period in which no command arrived, the robot goes on executing the
+    /// one it executed last (a drive holding its velocity) while the tick that command was
+    /// computed for began at most this long ago, ms (never longer than `command_timeout_ms`).
+    /// Default 0: it stands still.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub hold_ms: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn default_command_timeout_ms() -> f64 {

@@ -291,6 +291,7 @@ impl Scenario {
                 0.1,
                 60_000.0,
             ),
+            ("robot.hold_ms", self.robot.hold_ms, 0.0, 60_000.0),
         ] {
             if !(lo..=hi).contains(&v) {
                 return Err(range(key, v, &format!("{lo} ≤ ms ≤ {hi}")));

@@ -546,17 +546,21 @@ pub enum Execution {
     /// The ticks before this one were never taken (the odometry was stalled, or restarted):
     /// the robot stood still.
     Down = 5,
+    /// No command arrived during the period: the robot went on executing the one before,
+    /// computed for a tick that began within `robot.hold_ms`.
+    Held = 6,
 }
 
 impl Execution {
     /// Every code.
-    pub const ALL: [Execution; 6] = [
+    pub const ALL: [Execution; 7] = [
         Execution::Start,
         Execution::Fresh,
         Execution::Late,
         Execution::None,
         Execution::Stale,
         Execution::Down,
+        Execution::Held,
     ];
 
     /// The execution of a [`Truth::execution`] code.
@@ -573,6 +577,7 @@ impl Execution {
             Execution::None => "none",
             Execution::Stale => "stale",
             Execution::Down => "down",
+            Execution::Held => "held",
         }
     }
 }

@@ -40,8 +40,9 @@ pub struct StepRow {
     /// The displacement the robot executed over the period after this tick, mm (none: not
     /// known, the run ended or the robot's odometry was down).
     pub executed: Option<[f64; 2]>,
-    /// What it executed: `fresh` (this tick's command), `late` (an earlier tick's), `none` (no
-    /// command came), `stale` (only commands older than `robot.command_timeout_ms` came),
+    /// What it executed: `fresh` (this tick's command), `late` (an earlier tick's), `held` (no
+    /// command came: the one before, within `robot.hold_ms`), `none` (no command came),
+    /// `stale` (only commands older than `robot.command_timeout_ms` came),
     /// `down` (its odometry was stalled or restarting) or `end` (the run's last tick).
     pub execution: &'static str,
     /// Image error through the true camera, px.

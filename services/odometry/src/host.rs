@@ -8,9 +8,10 @@
 //! * Real time: on `GO` it publishes tick 0 and starts a clock of `pipeline.period_ms`; at each
 //!   tick it executes the newest command that arrived during the period (normally the one
 //!   computed for the previous tick) and publishes the new tick. The robot stands still for a
-//!   period in which no command arrived, and never executes a command computed for a tick that
-//!   began more than `robot.command_timeout_ms` ago: a stalled or dead pipeline cannot keep it
-//!   driving. A clock that fell behind by more than [`uvs_service::max_behind_ticks`] (the
+//!   period in which no command arrived (or, with `robot.hold_ms`, goes on executing the one
+//!   before while the tick it was computed for began at most that long ago: a drive holding its
+//!   velocity), and never executes a command computed for a tick that began more than
+//!   `robot.command_timeout_ms` ago: a stalled or dead pipeline cannot keep it driving. A clock that fell behind by more than [`uvs_service::max_behind_ticks`] (the
 //!   process was stalled) skips to the present tick; the ticks it skipped are never published
 //!   (gaps), and the robot stood still over them.
 //!   Each truth says what the robot executed over the period before it, and why
@@ -53,6 +54,9 @@ struct Run {
     clock: Option<Ticker>,
     /// Real time: the newest command not yet executed (its tick, its tick's start, Δp).
     command: Option<(u64, u64, [f64; 2])>,
+    /// Real time: the command executed last, held through a period without one while young
+    /// enough (`robot.hold_ms`).
+    last: Option<(u64, u64, [f64; 2])>,
     /// Real time: a command older than the timeout arrived this period (and was refused).
     stale_seen: bool,
     /// Real time: the next tick follows ticks that were never taken (a stall or a restart).
@@ -95,6 +99,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let steps = s.run.steps;
     let period = millis(s.pipeline.period_ms);
     let timeout_ns = millis(s.robot.command_timeout_ms).as_nanos() as u64;
+    let hold_ns = timeout_ns.min(millis(s.robot.hold_ms).as_nanos() as u64);
     let max_behind = uvs_service::max_behind_ticks(period);
     let mut skip_log = uvs_service::SkipLog::new("odometry: behind its clock, ticks skipped");
     let mut current: Option<Run> = None;
@@ -169,6 +174,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                         path: s.target_path(),
                         clock: None,
                         command: None,
+                        last: None,
                         stale_seen: false,
                         after_gap: resumed.is_some(),
                         late: 0,
@@ -284,11 +290,20 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                 r.stale_seen |= !young;
                 young
             });
+            // None came: the one executed last, while it may be held.
+            let held = r.last.filter(|&(_, tick_ns, _)| {
+                command.is_none() && now.saturating_sub(tick_ns) <= hold_ns
+            });
             r.executed = match command {
                 _ if r.after_gap => Executed {
                     how: Execution::Down,
                     dp: [0.0; 2],
                     tick: NO_TICK,
+                },
+                None if held.is_some() => Executed {
+                    how: Execution::Held,
+                    dp: held.map_or([0.0; 2], |(_, _, dp)| dp),
+                    tick: held.map_or(NO_TICK, |(t, _, _)| t),
                 },
                 Some((t, _, dp)) => Executed {
                     how: if t == begun {
@@ -309,6 +324,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     tick: NO_TICK,
                 },
             };
+            r.last = if r.after_gap { None } else { command.or(held) };
             r.stale_seen = false;
             r.after_gap = false;
             r.stage.apply(&uvs_core::Vec2::from(r.executed.dp));

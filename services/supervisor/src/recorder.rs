@@ -441,8 +441,11 @@ impl RunState {
                     None => (None, Execution::Down.name()),
                 }
             };
-            if realtime && k + 1 < steps && executed.1 != Execution::Fresh.name() {
-                gaps.stood_still += (executed.1 != Execution::Late.name()) as u64;
+            // A period whose robot executed no command at all (a held or late one is one).
+            let moved_on =
+                [Execution::Fresh, Execution::Late, Execution::Held].map(Execution::name);
+            if realtime && k + 1 < steps && !moved_on.contains(&executed.1) {
+                gaps.stood_still += 1;
             }
             let (err, row) = record_step(
                 camera,
