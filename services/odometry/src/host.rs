@@ -11,9 +11,10 @@
 //!   period in which no command arrived (or, with `robot.hold_ms`, goes on executing the one
 //!   before while the tick it was computed for began at most that long ago: a drive holding its
 //!   velocity), and never executes a command computed for a tick that began more than
-//!   `robot.command_timeout_ms` ago: a stalled or dead pipeline cannot keep it driving. A clock that fell behind by more than [`uvs_service::max_behind_ticks`] (the
-//!   process was stalled) skips to the present tick; the ticks it skipped are never published
-//!   (gaps), and the robot stood still over them.
+//!   `robot.command_timeout_ms` ago: a stalled or dead pipeline cannot keep it driving. A clock
+//!   that fell behind by more than [`uvs_service::max_behind_ticks`] (the process was stalled)
+//!   skips to the present tick; the ticks it skipped are never published (gaps), and the robot
+//!   stood still over them (and holds nothing after them).
 //!   Each truth says what the robot executed over the period before it, and why
 //!   ([`Execution`]).
 //! * Restarted (`--resume`, real time): the plant continues from the pose and odometry
@@ -294,18 +295,13 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             let held = r.last.filter(|&(_, tick_ns, _)| {
                 command.is_none() && now.saturating_sub(tick_ns) <= hold_ns
             });
-            r.executed = match command {
+            r.executed = match (command, held) {
                 _ if r.after_gap => Executed {
                     how: Execution::Down,
                     dp: [0.0; 2],
                     tick: NO_TICK,
                 },
-                None if held.is_some() => Executed {
-                    how: Execution::Held,
-                    dp: held.map_or([0.0; 2], |(_, _, dp)| dp),
-                    tick: held.map_or(NO_TICK, |(t, _, _)| t),
-                },
-                Some((t, _, dp)) => Executed {
+                (Some((t, _, dp)), _) => Executed {
                     how: if t == begun {
                         Execution::Fresh
                     } else {
@@ -314,7 +310,12 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                     dp,
                     tick: t,
                 },
-                None => Executed {
+                (None, Some((t, _, dp))) => Executed {
+                    how: Execution::Held,
+                    dp,
+                    tick: t,
+                },
+                (None, None) => Executed {
                     how: if r.stale_seen {
                         Execution::Stale
                     } else {
