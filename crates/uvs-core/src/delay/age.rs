@@ -29,9 +29,10 @@
 //!   within a frame or two; a still robot leaves the belief as it was (and its age does not
 //!   matter then). In real time a frame may be stale, exposed a tick after the pose it
 //!   shows (the robot made its tick late), and two frames may then show one pose: each keeps
-//!   its pose's age, the second is not given out again, and the frames after them keep theirs. Every hypothesis is kept within a floor of the best, so a wrong one can be
-//!   left again once the motion shows it (the degenerate motion of Li & Mourikis, IJRR 2014,
-//!   only delays that).
+//!   its pose's age, the second is not given out again, and the frames after them keep
+//!   theirs. Every hypothesis is kept within a floor of the best, so a wrong one can be left
+//!   again once the motion shows it (the degenerate motion of Li & Mourikis, IJRR 2014, only
+//!   delays that).
 
 use super::odometry::OdometryRing;
 use super::samples::FrameFeatures;
@@ -397,20 +398,20 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             // Exploring still (no Ĵ yet): the locked base holds, and the arrival phase (real
             // time) places the frame within its window.
             let last = self.last_capture;
-            // Whether the image moved since the frame before, and where the odometry had the
-            // robot at that frame's capture: a place where the odometry moved since, for an
-            // image that did not (or the other way round), costs PHASE_COST_CAP, a clear misfit
-            // (the robot holds still but for the moves, so this needs no Ĵ).
-            let threshold = MOVE_SIGMAS * std::f64::consts::SQRT_2 * self.config.pixel_sigma_px;
-            let before = self.reference.map(|r| {
-                let capture = r.arrival as i64 - self.age as i64;
-                (
-                    (f - r.image).norm() > threshold,
-                    Self::position(odometry, capture),
-                )
-            });
+            let threshold = self.move_threshold();
             if let (Some(phase), Some(arrived)) = (self.phase.as_mut(), frame.arrival) {
                 let base = self.base;
+                // Whether the image moved since the frame before, and where the odometry had
+                // the robot at that frame's capture: a place where the odometry moved since,
+                // for an image that did not (or the other way round), costs PHASE_COST_CAP, a
+                // clear misfit (the robot holds still but for the moves, so this needs no Ĵ).
+                let before = self.reference.map(|r| {
+                    let capture = r.arrival as i64 - self.age as i64;
+                    (
+                        (f - r.image).norm() > threshold,
+                        Self::position(odometry, capture),
+                    )
+                });
                 // A place at or before the frame given out last costs ORDER_COST: that frame's
                 // capture was wrong, or this one's is.
                 let fits = |o: usize| {
@@ -504,6 +505,12 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         belief
     }
 
+    /// How far the robot's image moves between two frames before it moved ([`MOVE_SIGMAS`]
+    /// noise sigmas of an image change), px.
+    fn move_threshold(&self) -> f64 {
+        MOVE_SIGMAS * std::f64::consts::SQRT_2 * self.config.pixel_sigma_px
+    }
+
     /// The odometry at candidate capture tick `capture` (before the first tick, the robot
     /// stood at the first reading).
     fn position(odometry: &OdometryRing<N>, capture: i64) -> Option<SVector<f64, N>> {
@@ -555,7 +562,7 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
     /// tick changes nothing. A frame of the moves that
     /// was lost merges two moves into one, and nothing is locked on that round.
     fn lock_on_moves(&mut self, start: u64, odometry: &OdometryRing<N>) -> bool {
-        let threshold = MOVE_SIGMAS * std::f64::consts::SQRT_2 * self.config.pixel_sigma_px;
+        let threshold = self.move_threshold();
         let robot = |(arrival, frame): &Arrival<M>| {
             (*arrival >= start)
                 .then_some(frame.robot)
