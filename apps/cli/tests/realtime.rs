@@ -296,14 +296,16 @@ fn the_same_scenario_servos_alike_at_20_10_and_1_ms() {
 }
 
 /// `tracking` keeps its lead over `smith` in real time with the camera edge's jitter (40 ± 10
-/// ms) and 10 % of the frames lost (README "Beyond the paper": 2.48 vs 8.10 mm over 5 seeds).
+/// ms) and 10 % of the frames lost (README "Beyond the paper": 2.48 vs 8.10 mm over 5 seeds),
+/// as the median of 3 seeds: beside two busy loops a single seed's tracking was now and then
+/// near smith's (6.90 vs 9.14 mm, 2 of 10 one-seed runs; 2.39–3.25 mm in the others).
 #[test]
 fn tracking_keeps_its_lead_with_jitter_and_drops() {
     let s = run(
         &format!("rtt{}", std::process::id()),
         &[
             "--seeds",
-            "1",
+            "3",
             "--method",
             "smith",
             "--method",
