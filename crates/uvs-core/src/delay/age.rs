@@ -316,6 +316,9 @@ pub struct FrameAgeEstimator<const M: usize, const N: usize> {
     residual_var: f64,
     /// Real time: where in their tick the frames arrive (from the lock on).
     phase: Option<ArrivalPhase>,
+    /// The start of the round of exploratory moves whose frames showed fewer than N moves
+    /// before the robot held still: that round gives no lock.
+    missed: Option<u64>,
     /// Frames given their capture tick, waiting to be taken.
     ready: VecDeque<FrameFeatures<M>>,
 }
@@ -337,6 +340,7 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             last_capture: None,
             residual_var: 0.0,
             phase: None,
+            missed: None,
             ready: VecDeque::with_capacity(keep),
         }
     }
@@ -344,6 +348,13 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
     /// Whether the ages are locked.
     pub fn locked(&self) -> bool {
         self.reference.is_some()
+    }
+
+    /// Whether the frames of the round of exploratory moves that began at tick `start` showed
+    /// fewer than N moves and then the robot holding still (real time): nothing will lock on
+    /// that round, and another can begin at once.
+    pub fn missed_moves(&self, start: u64) -> bool {
+        self.missed == Some(start)
     }
 
     /// The newest frame's estimated age, ticks, once locked.
@@ -461,6 +472,7 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         self.last_capture = None;
         self.residual_var = 0.0;
         self.phase = None;
+        self.missed = None;
     }
 
     /// The frame arrived at `arrival`, given the current age, as ready (unless that would not
@@ -559,8 +571,11 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
     /// when the robot executed the first move late), the one before them that of the tick
     /// before, and those after them follow one a tick. True if it locked. Unlike the
     /// candidates' scores this needs no constant delay: a jitter that brings two frames in one
-    /// tick changes nothing. A frame of the moves that
-    /// was lost merges two moves into one, and nothing is locked on that round.
+    /// tick changes nothing. A frame of the moves that was lost merges two moves into one,
+    /// and nothing is locked on that round; where the frames carry arrival times, two still
+    /// frames in a row after fewer than N moves (more than one stale exposure explains) mark
+    /// the round missed ([`Self::missed_moves`]), so that the next one need not wait for the
+    /// longest delay.
     fn lock_on_moves(&mut self, start: u64, odometry: &OdometryRing<N>) -> bool {
         let threshold = self.move_threshold();
         let robot = |(arrival, frame): &Arrival<M>| {
@@ -576,6 +591,8 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         // exposure; the odometry says it moved at every tick of the round).
         let mut repeats = 0u64;
         let mut prev: Option<SVector<f64, M>> = None;
+        // Frames in a row that did not move, since the first that did.
+        let mut stills = 0;
         let shown = || {
             self.unlocked
                 .iter()
@@ -585,9 +602,15 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
             let moved = prev.is_some_and(|p| (image - p).norm() > threshold);
             prev = Some(image);
             let timed = frame.arrival.is_some();
+            stills = if moved { 0 } else { stills + 1 };
             match first {
                 None if moved => (first, in_a_row) = (Some(i - 1), 1),
                 Some(_) if in_a_row < N && moved => in_a_row += 1,
+                Some(_) if in_a_row < N && timed && stills > 1 => {
+                    // A stale exposure repeats one pose once; the robot holds after its moves.
+                    self.missed = Some(start);
+                    return false;
+                }
                 Some(_) if in_a_row < N && timed && i < 64 => repeats |= 1 << i,
                 Some(_) if in_a_row < N => return false,
                 _ => {}

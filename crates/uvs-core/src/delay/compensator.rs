@@ -504,6 +504,13 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             return Phase::Servo;
         }
         let moves = self.moves;
+        let missed = |start: u64| self.ages.as_ref().is_some_and(|a| a.missed_moves(start));
+        let missed = match self.init {
+            Init::Exploring {
+                start: Some(start), ..
+            } => missed(start),
+            _ => false,
+        };
         let Init::Exploring {
             start,
             seen,
@@ -523,10 +530,12 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         let complete = seen.len() > N && seen[N - 1].0 == N - 1;
         // Or the round is over without them: a frame missing once a newer one is in never
         // comes (lost, or it did not show the robot). Over once the moves' last or one after it
-        // is in, or once nothing came within the longest delay. The pairs the round did see
-        // (two moves merged into one across a lost frame) are kept.
+        // is in, or once nothing came within the longest delay, or once the frame ages'
+        // estimator saw the round's frames miss a move. The pairs the round did see (two
+        // moves merged into one across a lost frame) are kept.
         let over = seen.last().is_some_and(|(last, _)| *last >= N)
-            || i > N + self.config.max_delay_ticks + 1;
+            || i > N + self.config.max_delay_ticks + 1
+            || missed;
         if !complete && !over {
             return Phase::Hold;
         }

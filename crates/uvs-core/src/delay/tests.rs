@@ -602,6 +602,61 @@ fn the_moves_last_frame_lost_is_stood_in_for_by_the_next() {
     assert!(matches!(phases[12], Phase::Explore(_)), "{phases:?}");
 }
 
+/// Real time, frame ages estimated: the frame of capture c arrives at c + 2.4 (taken at tick
+/// c + 3) and shows the robot at `shows(c)`. Returns every tick's phase and Ĵ₀.
+fn explore_timed(ticks: u64, shows: impl Fn(u64) -> u64) -> (Vec<Phase<2>>, Option<Matrix2<f64>>) {
+    let j = EXPLORED_J;
+    let mut comp = DelayCompensator::new(CompensatorConfig {
+        alignment: Alignment::Estimated,
+        ..config(Method::Paper)
+    })
+    .unwrap();
+    let (mut p, mut poses, mut phases, mut j0) = (Vector2::zeros(), Vec::new(), Vec::new(), None);
+    for k in 0..ticks {
+        poses.push(p);
+        let frame = k.checked_sub(3).map(|c| FrameFeatures {
+            seq: 0,
+            robot: Some(j * poses[shows(c) as usize]),
+            target: None,
+            arrival: Some(c as f64 + 2.4),
+        });
+        let odometry = OdometryReading {
+            seq: k,
+            position: p,
+        };
+        let e = comp.step(frame.as_ref(), &odometry, None);
+        if let Phase::Explore(dp) = e.phase {
+            p += dp;
+        }
+        if e.phase == Phase::Servo && j0.is_none() {
+            j0 = Some(e.base_jacobian);
+        }
+        phases.push(e.phase);
+    }
+    (phases, j0)
+}
+
+/// Real time, ages estimated, the exposure of tick 1 made before the robot's tick (a stale
+/// frame: it shows the start pose), so the frames show the two moves as one step. The robot
+/// holds after its moves, so a second still frame after that step (frame 4, taken at tick 7)
+/// tells the round missed: another starts at once, not once the longest delay is over
+/// (N + max_delay_ticks + 1 = 11 ticks after the start), and its frames (in at ticks 10 … 12)
+/// lock the ages and give the exact Ĵ₀ at tick 12. Every frame on time: servo at tick 5.
+#[test]
+fn a_round_whose_frames_miss_a_move_is_explored_again_at_once() {
+    let (phases, j0) = explore_timed(16, |c| if c == 1 { 0 } else { c });
+    assert_eq!(&phases[2..7], &[Phase::Hold; 5], "{phases:?}");
+    assert!(matches!(phases[7], Phase::Explore(_)), "{phases:?}");
+    assert!(matches!(phases[8], Phase::Explore(_)), "{phases:?}");
+    assert_eq!(&phases[9..12], &[Phase::Hold; 3], "{phases:?}");
+    assert_eq!(phases[12], Phase::Servo, "{phases:?}");
+    let j0 = j0.expect("a Ĵ₀");
+    assert!((j0 - EXPLORED_J).norm() < 1e-12, "{j0} vs {EXPLORED_J}");
+    let (phases, j0) = explore_timed(8, |c| c);
+    assert_eq!(phases[5], Phase::Servo, "{phases:?}");
+    assert!((j0.expect("a Ĵ₀") - EXPLORED_J).norm() < 1e-12);
+}
+
 /// A lost frame before the moves' last merges two moves into one pair, which alone does not
 /// span the plane: a round of moves starts again, and the pairs the first one did see join the
 /// next one's, whose plan is turned so that losing any one of its frames still leaves pairs
