@@ -3,11 +3,53 @@
 
 use crate::error::range;
 use crate::{ConfigError, InitSection, LatencySection, MAX_CPUS, PipelineMode, Scenario};
+use uvs_core::delay::Alignment;
+use uvs_core::delay::age::MAX_AGE;
 use uvs_core::polyfit::{MAX_DEGREE, MAX_WINDOW};
 use uvs_sim::path::PathSpec;
 use uvs_sim::plant::PlantSpec;
 
 impl Scenario {
+    /// `compensation.alignment = "estimated"`: the ages are counted in ticks, one frame a tick,
+    /// among at most [`MAX_AGE`] candidates, and locked on the exploratory moves; refused here
+    /// rather than by the estimator once the pipeline runs.
+    fn validate_estimated_ages(&self) -> Result<(), ConfigError> {
+        if self.compensation.alignment != Alignment::Estimated {
+            return Ok(());
+        }
+        let key = "compensation.alignment";
+        let max_delay = self.compensation.max_delay_ticks;
+        if max_delay > MAX_AGE {
+            return Err(range(
+                key,
+                "\"estimated\"",
+                &format!(
+                    "\"sequence\" with compensation.max_delay_ticks = {max_delay}: \"estimated\" considers at most {MAX_AGE} ticks of age (compensation.max_delay_ms at most {} ms at this period)",
+                    MAX_AGE as f64 * self.pipeline.period_ms
+                ),
+            ));
+        }
+        if !matches!(self.estimator.init, InitSection::Explore { .. }) {
+            return Err(range(
+                key,
+                "\"estimated\"",
+                "\"sequence\" with estimator.init.kind = \"guess\": the exploratory moves lock the frames' ages",
+            ));
+        }
+        let p = &self.pipeline;
+        if p.mode == PipelineMode::Realtime && p.camera_period_ms != p.period_ms {
+            return Err(range(
+                key,
+                "\"estimated\"",
+                &format!(
+                    "\"sequence\" with pipeline.camera_period_ms = {} ≠ period_ms = {}: \"estimated\" needs one frame a tick",
+                    p.camera_period_ms, p.period_ms
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// Checks every range; the first violation is returned.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let r = &self.run;
@@ -74,6 +116,7 @@ impl Scenario {
                 "1 ≤ max_delay_ticks ≤ 1024",
             ));
         }
+        self.validate_estimated_ages()?;
         if r.methods.is_empty() {
             return Err(range(
                 "run.methods",
