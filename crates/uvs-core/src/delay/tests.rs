@@ -482,33 +482,39 @@ const EXPLORED_J: Matrix2<f64> = Matrix2::new(0.5, 0.1, -0.05, -0.4);
 fn explore_losing(
     ticks: u64,
     lost: impl Fn(u64) -> bool,
-    mut execute: impl FnMut(u64, Vector2<f64>) -> Vector2<f64>,
+    execute: impl FnMut(u64, Vector2<f64>) -> Vector2<f64>,
 ) -> (Vec<Phase<2>>, Option<Matrix2<f64>>) {
-    let j = EXPLORED_J;
-    let mut j0 = None;
-    let mut comp = DelayCompensator::new(config(Method::Paper)).unwrap();
-    let mut p = Vector2::zeros();
-    let mut frames = Vec::new();
-    let mut phases = Vec::new();
-    for k in 0..ticks {
-        frames.push(FrameFeatures {
-            seq: k,
-            robot: Some(j * p),
+    let frame = |k: u64, poses: &[Vector2<f64>]| {
+        let s = k.checked_sub(2).filter(|&s| !lost(s))?;
+        Some(FrameFeatures {
+            seq: s,
+            robot: Some(EXPLORED_J * poses[s as usize]),
             target: None,
             arrival: None,
-        });
-        let frame = k
-            .checked_sub(2)
-            .filter(|&s| !lost(s))
-            .map(|s| frames[s as usize]);
-        let e = comp.step(
-            frame.as_ref(),
-            &OdometryReading {
-                seq: k,
-                position: p,
-            },
-            None,
-        );
+        })
+    };
+    explore(config(Method::Paper), ticks, frame, execute)
+}
+
+/// Runs an exploration on the linear camera [`EXPLORED_J`]: at tick k the compensator takes
+/// `frame(k, poses)` (poses: the robot's at ticks 0 … k), and the robot executes each commanded
+/// move through `execute(k, dp)`. Returns every tick's phase and Ĵ₀, the base Jacobian of the
+/// first tick that servos.
+fn explore(
+    config: CompensatorConfig<2, 2>,
+    ticks: u64,
+    frame: impl Fn(u64, &[Vector2<f64>]) -> Option<FrameFeatures<2>>,
+    mut execute: impl FnMut(u64, Vector2<f64>) -> Vector2<f64>,
+) -> (Vec<Phase<2>>, Option<Matrix2<f64>>) {
+    let mut comp = DelayCompensator::new(config).unwrap();
+    let (mut p, mut poses, mut phases, mut j0) = (Vector2::zeros(), Vec::new(), Vec::new(), None);
+    for k in 0..ticks {
+        poses.push(p);
+        let odometry = OdometryReading {
+            seq: k,
+            position: p,
+        };
+        let e = comp.step(frame(k, &poses).as_ref(), &odometry, None);
         if let Phase::Explore(dp) = e.phase {
             p += execute(k, dp);
         }
@@ -605,35 +611,20 @@ fn the_moves_last_frame_lost_is_stood_in_for_by_the_next() {
 /// Real time, frame ages estimated: the frame of capture c arrives at c + 2.4 (taken at tick
 /// c + 3) and shows the robot at `shows(c)`. Returns every tick's phase and Ĵ₀.
 fn explore_timed(ticks: u64, shows: impl Fn(u64) -> u64) -> (Vec<Phase<2>>, Option<Matrix2<f64>>) {
-    let j = EXPLORED_J;
-    let mut comp = DelayCompensator::new(CompensatorConfig {
+    let config = CompensatorConfig {
         alignment: Alignment::Estimated,
         ..config(Method::Paper)
-    })
-    .unwrap();
-    let (mut p, mut poses, mut phases, mut j0) = (Vector2::zeros(), Vec::new(), Vec::new(), None);
-    for k in 0..ticks {
-        poses.push(p);
-        let frame = k.checked_sub(3).map(|c| FrameFeatures {
+    };
+    let frame = |k: u64, poses: &[Vector2<f64>]| {
+        let c = k.checked_sub(3)?;
+        Some(FrameFeatures {
             seq: 0,
-            robot: Some(j * poses[shows(c) as usize]),
+            robot: Some(EXPLORED_J * poses[shows(c) as usize]),
             target: None,
             arrival: Some(c as f64 + 2.4),
-        });
-        let odometry = OdometryReading {
-            seq: k,
-            position: p,
-        };
-        let e = comp.step(frame.as_ref(), &odometry, None);
-        if let Phase::Explore(dp) = e.phase {
-            p += dp;
-        }
-        if e.phase == Phase::Servo && j0.is_none() {
-            j0 = Some(e.base_jacobian);
-        }
-        phases.push(e.phase);
-    }
-    (phases, j0)
+        })
+    };
+    explore(config, ticks, frame, |_, dp| dp)
 }
 
 /// Real time, ages estimated, the exposure of tick 1 made before the robot's tick (a stale
