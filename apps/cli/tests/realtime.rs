@@ -273,14 +273,11 @@ fn the_same_scenario_servos_alike_at_20_10_and_1_ms() {
         steady.push(paper);
         tracked.push(tracking);
     }
-    let (lo, hi) = tracked
-        .iter()
-        .fold((f64::INFINITY, 0.0f64), |(lo, hi), &t| {
-            (lo.min(t), hi.max(t))
-        });
+    // A faster rate must not cost `tracking` more than 1.5× (its motion models are stated in
+    // seconds; it gains from a faster loop as the oracle does, see apps/inprocess/tests/rates.rs).
     assert!(
-        hi <= 1.5 * lo,
-        "tracking {tracked:?} mm at {periods:?} ms: beyond 1.5x"
+        tracked.iter().all(|&t| t <= 1.5 * tracked[0]),
+        "tracking {tracked:?} mm at {periods:?} ms: beyond 1.5x of 20 ms"
     );
     for (w, p) in steady.windows(2).zip(periods.windows(2)) {
         let (lo, hi) = (w[0].min(w[1]), w[0].max(w[1]));

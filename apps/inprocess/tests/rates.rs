@@ -2,7 +2,8 @@
 //! speeds in mm/s, its gain as a time constant, its delay and windows in seconds, so that
 //! `pipeline.period_ms` = 20, 10 or 1 is the same physical motion at 50 Hz, 100 Hz or 1 kHz.
 //! Lock-step, 20 seeds: every rate servos, and each method's steady error stays within 1.5× of
-//! itself at the other rates (README "Rates" has the table and the real-time runs).
+//! itself at the other rates, but for the oracle and `tracking`, which gain from a faster loop
+//! (README "Rates" has the table and the real-time runs).
 
 use uvs_config::Scenario;
 use uvs_core::delay::Method;
@@ -48,19 +49,39 @@ fn the_same_physical_scenario_servos_alike_at_20_10_and_1_ms() {
         steady.push((period, row));
     }
     // Measured (mm, smith / paper / tracking / oracle): 20 ms 6.00 / 6.34 / 2.36 / 2.73,
-    // 10 ms 5.57 / 6.04 / 2.42 / 2.36, 1 ms 4.83 / 6.07 / 2.80 / 1.65. The oracle, undelayed,
-    // gains from a faster loop as any sampled loop does: it is held to servoing only.
-    for (i, method) in METHODS.iter().enumerate() {
-        if *method == Method::Oracle {
-            continue;
-        }
-        let all: Vec<f64> = steady.iter().map(|(_, row)| row[i]).collect();
+    // 10 ms 5.57 / 6.04 / 2.05 / 2.36, 1 ms 4.83 / 6.07 / 1.32 / 1.65. The oracle, undelayed,
+    // gains from a faster loop as any sampled loop does: it is held to servoing only. So does
+    // `tracking`, whose motion models are stated in seconds and whose estimate is near the
+    // oracle's: a faster rate must not cost it more than 1.5×, and its distance from the
+    // oracle (0.86 / 0.87 / 0.80 ×) stays within 1.5× at every rate. (With its models' noise
+    // per tick, as before they had a physical spelling, it was 2.36 / 2.42 / 2.80 mm.)
+    let at = |i: usize| -> Vec<f64> { steady.iter().map(|(_, row)| row[i]).collect() };
+    let spread = |all: &[f64]| {
         let (lo, hi) = all.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), x| {
             (lo.min(*x), hi.max(*x))
         });
-        assert!(
-            hi <= 1.5 * lo,
-            "{method}: steady {all:?} mm at 20 / 10 / 1 ms, beyond 1.5x of each other"
-        );
+        hi / lo
+    };
+    let oracle = METHODS.iter().position(|m| *m == Method::Oracle).unwrap();
+    for (i, method) in METHODS.iter().enumerate() {
+        let all = at(i);
+        match method {
+            Method::Oracle => {}
+            Method::Tracking => {
+                assert!(
+                    all.iter().all(|x| *x <= 1.5 * all[0]),
+                    "{method}: steady {all:?} mm at 20 / 10 / 1 ms, beyond 1.5x of 20 ms"
+                );
+                let to_oracle: Vec<f64> = all.iter().zip(at(oracle)).map(|(t, o)| t / o).collect();
+                assert!(
+                    spread(&to_oracle) <= 1.5,
+                    "{method}: {to_oracle:?} x the oracle at 20 / 10 / 1 ms, beyond 1.5x"
+                );
+            }
+            _ => assert!(
+                spread(&all) <= 1.5,
+                "{method}: steady {all:?} mm at 20 / 10 / 1 ms, beyond 1.5x of each other"
+            ),
+        }
     }
 }

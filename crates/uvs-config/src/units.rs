@@ -34,6 +34,11 @@ pub enum Conversion {
     /// A time constant τ, s → the gain per tick 1 − e^(−T/τ): the error a first-order loop
     /// leaves after one tick, whatever the period.
     Gain,
+    /// A quantity in units of s^−n (a prior σ of a rate, n = 1, or of an acceleration, n = 2;
+    /// a white-noise spectral density, n = 3 or 5) → per tick: x · Tⁿ.
+    Power(i32),
+    /// A memory τ, s → the forgetting factor per frame e^(−F/τ).
+    Memory,
 }
 
 /// One quantity's two spellings, in the table `table` (dotted).
@@ -101,7 +106,39 @@ pub const TWINS: &[Twin] = &[
     ),
     twin("metrics", "steady_from", "steady_from_s", Conversion::Ticks),
     twin("metrics", "steady_to", "steady_to_s", Conversion::LastTick),
+    // The `tracking` method's motion models: spectral densities, priors and score memory.
+    twin(MOTION, "cv_accel", "cv_accel_mm2_s3", Conversion::Power(3)),
+    twin(MOTION, "ca_jerk", "ca_jerk_mm2_s5", Conversion::Power(5)),
+    twin(MOTION, "ct_accel", "ct_accel_mm2_s3", Conversion::Power(3)),
+    twin(MOTION, "ct_turn", "ct_turn_rad2_s3", Conversion::Power(3)),
+    twin(
+        MOTION,
+        "speed_prior",
+        "speed_prior_mm_s",
+        Conversion::Power(1),
+    ),
+    twin(
+        MOTION,
+        "accel_prior",
+        "accel_prior_mm_s2",
+        Conversion::Power(2),
+    ),
+    twin(
+        MOTION,
+        "turn_prior",
+        "turn_prior_rad_s",
+        Conversion::Power(1),
+    ),
+    twin(
+        MOTION,
+        "score_forgetting",
+        "score_memory_s",
+        Conversion::Memory,
+    ),
 ];
+
+/// The table of the `tracking` method's motion models.
+const MOTION: &str = "compensation.tracking.motion";
 
 /// The twin of the key `key` in the table `table` (dotted), if it has one.
 pub fn twin_of(table: &str, key: &str) -> Option<&'static str> {
@@ -165,6 +202,9 @@ pub fn resolve(root: &mut toml::Table) -> Result<(), ConfigError> {
             Conversion::PerTick => toml::Value::Float(x * tick),
             Conversion::Gain if x > 0.0 => toml::Value::Float(-(-tick / x).exp_m1()),
             Conversion::Gain => return Err(crate::error::range(&key, x, "s > 0")),
+            Conversion::Power(n) => toml::Value::Float(x * tick.powi(n)),
+            Conversion::Memory if x > 0.0 => toml::Value::Float((-frame / x).exp()),
+            Conversion::Memory => return Err(crate::error::range(&key, x, "s > 0")),
         };
         table.insert(t.ticks.to_owned(), converted);
     }
@@ -232,6 +272,55 @@ mod tests {
         }
     }
 
+    /// The motion models' physical spellings at 20 ms give the per-tick defaults
+    /// ([`uvs_core::track::MotionNoise`]), and a density of s⁻³ scales by T³.
+    #[test]
+    fn the_motion_models_noise_in_seconds_is_the_default_at_20_ms() {
+        let text = "[compensation.tracking.motion]
+cv_accel_mm2_s3 = 62500.0
+                    ca_jerk_mm2_s5 = 3.125e7
+ct_accel_mm2_s3 = 125.0
+ct_turn_rad2_s3 = 1.25
+                    speed_prior_mm_s = 1500.0
+accel_prior_mm_s2 = 5000.0
+                    turn_prior_rad_s = 10.0
+score_memory_s = 0.1898244316205981
+";
+        let d = uvs_core::track::MotionNoise::default();
+        let t = resolved(&format!(
+            "{text}[pipeline]
+period_ms = 20.0
+"
+        ));
+        let m = &t["compensation"]["tracking"]["motion"];
+        for (key, want) in [
+            ("cv_accel", d.cv_accel),
+            ("ca_jerk", d.ca_jerk),
+            ("ct_accel", d.ct_accel),
+            ("ct_turn", d.ct_turn),
+            ("speed_prior", d.speed_prior),
+            ("accel_prior", d.accel_prior),
+            ("turn_prior", d.turn_prior),
+            ("score_forgetting", d.score_forgetting),
+        ] {
+            let got = m[key].as_float().unwrap();
+            assert!((got - want).abs() <= 1e-12 * want, "{key}: {got} vs {want}");
+        }
+        let t = resolved(&format!(
+            "{text}[pipeline]
+period_ms = 1.0
+"
+        ));
+        let m = &t["compensation"]["tracking"]["motion"];
+        let cv = m["cv_accel"].as_float().unwrap();
+        assert!((cv - 0.5 / 8000.0).abs() < 1e-15, "{cv}");
+        let forgetting = m["score_forgetting"].as_float().unwrap();
+        assert!(
+            (forgetting - 0.9f64.powf(1.0 / 20.0)).abs() < 1e-12,
+            "{forgetting}"
+        );
+    }
+
     #[test]
     fn a_camera_period_stated_counts_frames_and_a_per_tick_file_is_left_alone() {
         let t = resolved(
@@ -254,6 +343,10 @@ mod tests {
             ("[run]\nduration_s = \"long\"\n", "run.duration_s"),
             ("[run]\ndelay_ms = -1.0\n", "run.delay_ms"),
             ("[pipeline]\nperiod_ms = 0.0\n", "pipeline.period_ms"),
+            (
+                "[compensation.tracking.motion]\nscore_memory_s = 0.0\n",
+                "compensation.tracking.motion.score_memory_s",
+            ),
         ] {
             let mut t: toml::Table = text.parse().unwrap();
             let e = resolve(&mut t).unwrap_err().to_string();

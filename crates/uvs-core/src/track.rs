@@ -41,7 +41,8 @@ impl MotionModel {
     }
 }
 
-/// Process noise and priors of the motion models (per tick, mm).
+/// Process noise and priors of the motion models (per tick, mm; configs may state them in
+/// seconds, e.g. `cv_accel_mm2_s3`, turned into ticks of the period before they reach here).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MotionNoise {
