@@ -222,9 +222,9 @@ fn estimating_on_the_frame_takes_each_frame_on_arrival() {
 
 /// The config states its scenario in physical units (README "One scenario at any rate"), so
 /// `pipeline.period_ms` = 20, 10 or 1 is the same motion at 50 Hz, 100 Hz and 1 kHz, the camera
-/// at the same rate: every rate servos; `tracking` is within the 1.5× at every rate
-/// (3 seeds, twice: 2.71 / 2.73 / 2.79 and 2.42 / 2.77 / 2.87 mm at 20 / 10 / 1 ms), `paper`
-/// within 2× of the next slower rate. The paper's 1.5× holds in lock-step (1.05×, asserted in
+/// at the same rate: every rate servos; `tracking` is no worse than 1.5× its 20 ms figure at
+/// any rate (3 seeds, twice: 2.42 / 2.26 / 2.89 and 2.69 / 2.50 / 1.72 mm at 20 / 10 / 1 ms),
+/// `paper` within 2× of the next slower rate. The paper's 1.5× holds in lock-step (1.05×, asserted in
 /// `uvs-inprocess` tests/rates.rs), not always here: a frame delivered 40.5 ms after its
 /// exposure waits for the next tick, so it is taken 60 / 50 / 41 ms after capture at 20 / 10 /
 /// 1 ms, and the faster loop is better by that much (3 seeds: 20 ms 8.4–11.0 mm, 10 ms
