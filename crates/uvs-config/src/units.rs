@@ -276,22 +276,13 @@ mod tests {
     /// ([`uvs_core::track::MotionNoise`]), and a density of s⁻³ scales by T³.
     #[test]
     fn the_motion_models_noise_in_seconds_is_the_default_at_20_ms() {
-        let text = "[compensation.tracking.motion]
-cv_accel_mm2_s3 = 62500.0
-                    ca_jerk_mm2_s5 = 3.125e7
-ct_accel_mm2_s3 = 125.0
-ct_turn_rad2_s3 = 1.25
-                    speed_prior_mm_s = 1500.0
-accel_prior_mm_s2 = 5000.0
-                    turn_prior_rad_s = 10.0
-score_memory_s = 0.1898244316205981
-";
+        let text = "[compensation.tracking.motion]\n\
+                    cv_accel_mm2_s3 = 62500.0\nca_jerk_mm2_s5 = 3.125e7\n\
+                    ct_accel_mm2_s3 = 125.0\nct_turn_rad2_s3 = 1.25\n\
+                    speed_prior_mm_s = 1500.0\naccel_prior_mm_s2 = 5000.0\n\
+                    turn_prior_rad_s = 10.0\nscore_memory_s = 0.1898244316205981\n";
         let d = uvs_core::track::MotionNoise::default();
-        let t = resolved(&format!(
-            "{text}[pipeline]
-period_ms = 20.0
-"
-        ));
+        let t = resolved(&format!("{text}[pipeline]\nperiod_ms = 20.0\n"));
         let m = &t["compensation"]["tracking"]["motion"];
         for (key, want) in [
             ("cv_accel", d.cv_accel),
@@ -306,11 +297,7 @@ period_ms = 20.0
             let got = m[key].as_float().unwrap();
             assert!((got - want).abs() <= 1e-12 * want, "{key}: {got} vs {want}");
         }
-        let t = resolved(&format!(
-            "{text}[pipeline]
-period_ms = 1.0
-"
-        ));
+        let t = resolved(&format!("{text}[pipeline]\nperiod_ms = 1.0\n"));
         let m = &t["compensation"]["tracking"]["motion"];
         let cv = m["cv_accel"].as_float().unwrap();
         assert!((cv - 0.5 / 8000.0).abs() < 1e-15, "{cv}");
