@@ -224,8 +224,8 @@ fn estimating_on_the_frame_takes_each_frame_on_arrival() {
 /// `pipeline.period_ms` = 20, 10 or 1 is the same motion at 50 Hz, 100 Hz and 1 kHz, the camera
 /// at the same rate: every rate servos; `tracking` is no worse than 1.5× its 20 ms figure at
 /// any rate (3 seeds, twice: 2.42 / 2.26 / 2.89 and 2.69 / 2.50 / 1.72 mm at 20 / 10 / 1 ms),
-/// `paper` within 2× of the next slower rate. The paper's 1.5× holds in lock-step (1.05×, asserted in
-/// `uvs-inprocess` tests/rates.rs), not always here: a frame delivered 40.5 ms after its
+/// `paper` within 2× of the next slower rate. The paper's 1.5× holds in lock-step (1.05×,
+/// asserted in `uvs-inprocess` tests/rates.rs), not always here: a frame delivered 40.5 ms after its
 /// exposure waits for the next tick, so it is taken 60 / 50 / 41 ms after capture at 20 / 10 /
 /// 1 ms, and the faster loop is better by that much (3 seeds: 20 ms 8.4–11.0 mm, 10 ms
 /// 6.9–8.5, 1 kHz 5.7–7.4; 20 against 10 ms up to 1.51×); `tracking` predicts the target over
@@ -329,10 +329,10 @@ fn tracking_keeps_its_lead_with_jitter_and_drops() {
 /// 5 ms into the robot's tick. At 0.5 ms a robot tick that starts a little late (a busy
 /// machine's) leaves an exposure showing the pose before it, a stale frame; the ages keep such
 /// frames at their pose's age (`delay::age` unit tests, and the delay-change run at 0.5 ms
-/// beside two busy loops), but a stale exposure among the first exploratory moves' merges two
-/// moves in the image, the lock waits for the next round (about 20 ticks), and the steady
-/// window then holds the approach (beside two busy loops, the median seed of 4 in 13 such
-/// 3-seed runs; README "Stale frames").
+/// beside two busy loops), but a stale exposure at the first exploratory move merges two moves
+/// in the image: that round is missed, the next starts at once, and the seed servos from tick
+/// 11–12 instead of 4–5 (about one seed in sixteen; its steady window then holds the end of the
+/// approach, 4.6–5.7 mm; README "Stale frames").
 #[test]
 fn estimated_ages_servo_as_honest_numbers_do_with_jitter_and_drops() {
     let link = [

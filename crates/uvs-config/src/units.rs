@@ -34,8 +34,8 @@ pub enum Conversion {
     /// A time constant τ, s → the gain per tick 1 − e^(−T/τ): the error a first-order loop
     /// leaves after one tick, whatever the period.
     Gain,
-    /// A quantity in units of s^−n (a prior σ of a rate, n = 1, or of an acceleration, n = 2;
-    /// a white-noise spectral density, n = 3 or 5) → per tick: x · Tⁿ.
+    /// A quantity in units of s^−n (a prior σ of an acceleration, n = 2; a white-noise
+    /// spectral density, n = 3 or 5) → per tick: x · Tⁿ ([`Conversion::PerTick`] is n = 1).
     Power(i32),
     /// A memory τ, s → the forgetting factor per frame e^(−F/τ).
     Memory,
@@ -115,7 +115,7 @@ pub const TWINS: &[Twin] = &[
         MOTION,
         "speed_prior",
         "speed_prior_mm_s",
-        Conversion::Power(1),
+        Conversion::PerTick,
     ),
     twin(
         MOTION,
@@ -127,7 +127,7 @@ pub const TWINS: &[Twin] = &[
         MOTION,
         "turn_prior",
         "turn_prior_rad_s",
-        Conversion::Power(1),
+        Conversion::PerTick,
     ),
     twin(
         MOTION,

@@ -17,34 +17,24 @@ impl Scenario {
         if self.compensation.alignment != Alignment::Estimated {
             return Ok(());
         }
-        let key = "compensation.alignment";
+        let refuse = |allowed: &str| Err(range("compensation.alignment", "\"estimated\"", allowed));
         let max_delay = self.compensation.max_delay_ticks;
         if max_delay > MAX_AGE {
-            return Err(range(
-                key,
-                "\"estimated\"",
-                &format!(
-                    "\"sequence\" with compensation.max_delay_ticks = {max_delay}: \"estimated\" considers at most {MAX_AGE} ticks of age (compensation.max_delay_ms at most {} ms at this period)",
-                    MAX_AGE as f64 * self.pipeline.period_ms
-                ),
+            return refuse(&format!(
+                "\"sequence\" with compensation.max_delay_ticks = {max_delay}: \"estimated\" considers at most {MAX_AGE} ticks of age (compensation.max_delay_ms at most {} ms at this period)",
+                MAX_AGE as f64 * self.pipeline.period_ms
             ));
         }
         if !matches!(self.estimator.init, InitSection::Explore { .. }) {
-            return Err(range(
-                key,
-                "\"estimated\"",
+            return refuse(
                 "\"sequence\" with estimator.init.kind = \"guess\": the exploratory moves lock the frames' ages",
-            ));
+            );
         }
         let p = &self.pipeline;
         if p.mode == PipelineMode::Realtime && p.camera_period_ms != p.period_ms {
-            return Err(range(
-                key,
-                "\"estimated\"",
-                &format!(
-                    "\"sequence\" with pipeline.camera_period_ms = {} ≠ period_ms = {}: \"estimated\" needs one frame a tick",
-                    p.camera_period_ms, p.period_ms
-                ),
+            return refuse(&format!(
+                "\"sequence\" with pipeline.camera_period_ms = {} ≠ period_ms = {}: \"estimated\" needs one frame a tick",
+                p.camera_period_ms, p.period_ms
             ));
         }
         Ok(())

@@ -504,11 +504,10 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             return Phase::Servo;
         }
         let moves = self.moves;
-        let missed = |start: u64| self.ages.as_ref().is_some_and(|a| a.missed_moves(start));
         let missed = match self.init {
             Init::Exploring {
                 start: Some(start), ..
-            } => missed(start),
+            } => self.ages.as_ref().is_some_and(|a| a.missed_moves(start)),
             _ => false,
         };
         let Init::Exploring {
