@@ -1,8 +1,8 @@
 //! Beyond the paper: the `tracking` method against the paper's, the Smith predictor's and both
 //! floors (`oracle`: true J, undelayed frames; `undelayed`: `tracking` itself at h = 0), on
 //! `configs/paper-ring.toml` (20 seeds, direct features, 0.5 px), the figure-eight and the
-//! unicycle ring: the thresholds of the issue that asked for it, as far as they are met (see
-//! README "Beyond the paper"; h = 6 is not yet at its 4.0 mm).
+//! unicycle ring: the thresholds of the issue that asked for it (see README "Beyond the
+//! paper").
 
 mod common;
 
@@ -21,16 +21,15 @@ const METHODS: [Method; 4] = [
 
 #[test]
 fn tracking_is_near_the_floor_at_every_delay_and_never_diverges() {
-    // The issue's thresholds: 2.7 / 3.3 / 4.0 mm at h = 2 / 4 / 6. Measured: 2.33 / 3.03 /
-    // 5.27. At h = 6 the robot's first frames of its approach arrive at tick 15, after
-    // which its path teaches the homography; the bound there guards what holds.
+    // The issue's thresholds: 2.7 / 3.3 / 4.0 mm at h = 2 / 4 / 6. Measured: 2.00 / 2.40 /
+    // 3.56 (h = 0 / 1 / 3 / 5: 1.74 / 1.99 / 2.21 / 2.68).
     let bound = |h: usize| match h {
         0 | 1 => 2.5,
         2 => 2.7,
         3 => 3.0,
         4 => 3.3,
-        5 => 4.2,
-        _ => 6.0,
+        5 => 3.7,
+        _ => 4.0,
     };
     for h in 0..=6usize {
         let s = summaries_of(&METHODS, &[&format!("run.delay_ticks={h}")]);
@@ -59,12 +58,16 @@ fn tracking_is_near_the_floor_at_every_delay_and_never_diverges() {
     }
 }
 
-fn scenario_summaries(name: &str, overrides: &[&str]) -> Vec<(String, MethodSummary)> {
+fn scenario_summaries(
+    name: &str,
+    overrides: &[&str],
+    methods: &[Method],
+) -> Vec<(String, MethodSummary)> {
     let path = format!("{}/../../configs/{name}.toml", env!("CARGO_MANIFEST_DIR"));
     let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
     let scenario = Scenario::load(std::path::Path::new(&path), &o).expect("valid scenario");
-    let records = run_batch(&scenario, &METHODS, false, 2, &|| {}).expect("runs");
-    method_summaries(&METHODS, &records)
+    let records = run_batch(&scenario, methods, false, 2, &|| {}).expect("runs");
+    method_summaries(methods, &records)
 }
 
 #[test]
@@ -75,7 +78,7 @@ fn tracking_is_never_worse_than_smith_by_more_than_five_percent() {
         ("unicycle-ring", vec![]),
         ("unicycle-ring", vec!["run.delay_ticks=4"]),
     ] {
-        let s = scenario_summaries(name, &overrides);
+        let s = scenario_summaries(name, &overrides, &METHODS);
         let (tracking, smith) = (get(&s, Method::Tracking), get(&s, Method::Smith));
         assert_eq!(tracking.diverged_runs, 0, "{name} {overrides:?}: diverged");
         assert!(
@@ -85,6 +88,21 @@ fn tracking_is_never_worse_than_smith_by_more_than_five_percent() {
             steady(smith)
         );
     }
+}
+
+#[test]
+fn on_the_unicycle_ring_at_h_4_tracking_is_within_three_times_the_oracle() {
+    // The issue's item 2. Measured: tracking 6.41 mm, oracle 3.12 (2.1 ×).
+    let methods = [Method::Tracking, Method::Oracle];
+    let s = scenario_summaries("unicycle-ring", &["run.delay_ticks=4"], &methods);
+    let (tracking, oracle) = (get(&s, Method::Tracking), get(&s, Method::Oracle));
+    assert_eq!(tracking.diverged_runs, 0, "tracking diverged");
+    assert!(
+        steady(tracking) <= 3.0 * steady(oracle),
+        "tracking {} mm vs oracle {} mm",
+        steady(tracking),
+        steady(oracle)
+    );
 }
 
 #[test]
@@ -113,7 +131,7 @@ fn every_part_of_tracking_is_a_switch_and_the_target_in_the_plane_buys_most() {
 fn tracking_keeps_its_lead_over_a_3x_range_of_gains_and_0_1_to_2_px_of_noise() {
     // The issue's item 3 in lock-step (h = 2, 20 seeds): K over 0.2 … 0.6 and pixel noise
     // over 0.1 … 2 px, with the filters' own noise assumption left at 0.5 px. Measured:
-    // K 0.2 / 0.6 → tracking 4.22 / 2.36 mm, smith 9.79 / 5.92; 0.1 / 2 px → 1.16 / 9.66 mm,
+    // K 0.2 / 0.6 → tracking 4.12 / 1.95 mm, smith 9.79 / 5.92; 0.1 / 2 px → 1.19 / 7.59 mm,
     // smith 4.72 / 17.72.
     for set in [
         "controller.gain=0.2",

@@ -278,7 +278,7 @@ mod tests {
     fn the_motion_models_noise_in_seconds_is_the_default_at_20_ms() {
         let text = "[compensation.tracking.motion]\n\
                     cv_accel_mm2_s3 = 62500.0\nca_jerk_mm2_s5 = 3.125e7\n\
-                    ct_accel_mm2_s3 = 125.0\nct_turn_rad2_s3 = 1.25\n\
+                    ct_accel_mm2_s3 = 125.0\nct_turn_rad2_s3 = 0.0125\n\
                     speed_prior_mm_s = 1500.0\naccel_prior_mm_s2 = 5000.0\n\
                     turn_prior_rad_s = 10.0\nscore_memory_s = 0.1898244316205981\n";
         let d = uvs_core::track::MotionNoise::default();

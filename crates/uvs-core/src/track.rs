@@ -52,7 +52,9 @@ pub struct MotionNoise {
     pub ca_jerk: f64,
     /// Coordinated turn: acceleration spectral density, mm²/tick³.
     pub ct_accel: f64,
-    /// Coordinated turn: turn-rate spectral density, rad²/tick³.
+    /// Coordinated turn: turn-rate spectral density, rad²/tick³ (default 1e-7: a turn held
+    /// at a near-constant rate, as a ring is; the bank's constant acceleration covers
+    /// paths whose turn rate changes).
     pub ct_turn: f64,
     /// Prior σ of a new track's speed, mm/tick.
     pub speed_prior: f64,
@@ -70,7 +72,7 @@ impl Default for MotionNoise {
             cv_accel: 0.5,
             ca_jerk: 0.1,
             ct_accel: 0.001,
-            ct_turn: 1e-5,
+            ct_turn: 1e-7,
             speed_prior: 30.0,
             accel_prior: 2.0,
             turn_prior: 0.2,

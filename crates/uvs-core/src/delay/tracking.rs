@@ -33,6 +33,13 @@ impl ModelSet {
     /// Every model.
     pub const ALL: ModelSet = ModelSet([true; 3]);
 
+    /// The default bank: constant acceleration and the coordinated turn. A constant velocity
+    /// is the turn model without a turn; in the bank beside them it won the forecast scores
+    /// while the approach's sightings were being remapped, and its straight forecasts made
+    /// `configs/paper-ring.toml` 4.45 mm at h = 6 against 3.56 (see README, "Beyond the
+    /// paper").
+    pub const DEFAULT: ModelSet = ModelSet([false, true, true]);
+
     /// The models in the set, in bank order.
     pub fn models(&self) -> impl Iterator<Item = MotionModel> + '_ {
         MotionModel::ALL
@@ -127,7 +134,7 @@ impl Default for TrackingConfig {
             homography_lambda: 0.99,
             homography_perspective: 0.1,
             homography_rel: 0.02,
-            models: ModelSet::ALL,
+            models: ModelSet::DEFAULT,
             pixel_sigma_px: 0.5,
             offset_rel: 0.1,
             image_velocity: true,
