@@ -30,7 +30,10 @@
 //!   matter then). In real time a frame may be stale, exposed a tick after the pose it
 //!   shows (the robot made its tick late), and two frames may then show one pose: each keeps
 //!   its pose's age, the second is not given out again, and the frames after them keep
-//!   theirs. Every hypothesis is kept within a floor of the best, so a wrong one can be left
+//!   theirs. The camera exposes once a tick, so only a stale frame can have the capture of
+//!   the frame before it, and a state that gives it that capture pays for being stale (a
+//!   still robot's frames would otherwise be read as repeats whenever the arrival phase lay
+//!   between two captures). Every hypothesis is kept within a floor of the best, so a wrong one can be left
 //!   again once the motion shows it (the degenerate motion of Li & Mourikis, IJRR 2014, only
 //!   delays that).
 
@@ -857,8 +860,11 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         }
         // The arrival phase's misfit of each offset within the window (none in lock-step).
         // A state may also be a stale frame's: exposed a tick after the pose it shows, at
-        // offset o − 1, for STALE_COST more.
+        // offset o − 1, for STALE_COST more. A frame given the reference's own capture can
+        // only be stale (the camera exposes once a tick): it pays that cost whatever the
+        // phase says of offset o.
         let mut phase_cost = [0.0; MAX_JITTER + 1];
+        let mut stale_cost = [0.0; MAX_JITTER + 1];
         let mut stale = [false; MAX_JITTER + 1];
         if let (Some(phase), Some(arrived)) = (self.phase, arrived) {
             for o in 0..=self.jitter {
@@ -867,12 +873,15 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
                     phase.cost(arrived, arrival, e) + STALE_COST
                 });
                 phase_cost[o] = fresh.min(exposed_later);
+                stale_cost[o] = exposed_later;
                 stale[o] = exposed_later < fresh;
             }
         }
         let mut belief = [[f64::NEG_INFINITY; MAX_JITTER + 1]; MAX_AGE + 1];
-        // Each state's best predecessor's squared error per coordinate.
+        // Each state's best predecessor's squared error per coordinate, and whether the
+        // frame is stale on that path.
         let mut error = [[0.0; MAX_JITTER + 1]; MAX_AGE + 1];
+        let mut via_stale = [[false; MAX_JITTER + 1]; MAX_AGE + 1];
         for b in 0..ages {
             for o in 0..=self.jitter.min(self.max_age - b) {
                 let d = b + o;
@@ -887,10 +896,13 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
                             0 => 0.0,
                             n => change_cost + EXTRA_TICK_COST * (n - 1) as f64,
                         };
-                        let score = prior - cost + l - phase_cost[o];
+                        let repeat = reference.arrival + d as u64 == arrival + (b0 + o0) as u64;
+                        let phase = if repeat { stale_cost[o] } else { phase_cost[o] };
+                        let score = prior - cost + l - phase;
                         if score > belief[b][o] {
                             belief[b][o] = score;
                             error[b][o] = errors[d][b0 + o0];
+                            via_stale[b][o] = repeat || stale[o];
                         }
                     }
                 }
@@ -924,7 +936,7 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         }
         (self.base, self.age) = (base, base + offset);
         if let (Some(phase), Some(arrived)) = (self.phase.as_mut(), arrived) {
-            phase.update(arrived, arrival, offset - stale[offset] as usize);
+            phase.update(arrived, arrival, offset - via_stale[base][offset] as usize);
         }
         self.residual_var = RESIDUAL_FORGETTING * self.residual_var
             + (1.0 - RESIDUAL_FORGETTING) * error[base][offset];
@@ -1174,8 +1186,8 @@ mod tests {
     /// A busy machine's robot sometimes makes its tick after the camera's exposure, which then
     /// shows the pose of the tick before: the frame is stale, and may show the same pose as
     /// the frame before it. Such a frame keeps the age of its pose, the arrival phase that of
-    /// its exposure, and nothing after it shifts. (Measured: 4 of 362 frames wrong, at most
-    /// two in a row. Before two frames could show one pose, the first stale frame shifted every
+    /// its exposure, and nothing after it shifts. (Measured: 2 of 362 frames wrong, 4 before
+    /// a frame given the previous frame's capture paid for being stale; at most two in a row. Before two frames could show one pose, the first stale frame shifted every
     /// frame after it a tick young: 353 of 384 wrong.)
     #[test]
     fn a_stale_frame_keeps_its_poses_age_and_shifts_nothing_after_it() {
@@ -1208,6 +1220,29 @@ mod tests {
         assert!(wrong.len() * 50 <= out.len(), "{wrong:?}");
         let longest = longest_wrong_run(&out);
         assert!(longest <= 2, "{longest} wrong in a row: {wrong:?}");
+    }
+
+    /// A robot that holds still after its moves shows one pose in every frame: only the arrival
+    /// phase then tells a frame's capture, and where the phase lies between two captures, the
+    /// one before (the previous frame's) reads as likely as its own. A camera exposes once a
+    /// tick, so a frame given the previous frame's capture is a stale one, and pays for it.
+    /// (Measured: 184 of 187 frames given out, 3 a tick off; when such a frame paid nothing,
+    /// 169 given out and 31 off.)
+    #[test]
+    fn a_still_robots_frames_are_each_given_their_own_capture() {
+        let j = Matrix2::new(0.44, 0.05, -0.03, 0.31);
+        let taken = |c: u64| timed_arrival(c).ceil() as u64;
+        let out = run_timed(j, j, taken, |c| Some(timed_arrival(c)), 200, 0.0, true);
+        let followed: Vec<_> = out.iter().filter(|(k, _, _)| *k >= 14).collect();
+        let exposures = (0..200).filter(|&c| (14..200).contains(&taken(c))).count();
+        let wrong: Vec<_> = followed.iter().filter(|(_, c, e)| c != e).collect();
+        eprintln!(
+            "{} of {exposures} frames given out, {} wrong: {wrong:?}",
+            followed.len(),
+            wrong.len()
+        );
+        assert!(followed.len() * 100 >= exposures * 97, "{followed:?}");
+        assert!(wrong.len() * 100 <= followed.len() * 3, "{wrong:?}");
     }
 
     /// A stale frame among the exploratory moves' (the exposure of tick 7 shows the pose of
