@@ -8,7 +8,8 @@ use common::{assert_usage_error, bench_json};
 
 #[test]
 fn every_wait_and_payload_is_measured_and_the_ratios_are_their_quotients() {
-    // uvs-bus only (its receiver is a separate process), one round, 60 samples: 10 kept.
+    // uvs-bus only (its receiver is a separate process), one round, 60 samples: 10 kept after warm-up
+    // when none is lost.
     let (o, r) = bench_json(
         "ipcbench",
         &[
@@ -37,9 +38,11 @@ fn every_wait_and_payload_is_measured_and_the_ratios_are_their_quotients() {
             .find(|r| r["wait"] == wait && r["bytes"] == p.0 && r["written_elsewhere"] == p.1)
             .unwrap_or_else(|| panic!("no row for {wait} {p:?}: {rows:?}"));
         assert_eq!(row["transport"], "uvs-bus");
-        // iceoryx2 may drop a first sample sent while the connection is set up.
+        // iceoryx2 may drop the first samples sent while the connection is set up, more on a
+        // busy machine (a CI run beside other builds kept 4 of 10: 6 lost), so only some are
+        // asserted, never more than were sent after warm-up.
         let n = row["samples"].as_u64().expect("samples");
-        assert!((5..=10).contains(&n), "{n} samples kept: {row}");
+        assert!((1..=10).contains(&n), "{n} samples kept: {row}");
         let (a, b) = (
             row["p50_us"].as_f64().expect("p50"),
             row["p99_us"].as_f64().expect("p99"),
