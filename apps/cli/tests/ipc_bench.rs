@@ -8,8 +8,8 @@ use common::{assert_usage_error, bench_json};
 
 #[test]
 fn every_wait_and_payload_is_measured_and_the_ratios_are_their_quotients() {
-    // uvs-bus only (its receiver is a separate process), one round, 60 samples: 10 kept after warm-up
-    // when none is lost.
+    // uvs-bus only (its receiver is a separate process), one round, 60 samples: 10 kept after
+    // warm-up when none is lost.
     let (o, r) = bench_json(
         "ipcbench",
         &[

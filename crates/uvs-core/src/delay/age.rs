@@ -33,9 +33,9 @@
 //!   theirs. The camera exposes once a tick, so only a stale frame can have the capture of
 //!   the frame before it, and a state that gives it that capture pays for being stale (a
 //!   still robot's frames would otherwise be read as repeats whenever the arrival phase lay
-//!   between two captures). Every hypothesis is kept within a floor of the best, so a wrong one can be left
-//!   again once the motion shows it (the degenerate motion of Li & Mourikis, IJRR 2014, only
-//!   delays that).
+//!   between two captures). Every hypothesis is kept within a floor of the best, so a wrong
+//!   one can be left again once the motion shows it (the degenerate motion of Li & Mourikis,
+//!   IJRR 2014, only delays that).
 
 use super::odometry::OdometryRing;
 use super::samples::FrameFeatures;
@@ -1187,7 +1187,8 @@ mod tests {
     /// shows the pose of the tick before: the frame is stale, and may show the same pose as
     /// the frame before it. Such a frame keeps the age of its pose, the arrival phase that of
     /// its exposure, and nothing after it shifts. (Measured: 2 of 362 frames wrong, 4 before
-    /// a frame given the previous frame's capture paid for being stale; at most two in a row. Before two frames could show one pose, the first stale frame shifted every
+    /// a frame given the previous frame's capture paid for being stale; at most two in a row.
+    /// Before two frames could show one pose, the first stale frame shifted every
     /// frame after it a tick young: 353 of 384 wrong.)
     #[test]
     fn a_stale_frame_keeps_its_poses_age_and_shifts_nothing_after_it() {
