@@ -230,7 +230,38 @@ mod tests {
             4,
             "45 ms of 20 ms commands: 3 held + 1"
         );
+        let s = links("pipeline.fifo_priority={odometry=40,latency-odometry=35}");
+        assert!(
+            s.is_err(),
+            "latency-odometry is not a service without the link"
+        );
+        let s = Scenario::load(
+            Path::new(rt),
+            &[
+                "pipeline.links={odometry={delay_ms=5.0}}".to_owned(),
+                "pipeline.fifo_priority={odometry=40,latency-odometry=35}".to_owned(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(s.pipeline.fifo_priority["latency-odometry"], 35);
         for (o, want) in [
+            (
+                "pipeline.fifo_priority={odometry=0}",
+                "pipeline.fifo_priority.odometry = 0 is out of range: allowed 1 ≤ SCHED_FIFO priority ≤ 99",
+            ),
+            (
+                "pipeline.fifo_priority={camera=100}",
+                "pipeline.fifo_priority.camera = 100",
+            ),
+            (
+                "pipeline.fifo_priority={camera=300}",
+                "pipeline.fifo_priority",
+            ),
+            (
+                "pipeline.fifo_priority={robot=40}",
+                "pipeline.fifo_priority.robot",
+            ),
+            ("pipeline.wait=\"spin\"", "pipeline.fifo_priority = {}"),
             ("pipeline.links={wheel={delay_ms=1.0}}", "pipeline.links"),
             (
                 "pipeline.links={command={delay_ms=1.0,drop=2.0}}",

@@ -550,6 +550,15 @@ pub struct PipelineSection {
     /// default: wherever the scheduler puts them). On a VM, where waking an idle vCPU costs
     /// tens of µs, one core for a whole moderate-rate pipeline keeps every hop's wake-up local.
     pub cpus: Vec<usize>,
+    /// Real time: the `SCHED_FIFO` priority (1–99) each named service takes at start, by
+    /// service name, e.g. `fifo_priority = { odometry = 40, camera = 40, estimator = 30 }`;
+    /// services not named, and every service in lock-step, keep the normal scheduler. A
+    /// priority the process may not take (no `CAP_SYS_NICE`, `RLIMIT_RTPRIO` below it) is
+    /// warned about and the service runs on at normal priority. On a 2-core VM beside two busy
+    /// loops, 1 kHz runs skipped robot ticks in 6 of 18 seeds at normal priority, in none with
+    /// the priorities of `paper-ring-realtime.toml` (README, "Rates").
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub fifo_priority: std::collections::BTreeMap<String, u8>,
     /// Real time: how long each subscriber's frame queue holds frames, ms (default 250; at
     /// least 4 frames): how long a stall of a consumer (a stage, the probe) the pipeline rides
     /// out without losing a frame. The camera itself never works off a backlog: behind its
@@ -650,6 +659,7 @@ impl Default for PipelineSection {
             estimate_on: EstimateOn::Tick,
             links: Default::default(),
             cpus: Vec::new(),
+            fifo_priority: Default::default(),
             frame_queue_ms: 250.0,
             restart: RestartPolicy::Never,
             service_restart: Default::default(),

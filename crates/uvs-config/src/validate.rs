@@ -2,7 +2,9 @@
 //! that names the key and the allowed values.
 
 use crate::error::range;
-use crate::{ConfigError, InitSection, LatencySection, MAX_CPUS, PipelineMode, Scenario};
+use crate::{
+    ConfigError, InitSection, LatencySection, MAX_CPUS, PipelineMode, Scenario, WaitStrategy,
+};
 use uvs_core::delay::Alignment;
 use uvs_core::delay::age::MAX_AGE;
 use uvs_core::polyfit::{MAX_DEGREE, MAX_WINDOW};
@@ -350,6 +352,28 @@ impl Scenario {
                 &format!("pipeline.service_restart.{name}"),
                 name,
                 &format!("a service of this pipeline: {}", names.join(", ")),
+            ));
+        }
+        if let Some(name) = p.fifo_priority.keys().find(|n| !names.contains(n)) {
+            return Err(range(
+                &format!("pipeline.fifo_priority.{name}"),
+                name,
+                &format!("a service of this pipeline: {}", names.join(", ")),
+            ));
+        }
+        if let Some((name, &prio)) = p.fifo_priority.iter().find(|(_, p)| !(1..=99).contains(*p)) {
+            return Err(range(
+                &format!("pipeline.fifo_priority.{name}"),
+                prio,
+                "1 ≤ SCHED_FIFO priority ≤ 99",
+            ));
+        }
+        if p.wait == WaitStrategy::Spin && !p.fifo_priority.is_empty() {
+            return Err(range(
+                "pipeline.fifo_priority",
+                "a priority with wait = \"spin\"",
+                "none while services spin (a spinning SCHED_FIFO service starves its core): \
+                 pipeline.fifo_priority = {}",
             ));
         }
         self.validate_hosts()?;

@@ -310,6 +310,29 @@ pub fn allowed_cpus() -> Vec<usize> {
         .unwrap_or_default()
 }
 
+/// Has the calling thread (and the threads it starts afterwards, but no child process) scheduled
+/// `SCHED_FIFO` at `priority` (1–99, `pipeline.fifo_priority`): it then runs whenever it is
+/// ready, ahead of every normal thread. Fails without the privilege (`CAP_SYS_NICE`, or an
+/// `RLIMIT_RTPRIO` of at least `priority`).
+pub fn take_fifo_priority(priority: u8) -> Result<(), String> {
+    use thread_priority::{
+        Error, RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id,
+    };
+    let value = priority
+        .try_into()
+        .map_err(|e| format!("priority {priority}: {e}"))?;
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(|e| match e {
+        Error::OS(code) => std::io::Error::from_raw_os_error(code).to_string(),
+        other => other.to_string(),
+    })
+}
+
 /// A real-time service's timer slack, ns: its timed waits may be this late by design.
 pub const TIMER_SLACK_NS: std::ffi::c_ulong = 1;
 
@@ -352,6 +375,22 @@ pub fn start_instance(
             return Err(UsageError(format!("--wait {other}: allowed block, spin")).into());
         }
     };
+    if let Some(&priority) = scenario.pipeline.fifo_priority.get(name)
+        && scenario.realtime()
+    {
+        // Not while spinning (the config refuses both; `--wait spin` overrides it): a spinning
+        // SCHED_FIFO thread would starve every normal one on its core.
+        if wait == WaitMode::Spin {
+            tracing::warn!(
+                "{name}: spins (--wait spin), so runs at normal priority, not SCHED_FIFO {priority}"
+            );
+        } else if let Err(e) = take_fifo_priority(priority) {
+            tracing::warn!(
+                "{name}: cannot take SCHED_FIFO priority {priority} ({e}; it needs CAP_SYS_NICE or an \
+                 RLIMIT_RTPRIO of {priority}): runs at normal priority"
+            );
+        }
+    }
     uvs_bus::check_prefix(&args.prefix).map_err(|e| UsageError(e.to_string()))?;
     let bus = match Bus::open(&args.prefix, name) {
         Ok(bus) => bus,

@@ -338,6 +338,63 @@ fn a_service_runs_on_the_cpus_the_config_names() {
     finish(h);
 }
 
+/// `(rt_priority, policy)` of process `pid` (fields 40 and 41 of `/proc/PID/stat`; policy 1 is
+/// `SCHED_FIFO`, 0 the normal scheduler).
+fn scheduling(pid: u32) -> (u32, u32) {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("stat");
+    // Fields from the third on follow the command name's closing parenthesis.
+    let fields: Vec<u32> = stat[stat.rfind(')').expect("comm") + 2..]
+        .split_whitespace()
+        .map(|f| f.parse().unwrap_or(0))
+        .collect();
+    (fields[40 - 3], fields[41 - 3])
+}
+
+#[test]
+fn a_real_time_service_takes_the_fifo_priority_the_config_names() {
+    // Whether this machine lets a process of ours take SCHED_FIFO at all: tried on a thread
+    // of the test, which ends with it.
+    let may = std::thread::spawn(|| uvs_service::take_fifo_priority(20))
+        .join()
+        .expect("probe thread");
+    if let Err(e) = may {
+        println!("SKIPPED: this process may not take SCHED_FIFO ({e})");
+        return;
+    }
+    let realtime = [
+        "pipeline.mode=\"realtime\"",
+        "pipeline.fifo_priority={camera=20}",
+    ];
+    let h = Harness::start(env!("CARGO_BIN_EXE_uvs-camera"), "camf", &realtime);
+    assert_eq!(scheduling(h.pid()), (20, 1), "SCHED_FIFO at 20");
+    finish(h);
+    // Another service's priority, or lock-step: the normal scheduler.
+    for (tag, sets) in [
+        (
+            "camg",
+            [
+                "pipeline.mode=\"realtime\"",
+                "pipeline.fifo_priority={odometry=20}",
+            ],
+        ),
+        (
+            "camh",
+            [
+                "pipeline.mode=\"lockstep\"",
+                "pipeline.fifo_priority={camera=20}",
+            ],
+        ),
+    ] {
+        let h = Harness::start(env!("CARGO_BIN_EXE_uvs-camera"), tag, &sets);
+        assert_eq!(
+            scheduling(h.pid()),
+            (0, 0),
+            "{sets:?}: the normal scheduler"
+        );
+        finish(h);
+    }
+}
+
 #[test]
 fn direct_features_equal_the_in_process_projection() {
     let h = Harness::start(env!("CARGO_BIN_EXE_uvs-camera"), "camd", &[]);
