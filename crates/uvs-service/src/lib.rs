@@ -204,6 +204,15 @@ impl Ticker {
         self.next += dropped;
         dropped
     }
+
+    /// [`Ticker::drop_behind`], but never past tick `last`: a clock that falls behind near the
+    /// end of a run still takes the run's last tick (the one that ends it).
+    pub fn drop_behind_within(&mut self, now_ns: u64, keep: u64, last: u64) -> u64 {
+        let dropped = self.drop_behind(now_ns, keep);
+        let past = self.next.saturating_sub(last).min(dropped);
+        self.next -= past;
+        dropped - past
+    }
 }
 
 /// Real time: how far behind its clock the robot's clock may fall and still take every tick it
@@ -684,5 +693,13 @@ mod tests {
         assert_eq!(t.drop_behind(1_850, 0), 2);
         assert_eq!(t.take(1_850), Some(8));
         assert_eq!(t.wait(1_850), Duration::from_nanos(50));
+        // Within a run that ends at tick 12: at 2_650 ticks 9..=16 are due; kept 2 would take
+        // 15 and 16, past the end, so 9, 10, 11 are dropped and the last tick, 12, is taken.
+        assert_eq!(t.drop_behind_within(2_650, 2, 12), 3);
+        assert_eq!(t.take(2_650), Some(12));
+        // A clock already at its last tick drops nothing.
+        let mut u = Ticker::resume(0, Duration::from_nanos(100), 12);
+        assert_eq!(u.drop_behind_within(5_000, 1, 12), 0);
+        assert_eq!(u.take(5_000), Some(12));
     }
 }

@@ -193,7 +193,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                             // Rejoin on the run's own clock: the next tick due from now.
                             let mut clock =
                                 Ticker::resume(resume.origin_ns, period, r.stage.tick() + 1);
-                            clock.drop_behind(now, 1);
+                            clock.drop_behind_within(now, 1, steps.saturating_sub(1));
                             r.clock = Some(clock);
                             return Ok(Flow::WakeIn(clock.wait(now)));
                         }
@@ -269,8 +269,8 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
         };
         let now = monotonic_ns();
         // A clock that fell behind (this process was not scheduled) by more than a few ms
-        // skips to the present tick.
-        let skipped = clock.drop_behind(now, max_behind);
+        // skips to the present tick, but never past the run's last, whose truth ends the run.
+        let skipped = clock.drop_behind_within(now, max_behind, steps.saturating_sub(1));
         if skipped > 0 {
             r.skipped += skipped;
             r.after_gap = true;

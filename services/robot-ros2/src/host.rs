@@ -259,7 +259,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                         if let Some(resume) = svc.resume.as_ref().filter(|x| x.run == run) {
                             // Rejoin on the run's own clock: the next tick due from now.
                             let mut clock = Ticker::resume(resume.origin_ns, period, 1);
-                            clock.drop_behind(now, 1);
+                            clock.drop_behind_within(now, 1, steps.saturating_sub(1));
                             r.clock = Some(clock);
                             return Ok(Flow::WakeIn(clock.wait(now)));
                         }
@@ -306,7 +306,7 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
             return Ok(Flow::Continue);
         };
         let now = monotonic_ns();
-        let skipped = clock.drop_behind(now, max_behind);
+        let skipped = clock.drop_behind_within(now, max_behind, steps.saturating_sub(1));
         if skipped > 0 {
             r.skipped += skipped;
             r.after_gap = true;
