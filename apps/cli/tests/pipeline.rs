@@ -358,6 +358,8 @@ fn a_service_that_dies_ends_a_lockstep_run_failed_with_what_it_recorded() {
     assert!(rows > 0, "the ticks before the kill are written");
     assert_eq!(summary["runs"][0]["complete"], false);
     assert_eq!(summary["runs"][0]["ticks"], rows);
+    // Steal time is a real-time figure: a lock-step run's timing is not the machine's.
+    assert!(summary["runs"][0].get("steal_ms").is_none(), "{summary}");
     assert_eq!(summary["faults"][0]["service"], "estimator");
     assert_eq!(summary["faults"][0]["kind"], "exit");
 }

@@ -264,7 +264,13 @@ fn the_same_scenario_servos_alike_at_20_10_and_1_ms() {
         let paper = num(&s, &["methods", "paper", "steady_rms_mm"]);
         let tracking = num(&s, &["methods", "tracking", "steady_rms_mm"]);
         for r in s["runs"].as_array().expect("runs") {
-            eprintln!("{period} ms: seed {}, gaps {}", r["seed"], r["gaps"]);
+            eprintln!(
+                "{period} ms: seed {}, gaps {}, steal {} ms",
+                r["seed"], r["gaps"], r["steal_ms"]
+            );
+            // The machine's steal time during the run, read from /proc/stat (Linux).
+            let steal = r["steal_ms"].as_f64();
+            assert!(steal.is_some_and(|s| s >= 0.0), "{period} ms: {r}");
             assert_eq!(r["ticks"].as_u64(), Some(2000 / period), "{period} ms: {r}");
             assert_eq!(r["complete"], true, "{period} ms: {r}");
         }

@@ -249,6 +249,7 @@ pub fn run_lockstep_traced(
         summary,
         complete: true,
         gaps: Default::default(),
+        steal_ms: None,
     })
 }
 

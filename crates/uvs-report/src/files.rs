@@ -75,6 +75,9 @@ struct RunEntry {
     /// Ticks recorded.
     ticks: usize,
     gaps: crate::outcome::Gaps,
+    /// Real time: the machine's steal time during the run, ms (see `RunRecord::steal_ms`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    steal_ms: Option<f64>,
 }
 
 #[derive(Serialize)]
@@ -222,6 +225,7 @@ pub fn write_sim(
                 complete: r.complete,
                 ticks: r.rows.len().max(r.errors.len()),
                 gaps: r.gaps,
+                steal_ms: r.steal_ms,
             })
             .collect(),
         faults: &outcome.faults,

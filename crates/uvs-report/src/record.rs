@@ -26,6 +26,10 @@ pub struct RunRecord {
     pub complete: bool,
     /// Ticks that lacked a sample, and periods the robot stood still.
     pub gaps: Gaps,
+    /// Real time: the machine's steal time from the run's start to its record, ms summed over
+    /// CPUs (`/proc/stat`): time the hypervisor gave to others while this VM's vCPUs were ready.
+    /// `None` in lock-step and where it cannot be read.
+    pub steal_ms: Option<f64>,
     /// Each frame the estimator took, as measured on the bus (empty for `uvs sim`).
     pub frames: Vec<FrameDelay>,
     /// Capture → command, ns, of every command that derives from a frame, from the recorder's

@@ -21,6 +21,7 @@ pub mod children;
 mod faults;
 pub mod launch;
 pub mod recorder;
+pub mod steal;
 
 pub use children::{Children, Exit, NotReady, spawn, wait_ready, wait_ready_asking};
 pub use launch::{

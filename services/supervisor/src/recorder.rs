@@ -125,6 +125,8 @@ pub(crate) struct RunState {
     pub(crate) complete: usize,
     /// When a tick last became complete (or the run began).
     pub(crate) last_progress: Instant,
+    /// Real time: the machine's steal time when the run began ([`crate::steal`]).
+    steal_from: Option<u64>,
 }
 
 impl RunState {
@@ -160,6 +162,7 @@ impl RunState {
             origin_ns: None,
             complete: 0,
             last_progress: Instant::now(),
+            steal_from: realtime.then(crate::steal::steal_ticks).flatten(),
         }
     }
 
@@ -480,6 +483,10 @@ impl RunState {
             summary,
             complete,
             gaps,
+            steal_ms: self
+                .steal_from
+                .zip(crate::steal::steal_ticks())
+                .map(|(from, to)| crate::steal::steal_ms(from, to)),
         })
     }
 }
