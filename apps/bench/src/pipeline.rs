@@ -206,6 +206,7 @@ pub fn run(b: &PipelineBench) -> Result<PipelineReport> {
                 services: ServiceExe::SelfExe(b.exe.clone()),
                 ready_timeout: Duration::from_secs(10),
                 probe: probed.then(|| json.clone()),
+                record: None,
                 faults: Vec::new(),
                 host: None,
             };

@@ -305,6 +305,7 @@ pub fn run(b: &StageBench) -> Result<StageReport> {
         services: uvs_supervisor::ServiceExe::SelfExe(b.exe.clone()),
         ready_timeout: Duration::from_secs(10),
         probe: None,
+        record: None,
         faults: Vec::new(),
         host: None,
     };

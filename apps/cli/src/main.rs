@@ -8,6 +8,9 @@
 //! * `uvs run CONFIG`: the scenario as a multi-process pipeline (`uvs-supervisor`); writes the
 //!   same files as `uvs sim`, byte-identical in lock-step;
 //! * `uvs probe --prefix P`: the latency probe on a running pipeline (`uvs-probe`);
+//! * `uvs record --prefix P --out FILE.mcap`: the recorder on a running pipeline, and `uvs mcap
+//!   info | export`: what a recording holds; both run the `uvs-recorder` binary beside `uvs`
+//!   (its own, so that `uvs` never builds MCAP and zstd);
 //! * `uvs bench ipc | wakeup | stage | pipeline | idle`: the benchmarks (`uvs-bench`);
 //! * `uvs service NAME`: one service of a pipeline in this process (what `uvs run` starts).
 
@@ -45,6 +48,22 @@ enum Command {
     Run(RunArgs),
     /// Attach to a running pipeline and measure every hop (the latency probe).
     Probe(uvs_probe::host::ProbeArgs),
+    /// Attach to a running pipeline and record every topic into an MCAP file (runs
+    /// `uvs-recorder record`: cargo build --release -p uvs-recorder).
+    #[command(disable_help_flag = true)]
+    Record {
+        /// `uvs-recorder record`'s arguments (--help lists them).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
+    /// What an MCAP recording holds: `info FILE`, `export FILE --topic T` (runs `uvs-recorder
+    /// mcap`).
+    #[command(disable_help_flag = true)]
+    Mcap {
+        /// `uvs-recorder mcap`'s arguments (--help lists them).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
     /// Measure the pipeline (`uvs bench idle`).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -96,6 +115,8 @@ fn main() -> ExitCode {
                 return ExitCode::from(uvs_probe::host::exit_status(&e));
             }
         },
+        Command::Record { args } => return beside("uvs-recorder", "record", &args),
+        Command::Mcap { args } => return beside("uvs-recorder", "mcap", &args),
         Command::Service { .. } => Ok(()),
     };
     match result {
@@ -125,6 +146,27 @@ fn main() -> ExitCode {
             }
         }
     }
+}
+
+/// Runs `BINARY SUBCOMMAND ARGS` from beside this executable in its place (a command whose
+/// dependencies `uvs` itself does not build); one line and status 2 if it is not there.
+fn beside(binary: &str, subcommand: &str, args: &[std::ffi::OsString]) -> ExitCode {
+    use std::os::unix::process::CommandExt;
+    let exe = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(|d| d.join(binary)));
+    let Some(exe) = exe.filter(|e| e.exists()) else {
+        eprintln!(
+            "error: uvs {subcommand} runs {binary}, which is not beside uvs: cargo build --release -p {binary}"
+        );
+        return ExitCode::from(2);
+    };
+    let e = std::process::Command::new(&exe)
+        .arg(subcommand)
+        .args(args)
+        .exec();
+    eprintln!("error: cannot run {}: {e}", exe.display());
+    ExitCode::from(1)
 }
 
 #[derive(clap::Args)]

@@ -33,6 +33,9 @@ pub struct RunArgs {
     /// Attach the latency probe for the whole run; it writes DIR/probe.json.
     #[arg(long)]
     probe: bool,
+    /// Record the whole run into this MCAP file (`uvs record` attached beside the pipeline).
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
     /// Inject a fault in the first run: SERVICE@TICK[:kill|:stop=MS|:term] sends SIGKILL (the
     /// default), SIGSTOP then SIGCONT after MS, or SIGTERM to the service when the robot's
     /// clock reaches TICK (repeatable). summary.json lists every fault and restart.
@@ -140,6 +143,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         // Across hosts, the other hosts' bridges may come up later (started by hand).
         ready_timeout: std::time::Duration::from_secs(if host.is_some() { 60 } else { 10 }),
         probe: args.probe.then(|| out.join("probe.json")),
+        record: args.record.clone(),
         faults: args
             .faults
             .iter()
@@ -153,6 +157,9 @@ pub fn run(args: RunArgs) -> Result<()> {
     }
     // Everything a launch can be refused for, then the output folder: before anything starts.
     check_launch(&scenario, &launch).map_err(|e| UsageError(e.to_string()))?;
+    if let Some(mcap) = &launch.record {
+        writable(mcap).map_err(|e| UsageError(format!("--record {}: {e}", mcap.display())))?;
+    }
     prepare_out(&out)?;
     let started = std::time::Instant::now();
     let PipelineOutcome { records, outcome } =
@@ -208,6 +215,14 @@ pub fn run(args: RunArgs) -> Result<()> {
     {
         println!("probe: {} (see {})", probe_line(&report), json.display());
     }
+    if let Some(mcap) = &launch.record {
+        let mb = std::fs::metadata(mcap).map_or(0.0, |m| m.len() as f64 / 1e6);
+        println!(
+            "recorded: {} ({mb:.1} MB; `uvs mcap info {}` lists it)",
+            mcap.display(),
+            mcap.display()
+        );
+    }
     let frames = if records.iter().any(|r| !r.frames.is_empty()) {
         "frames.csv,"
     } else {
@@ -229,6 +244,20 @@ pub fn run(args: RunArgs) -> Result<()> {
         }
         .into()),
     }
+}
+
+/// Can `path` be written? Checked before anything starts (the recorder writes it later): a
+/// file that was not there is made and removed again, one that was is left as it is.
+fn writable(path: &std::path::Path) -> std::io::Result<()> {
+    let existed = path.exists();
+    std::fs::OpenOptions::new()
+        .append(true)
+        .create(true)
+        .open(path)?;
+    if !existed {
+        std::fs::remove_file(path)?;
+    }
+    Ok(())
 }
 
 /// A batch that ended early; its outputs are written all the same.

@@ -75,7 +75,7 @@ fn every_crate_uses_only_its_layer_and_those_below() {
     let by_name: BTreeMap<&str, &Member> = members.iter().map(|m| (m.name.as_str(), m)).collect();
     let stage = |m: &Member| {
         m.folder.starts_with("services/")
-            && !["uvs-probe", "uvs-supervisor"].contains(&m.name.as_str())
+            && !["uvs-probe", "uvs-recorder", "uvs-supervisor"].contains(&m.name.as_str())
     };
     let mut broken = Vec::new();
     for m in &members {
@@ -99,6 +99,30 @@ fn every_crate_uses_only_its_layer_and_those_below() {
         }
     }
     assert!(broken.is_empty(), "{}", broken.join("\n"));
+}
+
+/// The crates of big dependencies (Zenoh, a DDS stack, MCAP with zstd's C library) are their
+/// own binaries, which `uvs` runs: the README's main command never builds them.
+#[test]
+fn the_uvs_command_builds_no_big_dependency() {
+    let members = members();
+    let by_name: BTreeMap<&str, &Member> = members.iter().map(|m| (m.name.as_str(), m)).collect();
+    let mut reached = vec!["uvs-cli"];
+    let mut i = 0;
+    while i < reached.len() {
+        for used in &by_name[reached[i]].uses {
+            if !reached.contains(&used.as_str()) {
+                reached.push(used);
+            }
+        }
+        i += 1;
+    }
+    for big in ["uvs-bridge", "uvs-robot-ros2", "uvs-record", "uvs-recorder"] {
+        assert!(
+            by_name.contains_key(big) && !reached.contains(&big),
+            "uvs-cli builds {big}: {reached:?}"
+        );
+    }
 }
 
 #[test]

@@ -37,6 +37,7 @@ fn run(config: &str, tag: &str, steps: u64, extra: &[&str]) {
         services: ServiceExe::SelfExe(env!("CARGO_BIN_EXE_uvs").into()),
         ready_timeout: std::time::Duration::from_secs(10),
         probe: None,
+        record: None,
         faults: Vec::new(),
         host: None,
     };

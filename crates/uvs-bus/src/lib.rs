@@ -611,6 +611,18 @@ impl FrameTap {
         )
     }
 
+    /// Hands the next queued frame's header and pixels to `read` (in place, in shared memory;
+    /// released when `read` returns); `None` if no frame is queued.
+    pub fn receive_with<R>(
+        &self,
+        read: impl FnOnce(&FrameHeader, &[u8]) -> R,
+    ) -> Result<Option<R>, BusError> {
+        Ok(
+            try_ipc!(self.subscriber.receive(), "receive on {}", self.topic)?
+                .map(|s| read(s.user_header(), s.payload())),
+        )
+    }
+
     /// The topic.
     pub fn topic(&self) -> &str {
         &self.topic

@@ -6,9 +6,15 @@
 //! from, the frame's capture time (CLOCK_MONOTONIC ns, propagated unchanged) and the receive and
 //! publish time of every stage it passed through, so any sample carries its path.
 //!
-//! Frames are `[u8]` slices with a [`FrameHeader`] user header.
+//! Frames are `[u8]` slices with a [`FrameHeader`] user header. Outside shared memory (between
+//! hosts, in recordings) samples are bytes of a versioned [`layout`].
+
+pub mod layout;
+pub mod seq;
 
 pub use iceoryx2::prelude::ZeroCopySend;
+pub use layout::{Layout, SampleType};
+pub use seq::SequenceTracker;
 use uvs_core::delay::{Estimate, FrameFeatures, OdometryReading, Phase};
 use uvs_core::{Mat2, Vec2};
 
@@ -21,6 +27,9 @@ pub mod topic {
     pub const READY: &str = "uvs/ready";
     /// Supervisor → odometry (lock-step): how far the recorder has every sample.
     pub const RECORDED: &str = "uvs/recorded";
+    /// The MCAP recorder (`uvs record`) → supervisor: how far it has every sample (a
+    /// [`crate::Recorded`]); a lock-step run recorded with `uvs run --record` is paced by it too.
+    pub const RECORDER_PROGRESS: &str = "uvs/recorder_progress";
     /// Odometry → camera, recorder: the true robot pose and target position (ground truth).
     pub const TRUTH: &str = "uvs/truth";
     /// Camera → latency: directly projected features (`features = "direct"`).
@@ -54,6 +63,34 @@ pub mod topic {
     pub const CLOCK_OFFSET: &str = "uvs/clock_offset";
     /// ROS 2 robot bridge → probe: each [`crate::RobotTwist`] it sent the robot.
     pub const ROBOT_TWIST: &str = "uvs/robot_twist";
+
+    use crate::SampleType;
+
+    /// Every topic a run's data travels on, with the type of its samples: what an observer
+    /// (the probe, the recorder) taps.
+    pub const DATA: [(&str, SampleType); 16] = [
+        (TRUTH, SampleType::Truth),
+        (ODOMETRY, SampleType::Odometry),
+        (FRAME, SampleType::Frame),
+        (FRAME_DELAYED, SampleType::Frame),
+        (OBSERVED, SampleType::Features),
+        (OBSERVED_DELAYED, SampleType::Features),
+        (FEATURES, SampleType::Features),
+        (ESTIMATE, SampleType::Estimate),
+        (COMMAND, SampleType::Command),
+        (FEATURES_DELAYED, SampleType::Features),
+        (ODOMETRY_DELAYED, SampleType::Odometry),
+        (ESTIMATE_DELAYED, SampleType::Estimate),
+        (COMMAND_DELAYED, SampleType::Command),
+        (ROBOT_TWIST, SampleType::RobotTwist),
+        (ESTIMATOR_INPUT, SampleType::EstimatorInput),
+        (CLOCK_OFFSET, SampleType::ClockOffset),
+    ];
+
+    /// The type of `topic`'s samples, if it is one of [`DATA`].
+    pub fn sample_type(topic: &str) -> Option<SampleType> {
+        DATA.iter().find(|(t, _)| *t == topic).map(|&(_, s)| s)
+    }
 }
 
 /// A sample with a [`Header`] and a run index: what a latency stage can hold back.
@@ -204,11 +241,13 @@ pub enum StageId {
     /// A ROS 2 robot (its hop: its odometry's stamp, on this host's clock; the robot's clock
     /// must be this host's or synchronised with it).
     Robot = 13,
+    /// The recorder (an observer, like the probe: it publishes nothing but `Ready`).
+    Recorder = 14,
 }
 
 impl StageId {
     /// Every stage.
-    pub const ALL: [StageId; 13] = [
+    pub const ALL: [StageId; 14] = [
         StageId::Supervisor,
         StageId::Odometry,
         StageId::Camera,
@@ -222,6 +261,7 @@ impl StageId {
         StageId::JpegDecode,
         StageId::RobotBridge,
         StageId::Robot,
+        StageId::Recorder,
     ];
 
     /// The stage of a [`Hop::stage`] code.
@@ -245,6 +285,7 @@ impl StageId {
             StageId::JpegDecode => "jpeg decode",
             StageId::RobotBridge => "robot bridge",
             StageId::Robot => "robot",
+            StageId::Recorder => "recorder",
         }
     }
 }

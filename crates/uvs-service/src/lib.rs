@@ -469,6 +469,20 @@ pub fn clock_qos() -> Qos {
     }
 }
 
+/// Queue sizes of the MCAP recorder's progress (`uvs/recorder_progress`): only the newest
+/// matters, and the recorder must never wait on a supervisor that drains it once a tick.
+pub fn progress_qos() -> Qos {
+    Qos {
+        buffer: 4,
+        borrowed: 1,
+        history: 0,
+        loans: 2,
+        subscribers: 2,
+        publishers: 2,
+        overflow: true,
+    }
+}
+
 /// The run protocol's ports of one service.
 pub struct Protocol {
     stage: StageId,
@@ -604,7 +618,8 @@ pub fn data_qos(scenario: &Scenario) -> Qos {
         borrowed: h + 2,
         history: 0,
         loans: 2,
-        subscribers: 4,
+        // The consumers, the supervisor's recorder, the probe and the MCAP recorder.
+        subscribers: 5,
         publishers: 2,
         overflow: true,
     }
@@ -637,7 +652,8 @@ pub fn input_topic(scenario: &Scenario, link: Link) -> &'static str {
 /// wait a few ms for a core, and this VM stands still for up to ~0.12 s now and then), and the
 /// latency stage
 /// holds its frames in flight borrowed while they wait. The shared memory of a frame topic is
-/// (subscribers × (buffer + borrowed) + loans) frames; two subscribers: the stage and the probe.
+/// (subscribers × (buffer + borrowed) + loans) frames; three subscribers: the stage, the probe
+/// and the MCAP recorder.
 pub fn frame_qos(scenario: &Scenario) -> Qos {
     let h = scenario.frames_in_flight();
     let buffer = if scenario.realtime() {
@@ -651,7 +667,7 @@ pub fn frame_qos(scenario: &Scenario) -> Qos {
         borrowed: h + 2,
         history: 0,
         loans: 2,
-        subscribers: 2,
+        subscribers: 3,
         publishers: 1,
         overflow: true,
     }

@@ -101,9 +101,7 @@ pub enum WireError {
 }
 
 fn config() -> impl bincode::config::Config {
-    bincode::config::standard()
-        .with_little_endian()
-        .with_fixed_int_encoding()
+    uvs_msg::layout::config()
 }
 
 fn put_prefix(kind: Kind, out: &mut Vec<u8>) {

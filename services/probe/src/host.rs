@@ -15,7 +15,8 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use uvs_bus::{Bus, Flow, FrameTap, Tap, WaitMode, serve};
 use uvs_msg::{
-    CommandMsg, EstimateMsg, Features, Odometry, RobotTwist, StageId, Stamped, Truth, topic,
+    CommandMsg, EstimateMsg, Features, Odometry, RobotTwist, SampleType, StageId, Stamped, Truth,
+    topic,
 };
 
 /// The probe's command line.
@@ -240,25 +241,28 @@ fn open<T: Stamped + std::fmt::Debug + Copy + uvs_msg::ZeroCopySend + 'static>(
 
 fn wanted() -> Vec<Wanted> {
     use TopicRole::{CountOnly, EndToEnd, Hops};
-    let table: [(&'static str, TopicRole, Opener); 14] = [
-        (topic::TRUTH, CountOnly, open::<Truth>),
-        (topic::ODOMETRY, Hops, open::<Odometry>),
-        (topic::FRAME, Hops, open_frames),
-        (topic::FRAME_DELAYED, Hops, open_frames),
-        (topic::OBSERVED, Hops, open::<Features>),
-        (topic::OBSERVED_DELAYED, Hops, open::<Features>),
-        (topic::FEATURES, Hops, open::<Features>),
-        (topic::ESTIMATE, Hops, open::<EstimateMsg>),
-        (topic::COMMAND, EndToEnd, open::<CommandMsg>),
-        (topic::FEATURES_DELAYED, Hops, open::<Features>),
-        (topic::ODOMETRY_DELAYED, Hops, open::<Odometry>),
-        (topic::ESTIMATE_DELAYED, Hops, open::<EstimateMsg>),
-        (topic::COMMAND_DELAYED, Hops, open::<CommandMsg>),
-        (topic::ROBOT_TWIST, Hops, open::<RobotTwist>),
-    ];
-    table
+    topic::DATA
         .into_iter()
-        .map(|(topic, role, open)| Wanted { topic, role, open })
+        .filter_map(|(topic, sample)| {
+            let role = match topic {
+                topic::TRUTH => CountOnly,
+                topic::COMMAND => EndToEnd,
+                _ => Hops,
+            };
+            let open: Opener = match sample {
+                SampleType::Truth => open::<Truth>,
+                SampleType::Odometry => open::<Odometry>,
+                SampleType::Frame => open_frames,
+                SampleType::Features => open::<Features>,
+                SampleType::Estimate => open::<EstimateMsg>,
+                SampleType::Command => open::<CommandMsg>,
+                SampleType::RobotTwist => open::<RobotTwist>,
+                // The estimator's journal is no hop of the pipeline; the clock offsets are
+                // read on their own (see `run`).
+                SampleType::EstimatorInput | SampleType::ClockOffset => return None,
+            };
+            Some(Wanted { topic, role, open })
+        })
         .collect()
 }
 

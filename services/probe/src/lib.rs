@@ -20,6 +20,7 @@ pub mod host;
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::collections::BTreeMap;
+pub use uvs_msg::SequenceTracker;
 use uvs_msg::{Header, Hop, StageId};
 
 /// A latency distribution, ns.
@@ -88,61 +89,6 @@ impl Latency {
             p999_us: us(0.999),
             max_us: self.hist.max() as f64 / 1e3,
             mean_us: self.hist.mean() / 1e3,
-        }
-    }
-}
-
-/// Counts a topic's samples, its rate and the samples lost on the way, from the publisher's
-/// numbers ([`Header::seq`]).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct SequenceTracker {
-    last: Option<u64>,
-    count: u64,
-    gaps: u64,
-    restarts: u64,
-    first_ns: Option<u64>,
-    last_ns: u64,
-}
-
-impl SequenceTracker {
-    /// Takes sample number `seq` of the topic's publisher, received at `recv_ns`. A number more
-    /// than one past the previous counts the numbers in between as gaps (samples sent but never
-    /// seen: lost to a full queue); a number not past the previous is a new publisher (a
-    /// restarted service), from which counting goes on.
-    pub fn record(&mut self, seq: u64, recv_ns: u64) {
-        match self.last {
-            Some(last) if seq > last => self.gaps += seq - last - 1,
-            Some(_) => self.restarts += 1,
-            None => {}
-        }
-        self.last = Some(seq);
-        self.count += 1;
-        self.first_ns.get_or_insert(recv_ns);
-        self.last_ns = recv_ns;
-    }
-
-    /// Samples seen.
-    pub fn count(&self) -> u64 {
-        self.count
-    }
-
-    /// Samples lost: publisher numbers skipped.
-    pub fn gaps(&self) -> u64 {
-        self.gaps
-    }
-
-    /// Times the publisher's numbering started again (a new publisher on the topic).
-    pub fn restarts(&self) -> u64 {
-        self.restarts
-    }
-
-    /// Samples per second between the first and the last.
-    pub fn rate_hz(&self) -> f64 {
-        match self.first_ns {
-            Some(first) if self.last_ns > first && self.count > 1 => {
-                (self.count - 1) as f64 / ((self.last_ns - first) as f64 / 1e9)
-            }
-            _ => 0.0,
         }
     }
 }

@@ -401,69 +401,96 @@ pub fn wait_ready_asking(
     })
 }
 
-/// Waits until the probe says it has tapped the topics (or `timeout`: the run goes on without).
-pub(crate) fn wait_probe(ready: &Subscriber<Ready>, timeout: Duration) {
+/// Waits until an observer (the probe, the recorder) says it has tapped the topics (or
+/// `timeout`: the run goes on without).
+pub(crate) fn wait_observer(ready: &Subscriber<Ready>, stage: StageId, timeout: Duration) {
     let deadline = Instant::now() + timeout;
     while Instant::now() < deadline {
         while let Ok(Some(r)) = ready.receive() {
-            if r.stage == StageId::Probe as u32 {
+            if r.stage == stage as u32 {
                 return;
             }
         }
         std::thread::sleep(Duration::from_millis(2));
     }
-    tracing::warn!("the probe did not attach in {timeout:?}; running without waiting for it");
+    tracing::warn!(
+        "the {} did not attach in {timeout:?}; running without waiting for it",
+        stage.name()
+    );
 }
 
-/// The probe started with a run; stopped when dropped.
-pub(crate) struct ProbeChild(Child);
+/// An observer started with a run (the probe, the recorder); stopped when dropped.
+pub(crate) struct ObserverChild(Child);
 
-impl Drop for ProbeChild {
+impl Drop for ObserverChild {
     fn drop(&mut self) {
-        stop_probe(&mut self.0);
+        stop_observer(&mut self.0);
     }
 }
 
-impl ProbeChild {
+impl ObserverChild {
     /// Starts `uvs probe` on the run's prefix, writing its figures to `json`.
-    pub(crate) fn spawn(launch: &Launch, json: &Path) -> Result<Self> {
-        spawn_probe(launch, json).map(Self)
+    pub(crate) fn probe(launch: &Launch, json: &Path) -> Result<Self> {
+        let mut cmd = match &launch.services {
+            ServiceExe::SelfExe(exe) => {
+                let mut c = Command::new(exe);
+                c.arg("probe");
+                c
+            }
+            ServiceExe::Binaries(dir) => Command::new(dir.join("uvs-probe")),
+        };
+        cmd.args(["--quiet", "--json"]).arg(json);
+        spawn_observer(cmd, launch, "probe").map(Self)
+    }
+
+    /// Starts `uvs-recorder record` on the run's prefix, writing the recording to `mcap`.
+    pub(crate) fn recorder(launch: &Launch, mcap: &Path) -> Result<Self> {
+        let mut cmd = Command::new(recorder_exe(launch)?);
+        cmd.args(["record", "--quiet", "--out"]).arg(mcap);
+        spawn_observer(cmd, launch, "recorder").map(Self)
     }
 }
 
-/// Starts `uvs probe` on the run's prefix; it is no part of the pipeline (its exit is no
-/// failure), so it is not one of the children that are watched.
-fn spawn_probe(launch: &Launch, json: &Path) -> Result<Child> {
-    let mut cmd = match &launch.services {
-        ServiceExe::SelfExe(exe) => {
-            let mut c = Command::new(exe);
-            c.arg("probe");
-            c
-        }
-        ServiceExe::Binaries(dir) => Command::new(dir.join("uvs-probe")),
-    };
+/// The recorder's binary beside `uvs` (its own, so that `uvs` never builds MCAP and zstd).
+pub(crate) fn recorder_exe(launch: &Launch) -> Result<PathBuf> {
+    beside_uvs(
+        launch,
+        "uvs-recorder",
+        "recording needs the recorder (cargo build --release -p uvs-recorder)",
+    )
+}
+
+/// Starts an observer (`uvs probe` or the binary `uvs-probe`, the recorder) with `--prefix P`
+/// and its arguments; it is no part of the pipeline (its exit is no failure), so it is not one
+/// of the children watched.
+fn spawn_observer(mut cmd: Command, launch: &Launch, name: &str) -> Result<Child> {
     let child = cmd
-        .args(["--prefix", &launch.prefix, "--quiet", "--json"])
-        .arg(json)
+        .args(["--prefix", &launch.prefix])
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .process_group(0)
         .spawn()
-        .context("cannot start the probe")?;
-    println!("started {:<10} pid {}", "probe", child.id());
+        .with_context(|| format!("cannot start the {name}"))?;
+    println!("started {name:<10} pid {}", child.id());
     Ok(child)
 }
 
-/// SIGINT to the probe (it then writes its JSON), SIGKILL if it has not exited after 2 s.
-fn stop_probe(probe: &mut Child) {
-    let _ = kill(Pid::from_raw(probe.id() as i32), Signal::SIGINT);
-    let deadline = Instant::now() + Duration::from_secs(2);
+/// SIGINT to an observer (it then writes its file), SIGKILL if it has not exited after
+/// [`OBSERVER_EXIT`].
+fn stop_observer(child: &mut Child) {
+    let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGINT);
+    let deadline = Instant::now() + OBSERVER_EXIT;
     while Instant::now() < deadline {
-        if let Ok(Some(_)) = probe.try_wait() {
+        if let Ok(Some(_)) = child.try_wait() {
             return;
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    let _ = probe.kill();
-    let _ = probe.wait();
+    tracing::warn!("an observer did not exit within {OBSERVER_EXIT:?} of SIGINT; killed");
+    let _ = child.kill();
+    let _ = child.wait();
 }
+
+/// How long an observer may take to write its file after SIGINT (a recorder compresses and
+/// writes its last chunk and the summary).
+const OBSERVER_EXIT: Duration = Duration::from_secs(10);

@@ -117,6 +117,8 @@ pub struct Launch {
     pub ready_timeout: Duration,
     /// Start the latency probe with the run, writing its figures here as JSON.
     pub probe: Option<PathBuf>,
+    /// Record the run into this MCAP file (`uvs record` beside it).
+    pub record: Option<PathBuf>,
     /// Faults to inject in the first run.
     pub faults: Vec<FaultSpec>,
     /// This host's name in `[hosts]`, for a pipeline that spans hosts (`None`: one host). The

@@ -33,7 +33,7 @@ pub use launch::{
 pub const START_AGAIN: Duration = Duration::from_millis(500);
 pub use recorder::RECORDER_WINDOW;
 
-use crate::children::{ProbeChild, wait_probe};
+use crate::children::{ObserverChild, wait_observer};
 use crate::faults::{Faults, Verdict};
 use crate::recorder::{Ports, RunState};
 use anyhow::Result;
@@ -115,6 +115,10 @@ pub fn check_launch(scenario: &Scenario, launch: &Launch) -> Result<(), Pipeline
     uvs_bus::check_prefix(&launch.prefix).map_err(|e| PipelineError::Usage(e.to_string()))?;
     for f in &launch.faults {
         f.check(scenario)?;
+    }
+    if launch.record.is_some() {
+        children::recorder_exe(launch)
+            .map_err(|e| PipelineError::Usage(format!("--record: {e}")))?;
     }
     check_shared_memory(scenario)
 }
@@ -226,6 +230,14 @@ impl<'a> Supervisor<'a> {
             } else {
                 None
             },
+            recorder: if launch.record.is_some() && !realtime {
+                Some(bus.subscriber::<Recorded>(
+                    topic::RECORDER_PROGRESS,
+                    &uvs_service::progress_qos(),
+                )?)
+            } else {
+                None
+            },
             odometry: if realtime {
                 Some(bus.subscriber::<Odometry>(topic::ODOMETRY, &data)?)
             } else {
@@ -249,12 +261,20 @@ impl<'a> Supervisor<'a> {
             u64::MAX,
             launch.ready_timeout,
         )??;
-        // Stopped (SIGINT: it writes its JSON) when this returns, however it returns.
+        // Stopped (SIGINT: they write their files) when this returns, however it returns.
         let _probe = match &launch.probe {
             Some(json) => {
-                let probe = ProbeChild::spawn(launch, json)?;
-                wait_probe(&ports.ready, launch.ready_timeout);
+                let probe = ObserverChild::probe(launch, json)?;
+                wait_observer(&ports.ready, StageId::Probe, launch.ready_timeout);
                 Some(probe)
+            }
+            None => None,
+        };
+        let _recorder = match &launch.record {
+            Some(mcap) => {
+                let recorder = ObserverChild::recorder(launch, mcap)?;
+                wait_observer(&ports.ready, StageId::Recorder, launch.ready_timeout);
+                Some(recorder)
             }
             None => None,
         };
@@ -552,24 +572,42 @@ impl<'a> Supervisor<'a> {
                 period.clamp(Duration::from_millis(2), Duration::from_millis(50)),
             )
         } else {
-            (
-                vec![
-                    ports.truth.listener(),
-                    ports.features.listener(),
-                    ports.estimate.listener(),
-                    ports.command.listener(),
-                ],
-                Duration::from_millis(100),
-            )
+            let mut listeners = vec![
+                ports.truth.listener(),
+                ports.features.listener(),
+                ports.estimate.listener(),
+                ports.command.listener(),
+            ];
+            listeners.extend(ports.recorder.as_ref().map(|r| r.listener()));
+            (listeners, Duration::from_millis(100))
         };
+        // Lock-step with `--record`: the newest tick of this run the MCAP recorder has whole.
+        let mut recorder_upto = None::<u64>;
         let busy_wake = period.clamp(Duration::from_millis(1), Duration::from_millis(20));
         let mut end = None;
         let stopped = serve::<anyhow::Error>(&listeners, WaitMode::Block, interval, || {
-            if state.drain(ports, realtime)? && !realtime {
-                // Lock-step flow control: the odometry may run RECORDER_WINDOW ticks ahead.
+            let progressed = state.drain(ports, realtime)?;
+            let mut recorder_moved = false;
+            if let Some(progress) = &ports.recorder {
+                while let Some(p) = progress.receive()? {
+                    if p.run == state.run && p.upto != NO_TICK {
+                        recorder_moved |= recorder_upto != Some(p.upto);
+                        recorder_upto = Some(p.upto);
+                    }
+                }
+            }
+            if (progressed || recorder_moved) && !realtime && state.complete > 0 {
+                // Lock-step flow control: the odometry may run RECORDER_WINDOW ticks ahead of
+                // this recorder, and of the MCAP recorder when the run is recorded.
+                let own = state.complete as u64 - 1;
+                let upto = match (&ports.recorder, recorder_upto) {
+                    (None, _) => own,
+                    (Some(_), Some(r)) => own.min(r),
+                    (Some(_), None) => NO_TICK,
+                };
                 ports.recorded.send(Recorded {
                     run: state.run,
-                    upto: state.complete as u64 - 1,
+                    upto,
                     window: RECORDER_WINDOW,
                 })?;
             }

@@ -66,6 +66,8 @@ pub(crate) struct Ports {
     pub(crate) command: Subscriber<CommandMsg>,
     /// Across hosts: the bridge's measured offsets to the other hosts' clocks.
     pub(crate) clock: Option<Subscriber<uvs_msg::ClockOffset>>,
+    /// Lock-step with `--record`: how far the MCAP recorder has every sample.
+    pub(crate) recorder: Option<Subscriber<Recorded>>,
     /// Real time: the odometry (the direct topic) and the estimator's journal.
     pub(crate) odometry: Option<Subscriber<Odometry>>,
     pub(crate) journal: Option<Subscriber<EstimatorInput>>,

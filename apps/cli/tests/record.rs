@@ -1,0 +1,256 @@
+//! Recording runs into MCAP (`uvs run --record`, `uvs record`) and reading them back (`uvs mcap`):
+//! a lock-step recording holds every sample of every topic the probe sees, equal to what
+//! steps.csv says of them; an independent reader (Python's `mcap`) agrees with ours; bad files
+//! and topics are refused in one line with status 2. Behaviour only: no wall-time limits.
+
+mod common;
+
+use common::{CONFIG, REALTIME, tmp, uvs};
+use std::path::Path;
+use std::process::Command;
+use uvs_msg::{CommandMsg, EstimateMsg, Truth};
+use uvs_record::Recording;
+
+fn ok(o: &std::process::Output) -> String {
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    stdout
+}
+
+/// `uvs run CONFIG ARGS --record DIR/run.mcap --probe --out DIR`: the recording and the probe's
+/// report.
+fn recorded_run(
+    name: &str,
+    config: &str,
+    args: &[&str],
+) -> (std::path::PathBuf, serde_json::Value) {
+    let out = tmp(name);
+    let mcap = out.with_extension("mcap");
+    let prefix = format!("{name}{}", std::process::id());
+    let mut all = vec!["run", config];
+    all.extend_from_slice(args);
+    all.extend_from_slice(&[
+        "--record",
+        mcap.to_str().expect("utf-8"),
+        "--probe",
+        "--prefix",
+        &prefix,
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    let stdout = ok(&uvs(&all));
+    assert!(stdout.contains("started record"), "{stdout}");
+    assert!(stdout.contains("recorded: "), "{stdout}");
+    let probe =
+        serde_json::from_str(&std::fs::read_to_string(out.join("probe.json")).expect("probe"))
+            .expect("JSON");
+    (out, probe)
+}
+
+/// The probe's sample and gap counts, by topic.
+fn probed(probe: &serde_json::Value) -> Vec<(String, u64, u64)> {
+    probe["topics"]
+        .as_array()
+        .expect("topics")
+        .iter()
+        .map(|t| {
+            (
+                t["topic"].as_str().expect("topic").to_owned(),
+                t["samples"].as_u64().expect("samples"),
+                t["gaps"].as_u64().expect("gaps"),
+            )
+        })
+        .collect()
+}
+
+/// The cells of `column` of a CSV file.
+fn column(csv: &str, name: &str) -> Vec<String> {
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let i = head.iter().position(|h| *h == name).expect(name);
+    lines
+        .map(|l| l.split(',').nth(i).expect("cell").to_owned())
+        .collect()
+}
+
+#[test]
+fn a_lock_step_run_is_recorded_whole_and_equal_to_its_steps_csv() {
+    let (out, probe) = recorded_run("rec-ls", CONFIG, &["--seeds", "2", "--method", "paper"]);
+    let r = Recording::open(&out.with_extension("mcap")).expect("the recording reads");
+    let written = r.written_summary().expect("uvs wrote it").clone();
+    let topics = probed(&probe);
+    assert!(topics.len() >= 7, "{topics:?}");
+    for (topic, samples, gaps) in &topics {
+        assert_eq!(*gaps, 0, "the probe lost none in lock-step: {topic}");
+        let c = r.channel(topic).expect("every probed topic is recorded");
+        assert_eq!(c.messages, *samples, "{topic}");
+        assert_eq!(written.topics[topic].gaps, 0, "{topic}");
+    }
+    // What the recording says of each tick is what steps.csv says, to the bit.
+    let steps = std::fs::read_to_string(out.join("steps.csv")).expect("steps.csv");
+    let truth = r.samples::<Truth>("uvs/truth").expect("truth");
+    let estimate = r.samples::<EstimateMsg>("uvs/estimate").expect("estimate");
+    let command = r.samples::<CommandMsg>("uvs/command").expect("command");
+    assert_eq!(truth.len(), 200);
+    let s = |v: f64| v.to_string();
+    assert_eq!(
+        column(&steps, "robot_x"),
+        truth
+            .iter()
+            .map(|t| s(t.sample.robot[0]))
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(
+        column(&steps, "j12"),
+        estimate
+            .iter()
+            .map(|e| s(e.sample.jacobian[1]))
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(
+        column(&steps, "cmd_y"),
+        command
+            .iter()
+            .map(|c| s(c.sample.dp[1]))
+            .collect::<Vec<_>>()
+    );
+    // `uvs mcap info` and `export` read the same file.
+    let mcap = out.with_extension("mcap");
+    let info = ok(&uvs(&[
+        "mcap",
+        "info",
+        mcap.to_str().expect("utf-8"),
+        "--json",
+    ]));
+    let info: serde_json::Value = serde_json::from_str(&info).expect("info JSON");
+    assert_eq!(info["gaps"], 0, "{info}");
+    let csv = ok(&uvs(&[
+        "mcap",
+        "export",
+        mcap.to_str().expect("utf-8"),
+        "--topic",
+        "uvs/command",
+    ]));
+    assert_eq!(column(&csv, "dp_y"), column(&steps, "cmd_y"));
+}
+
+/// The Python interpreter with the `mcap` package (scripts/test installs it), if any.
+fn python_with_mcap() -> Option<String> {
+    let python = std::env::var("UVS_PYTHON").unwrap_or_else(|_| "python3".into());
+    let found = Command::new(&python)
+        .args(["-c", "import mcap.reader"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    found.then_some(python)
+}
+
+#[test]
+fn an_independent_reader_finds_every_channel_of_a_real_time_recording() {
+    let Some(python) = python_with_mcap() else {
+        println!(
+            "SKIPPED: no Python with the mcap package (scripts/test installs it into target/python)"
+        );
+        return;
+    };
+    let (out, probe) = recorded_run("rec-rt", REALTIME, &["--seeds", "1", "--method", "paper"]);
+    let mcap = out.with_extension("mcap");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/python/read_mcap.py");
+    let o = Command::new(&python)
+        .arg(&script)
+        .arg(&mcap)
+        .output()
+        .expect("python runs");
+    let report: serde_json::Value = serde_json::from_str(&ok(&o)).expect("the reader's JSON");
+    assert_eq!(report["profile"], "uvs", "{report}");
+    assert_eq!(report["log_times_monotonic"], true, "{report}");
+    let gaps: std::collections::BTreeMap<String, u64> =
+        serde_json::from_value(report["gaps"].clone()).expect("gaps");
+    for (topic, samples, probe_gaps) in probed(&probe) {
+        let channel = &report["channels"][&topic];
+        assert!(channel.is_object(), "{topic} missing: {report}");
+        assert_eq!(channel["schema"], channel["schema_doc_type"], "{topic}");
+        let messages = channel["messages"].as_u64().expect("messages");
+        if channel["schema"] != "uvs::FrameHeader" {
+            assert_eq!(
+                channel["sizes"].as_array().map(Vec::len),
+                Some(1),
+                "{topic}: {channel}"
+            );
+        }
+        let lost = gaps.get(&topic).copied().unwrap_or(0);
+        // Both taps count the publisher's numbers from the first they saw: what one missed
+        // the other may have seen, but numbers seen plus numbers missed are the same.
+        assert_eq!(
+            messages + lost,
+            samples + probe_gaps,
+            "{topic}: recorded {messages} + {lost} missed, probed {samples} + {probe_gaps}"
+        );
+        assert!(messages > 0, "{topic}");
+    }
+}
+
+#[test]
+fn bad_recordings_and_topics_are_refused_in_one_line_with_status_2() {
+    let dir = tmp("rec-bad");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let good = tmp("rec-good").with_extension("mcap");
+    let prefix = format!("recbad{}", std::process::id());
+    ok(&uvs(&[
+        "run",
+        CONFIG,
+        "--seeds",
+        "1",
+        "--method",
+        "smith",
+        "--record",
+        good.to_str().expect("utf-8"),
+        "--prefix",
+        &prefix,
+        "--out",
+        dir.join("run").to_str().expect("utf-8"),
+    ]));
+    let bytes = std::fs::read(&good).expect("recording");
+    let truncated = dir.join("truncated.mcap");
+    std::fs::write(&truncated, &bytes[..bytes.len() * 2 / 3]).expect("write");
+    let readme = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../README.md");
+    let newer = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/bad-input/recordings/newer-layout.mcap");
+    let absent = dir.join("absent.mcap");
+    let cases: [(&[&str], &str); 5] = [
+        (
+            &["mcap", "info", truncated.to_str().unwrap()],
+            "truncated MCAP file",
+        ),
+        (
+            &["mcap", "info", readme.to_str().unwrap()],
+            "not an MCAP file",
+        ),
+        (
+            &["mcap", "info", newer.to_str().unwrap()],
+            "written by a newer uvs",
+        ),
+        (
+            &[
+                "mcap",
+                "export",
+                good.to_str().unwrap(),
+                "--topic",
+                "uvs/nowhere",
+            ],
+            "uvs/nowhere is not in the recording",
+        ),
+        (&["mcap", "info", absent.to_str().unwrap()], "absent.mcap"),
+    ];
+    for (args, says) in cases {
+        let o = uvs(args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}

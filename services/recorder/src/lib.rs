@@ -1,0 +1,451 @@
+//! `uvs record`: attaches to a running pipeline under its prefix, taps every data topic (or the
+//! ones asked for) and writes each sample it takes, with its header's stamps, into an MCAP file
+//! ([`uvs_record`]).
+//!
+//! It attaches as the probe does and holds a real-time pipeline back no more than the probe: its
+//! taps drop their oldest sample when full and have no listeners, so publishers send it no
+//! wake-ups; it drains them on its own 2 ms clock. What it misses it counts from the publishers'
+//! numbers and writes into the file as gaps. It publishes how far it has every tick
+//! (`uvs/recorder_progress`), by which the supervisor of a lock-step run started with `--record`
+//! paces the pipeline, so such a recording is complete. Frames are kept whole, every Nth, or as headers only
+//! (`--frames`). On Ctrl-C, SIGTERM or `--duration` it takes what is still queued, writes the
+//! file's summary and exits.
+
+pub mod mcap;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use uvs_bus::{Bus, Flow, FrameTap, Tap, WaitMode, serve};
+use uvs_msg::{
+    ClockOffset, CommandMsg, EstimateMsg, EstimatorInput, Features, Odometry, RobotTwist,
+    SampleType, StageId, Truth, topic,
+};
+use uvs_record::{Compression, RecordWriter, Recordable, RecordingSummary, WriteOptions};
+
+/// Which frames keep their pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameKeep {
+    /// Every frame.
+    Every,
+    /// Every Nth frame of each frame topic (the first, the N+1st, …); the others as headers.
+    Nth(u64),
+    /// None: headers only (the frames' stamps, without the images).
+    None,
+}
+
+impl FrameKeep {
+    /// Does the `index`th frame of a topic (from 0) keep its pixels?
+    pub fn keeps(self, index: u64) -> bool {
+        match self {
+            FrameKeep::Every => true,
+            FrameKeep::Nth(n) => index.is_multiple_of(n),
+            FrameKeep::None => false,
+        }
+    }
+}
+
+impl std::str::FromStr for FrameKeep {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "every" => Ok(FrameKeep::Every),
+            "none" => Ok(FrameKeep::None),
+            n => match n.parse::<u64>() {
+                Ok(0) | Err(_) => Err(format!(
+                    "{s:?}: expected every, none or a whole number N ≥ 1 (every Nth frame)"
+                )),
+                Ok(1) => Ok(FrameKeep::Every),
+                Ok(n) => Ok(FrameKeep::Nth(n)),
+            },
+        }
+    }
+}
+
+/// The recorder's command line.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RecordArgs {
+    /// The run prefix of the pipeline to record (`uvs run` prints it, or give it --prefix).
+    #[arg(long)]
+    pub prefix: String,
+    /// The MCAP file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The topics to record, comma-separated (default: every data topic of the pipeline).
+    #[arg(long, value_delimiter = ',')]
+    pub topics: Vec<String>,
+    /// Which frames keep their pixels: every, none (headers only) or N (every Nth).
+    #[arg(long, default_value = "every")]
+    pub frames: FrameKeep,
+    /// Chunk compression: zstd or none.
+    #[arg(long, default_value = "zstd", value_parser = parse_compression)]
+    pub compression: Compression,
+    /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Do not print the summary table.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+fn parse_compression(s: &str) -> Result<Compression, String> {
+    match s {
+        "zstd" => Ok(Compression::Zstd),
+        "none" => Ok(Compression::None),
+        _ => Err(format!("{s:?}: expected zstd or none")),
+    }
+}
+
+/// A bad command line (exit status 2).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct UsageError(pub String);
+
+/// There is no live run on the prefix to record.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "no live run on prefix {0:?}: start one with `uvs run CONFIG --prefix {0}` (or `--record`)"
+)]
+pub struct NoLiveRun(pub String);
+
+/// The exit status of a failed recording: 2 for bad input (a bad prefix, a recorder already
+/// attached to it, an unknown topic, a bad file), 1 otherwise.
+pub fn exit_status(e: &anyhow::Error) -> u8 {
+    if e.downcast_ref::<UsageError>().is_some() {
+        return 2;
+    }
+    if let Some(r) = e.downcast_ref::<uvs_record::RecordError>() {
+        return if r.is_bad_input() { 2 } else { 1 };
+    }
+    match e.downcast_ref::<uvs_bus::BusError>() {
+        Some(uvs_bus::BusError::BadPrefix(_) | uvs_bus::BusError::PrefixInUse { .. }) => 2,
+        _ => 1,
+    }
+}
+
+/// What was recorded.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecordReport {
+    /// The file.
+    pub out: PathBuf,
+    /// Its size, bytes.
+    pub bytes: u64,
+    /// How long the recorder was attached, s.
+    pub attached_s: f64,
+    /// Per topic: samples, gaps, restarts.
+    pub summary: RecordingSummary,
+}
+
+impl RecordReport {
+    /// The report as a table.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "recorded {} ({:.1} MB) for {:.1} s\n{:<26} {:>9} {:>6} {:>9}\n",
+            self.out.display(),
+            self.bytes as f64 / 1e6,
+            self.attached_s,
+            "topic",
+            "samples",
+            "gaps",
+            "restarts"
+        );
+        for (topic, c) in &self.summary.topics {
+            s += &format!(
+                "{topic:<26} {:>9} {:>6} {:>9}\n",
+                c.messages, c.gaps, c.restarts
+            );
+        }
+        s
+    }
+}
+
+/// One tapped topic of any sample type.
+trait AnyTap {
+    /// Writes every queued sample; returns the (run, tick) of the newest.
+    fn drain(&mut self, out: &mut Writer, now_ns: u64) -> Result<Option<(u64, u64)>>;
+    /// The topic.
+    fn topic(&self) -> &'static str;
+}
+
+type Writer = RecordWriter<std::io::BufWriter<std::fs::File>>;
+
+struct Typed<T: Recordable + std::fmt::Debug + uvs_msg::ZeroCopySend + 'static> {
+    topic: &'static str,
+    tap: Tap<T>,
+}
+
+impl<T: Recordable + std::fmt::Debug + uvs_msg::ZeroCopySend + 'static> AnyTap for Typed<T> {
+    fn drain(&mut self, out: &mut Writer, now_ns: u64) -> Result<Option<(u64, u64)>> {
+        let mut newest = None;
+        while let Some(x) = self.tap.receive()? {
+            out.write(self.topic, now_ns, &x)?;
+            if let (Some(run), Some(h)) = (x.run(), x.header()) {
+                newest = Some((run, h.tick));
+            }
+        }
+        Ok(newest)
+    }
+
+    fn topic(&self) -> &'static str {
+        self.topic
+    }
+}
+
+struct Frames {
+    topic: &'static str,
+    tap: FrameTap,
+    keep: FrameKeep,
+    seen: u64,
+}
+
+impl AnyTap for Frames {
+    fn drain(&mut self, out: &mut Writer, now_ns: u64) -> Result<Option<(u64, u64)>> {
+        let mut newest = None;
+        loop {
+            let keep = self.keep.keeps(self.seen);
+            let topic = self.topic;
+            let wrote = self.tap.receive_with(|header, pixels| {
+                out.write_frame(topic, now_ns, header, keep.then_some(pixels))
+                    .map(|()| (header.run, header.header.tick))
+            })?;
+            match wrote {
+                Some(result) => newest = Some(result?),
+                None => return Ok(newest),
+            }
+            self.seen += 1;
+        }
+    }
+
+    fn topic(&self) -> &'static str {
+        self.topic
+    }
+}
+
+/// Taps a topic; `None` if it is not there (yet).
+type Opener = fn(&Bus, &'static str, FrameKeep) -> Result<Option<Box<dyn AnyTap>>>;
+
+fn open<T: Recordable + std::fmt::Debug + uvs_msg::ZeroCopySend + 'static>(
+    bus: &Bus,
+    topic: &'static str,
+    _: FrameKeep,
+) -> Result<Option<Box<dyn AnyTap>>> {
+    Ok(bus
+        .tap::<T>(topic)?
+        .map(|tap| Box::new(Typed { topic, tap }) as Box<dyn AnyTap>))
+}
+
+fn open_frames(bus: &Bus, topic: &'static str, keep: FrameKeep) -> Result<Option<Box<dyn AnyTap>>> {
+    Ok(bus.frame_tap(topic)?.map(|tap| {
+        Box::new(Frames {
+            topic,
+            tap,
+            keep,
+            seen: 0,
+        }) as Box<dyn AnyTap>
+    }))
+}
+
+fn opener(sample: SampleType) -> Opener {
+    match sample {
+        SampleType::Truth => open::<Truth>,
+        SampleType::Odometry => open::<Odometry>,
+        SampleType::Frame => open_frames,
+        SampleType::Features => open::<Features>,
+        SampleType::Estimate => open::<EstimateMsg>,
+        SampleType::Command => open::<CommandMsg>,
+        SampleType::RobotTwist => open::<RobotTwist>,
+        SampleType::EstimatorInput => open::<EstimatorInput>,
+        SampleType::ClockOffset => open::<ClockOffset>,
+    }
+}
+
+/// The topics asked for, checked against the pipeline's data topics.
+fn wanted(topics: &[String]) -> Result<Vec<(&'static str, Opener)>, UsageError> {
+    if topics.is_empty() {
+        return Ok(topic::DATA
+            .iter()
+            .map(|&(t, sample)| (t, opener(sample)))
+            .collect());
+    }
+    topics
+        .iter()
+        .map(|asked| {
+            topic::DATA
+                .iter()
+                .find(|(t, _)| t == asked)
+                .map(|&(t, sample)| (t, opener(sample)))
+                .ok_or_else(|| {
+                    UsageError(format!(
+                        "--topics: {asked:?} is not a topic of the pipeline (allowed: {})",
+                        topic::DATA
+                            .iter()
+                            .map(|(t, _)| *t)
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ))
+                })
+        })
+        .collect()
+}
+
+/// Attach passes (1 s apart) at which the recorder says it is attached.
+const READY_PASSES: u32 = 3;
+
+/// How often the recorder drains its taps.
+pub const DRAIN: Duration = Duration::from_millis(2);
+
+/// Records the pipeline under `args.prefix` into `args.out` until `args.duration` is over or
+/// SIGINT/SIGTERM; returns what it recorded.
+pub fn run(args: &RecordArgs) -> Result<RecordReport> {
+    let mut pending = wanted(&args.topics)?;
+    let bus = Bus::open(&args.prefix, "recorder")?;
+    bus.cleanup_dead_nodes();
+    let me = std::process::id();
+    if uvs_bus::live_nodes(&args.prefix)?
+        .iter()
+        .all(|&(_, pid)| pid == me)
+    {
+        drop(bus);
+        let _ = uvs_bus::remove_run_files(&args.prefix);
+        return Err(NoLiveRun(args.prefix.clone()).into());
+    }
+    let options = WriteOptions {
+        compression: args.compression,
+        ..WriteOptions::default()
+    };
+    let mut out = RecordWriter::create(&args.out, &options)?;
+    out.note("prefix", &args.prefix);
+    out.note(
+        "frames",
+        &match args.frames {
+            FrameKeep::Every => "every".to_owned(),
+            FrameKeep::Nth(n) => n.to_string(),
+            FrameKeep::None => "none".to_owned(),
+        },
+    );
+    let mut taps: Vec<Box<dyn AnyTap>> = Vec::new();
+    let started = Instant::now();
+    let mut last_attach = None::<Instant>;
+    let mut ready = None::<uvs_bus::Publisher<uvs_msg::Ready>>;
+    let mut ready_sent = 0u32;
+    let end = args
+        .duration
+        .map(|s| started + Duration::from_secs_f64(s.max(0.0)));
+    // How far it has every sample, for a supervisor that paces a lock-step run by it.
+    let progress = bus
+        .publisher::<uvs_msg::Recorded>(topic::RECORDER_PROGRESS, &uvs_service::progress_qos())
+        .ok();
+    let (mut command, mut before, mut reported) = (None, None, None);
+    serve::<anyhow::Error>(&[], WaitMode::Block, DRAIN, || {
+        if last_attach.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+            let mut still = Vec::new();
+            for (t, open) in pending.drain(..) {
+                match open(&bus, t, args.frames)? {
+                    Some(tap) => taps.push(tap),
+                    None => still.push((t, open)),
+                }
+            }
+            pending = still;
+            // Tell a supervisor that started us that we are attached (as the probe does).
+            if ready_sent < READY_PASSES {
+                ready_sent += 1;
+                if ready.is_none() {
+                    ready = bus
+                        .publisher::<uvs_msg::Ready>(topic::READY, &uvs_service::control_qos())
+                        .ok();
+                }
+                if let Some(ready) = &ready {
+                    let _ = ready.send(uvs_msg::Ready {
+                        stage: StageId::Recorder as u32,
+                        instance: 0,
+                        run: u64::MAX,
+                        ready_ns: uvs_msg::monotonic_ns(),
+                    });
+                }
+            }
+            last_attach = Some(Instant::now());
+        }
+        let now = uvs_msg::monotonic_ns();
+        for t in &mut taps {
+            let newest = t.drain(&mut out, now)?;
+            if t.topic() == topic::COMMAND && newest.is_some() {
+                command = newest;
+            }
+        }
+        // Lock-step, a tick's command is the last sample of the tick: every sample of the
+        // tick of the newest command seen before this pass was published before this pass
+        // began, so this pass took it (whichever topic it drained first).
+        if let (Some(p), Some((run, tick))) = (&progress, before)
+            && before != reported
+        {
+            let _ = p.send(uvs_msg::Recorded {
+                run,
+                upto: tick,
+                window: 0,
+            });
+            reported = before;
+        }
+        before = command;
+        Ok(match end {
+            Some(e) if Instant::now() >= e => Flow::Stop,
+            _ => Flow::WakeIn(DRAIN),
+        })
+    })?;
+    // What was queued when the signal came.
+    let now = uvs_msg::monotonic_ns();
+    for t in &mut taps {
+        t.drain(&mut out, now)?;
+    }
+    out.note(
+        "attached_s",
+        &format!("{:.3}", started.elapsed().as_secs_f64()),
+    );
+    let summary = out.finish()?;
+    let bytes = std::fs::metadata(&args.out)
+        .with_context(|| format!("cannot stat {}", args.out.display()))?
+        .len();
+    Ok(RecordReport {
+        out: args.out.clone(),
+        bytes,
+        attached_s: started.elapsed().as_secs_f64(),
+        summary,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_are_kept_every_nth_or_none() {
+        let keep = |s: &str| s.parse::<FrameKeep>();
+        assert_eq!(keep("every"), Ok(FrameKeep::Every));
+        assert_eq!(keep("1"), Ok(FrameKeep::Every));
+        assert_eq!(keep("none"), Ok(FrameKeep::None));
+        let third = keep("3").unwrap();
+        assert_eq!(
+            (0..7).map(|i| third.keeps(i)).collect::<Vec<_>>(),
+            [true, false, false, true, false, false, true]
+        );
+        assert!(keep("0").is_err());
+        assert!(keep("-2").unwrap_err().contains("every, none"));
+        assert!(!FrameKeep::None.keeps(0));
+    }
+
+    #[test]
+    fn unknown_topics_are_refused_naming_the_allowed_ones() {
+        assert_eq!(wanted(&[]).unwrap().len(), topic::DATA.len());
+        let two = wanted(&["uvs/odometry".into(), "uvs/frame".into()]).unwrap();
+        assert_eq!(
+            two.iter().map(|(t, _)| *t).collect::<Vec<_>>(),
+            ["uvs/odometry", "uvs/frame"]
+        );
+        let e = wanted(&["uvs/odometer".into()]).unwrap_err().0;
+        assert!(
+            e.contains("\"uvs/odometer\"") && e.contains("uvs/features"),
+            "{e}"
+        );
+    }
+}
