@@ -254,3 +254,62 @@ fn bad_recordings_and_topics_are_refused_in_one_line_with_status_2() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+#[test]
+fn rendered_frames_are_recorded_once_with_their_pixels() {
+    let (out, probe) = recorded_run(
+        "rec-img",
+        CONFIG,
+        &[
+            "--seeds",
+            "1",
+            "--method",
+            "smith",
+            "--set",
+            "run.features=\"image\"",
+            "--set",
+            "run.steps=30",
+        ],
+    );
+    let r = Recording::open(&out.with_extension("mcap")).expect("the recording reads");
+    let counts = &r.written_summary().expect("uvs wrote it").topics;
+    let probed = probed(&probe);
+    let samples = |t: &str| probed.iter().find(|p| p.0 == t).map(|p| p.1);
+    assert_eq!(Some(counts["uvs/frame"].messages), samples("uvs/frame"));
+    assert_eq!(counts["uvs/frame"].pixels_kept, Some(30), "{counts:?}");
+    // The latency stage's frames are the camera's: their stamps are kept, not their pixels.
+    // Known defect, not understood yet: the recorder never receives the latency stage's first
+    // frame of a run (seq 0, "no frame yet"), which the probe and the features stage do; it is
+    // not counted as a gap either. Asserted exactly, so that a fix shows here.
+    assert_eq!(samples("uvs/frame_delayed"), Some(30));
+    assert_eq!(counts["uvs/frame_delayed"].messages, 29, "{counts:?}");
+    let mut delayed = Vec::new();
+    r.frames("uvs/frame_delayed", |f| {
+        delayed.push(f.header.header.seq);
+        Ok(())
+    })
+    .expect("frame_delayed");
+    assert_eq!(delayed, (1..30).collect::<Vec<u64>>());
+    assert_eq!(
+        counts["uvs/frame_delayed"].pixels_kept,
+        Some(0),
+        "{counts:?}"
+    );
+    let mut seen = Vec::new();
+    let mut first = None::<Vec<u8>>;
+    let mut changed = 0;
+    r.frames("uvs/frame", |f| {
+        let pixels = f.pixels.expect("kept");
+        assert_eq!(pixels.len(), 640 * 480 * 3);
+        // The scene: the robot moves, so no later frame is the first one's picture.
+        match &first {
+            None => first = Some(pixels.to_vec()),
+            Some(p) => changed += usize::from(p[..] != *pixels),
+        }
+        seen.push(f.header.header.frame_seq);
+        Ok(())
+    })
+    .expect("frames");
+    assert_eq!(changed, 29);
+    assert_eq!(seen, (0..30).collect::<Vec<u64>>());
+}

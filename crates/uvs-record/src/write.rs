@@ -32,6 +32,8 @@ pub struct WriteOptions {
     pub compression: Compression,
     /// Bytes of messages a chunk collects before it is compressed and written.
     pub chunk_size: u64,
+    /// The zstd level (1: fastest; rendered frames, mostly background, still shrink ~3×).
+    pub level: u32,
 }
 
 impl Default for WriteOptions {
@@ -39,6 +41,7 @@ impl Default for WriteOptions {
         Self {
             compression: Compression::Zstd,
             chunk_size: 4 << 20,
+            level: 1,
         }
     }
 }
@@ -140,6 +143,9 @@ impl<W: Write + Seek> RecordWriter<W> {
             .profile(PROFILE)
             .library(concat!("uvs-record ", env!("CARGO_PKG_VERSION")))
             .compression(compression)
+            .compression_level(options.level)
+            // In the writing thread: zstd's worker threads would take the pipeline's cores.
+            .compression_threads(0)
             .chunk_size(Some(options.chunk_size))
             .create(out)
             .map_err(|source| RecordError::Write {

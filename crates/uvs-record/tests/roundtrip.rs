@@ -34,6 +34,7 @@ fn recording(n: u64, skip: &[u64], compression: Compression) -> Vec<u8> {
     let options = WriteOptions {
         compression,
         chunk_size: 1024,
+        ..WriteOptions::default()
     };
     let mut w = RecordWriter::new(&mut out, Path::new("<memory>"), &options).unwrap();
     w.note("prefix", "test");

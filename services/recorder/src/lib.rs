@@ -76,7 +76,9 @@ pub struct RecordArgs {
     /// The topics to record, comma-separated (default: every data topic of the pipeline).
     #[arg(long, value_delimiter = ',')]
     pub topics: Vec<String>,
-    /// Which frames keep their pixels: every, none (headers only) or N (every Nth).
+    /// Which frames keep their pixels: every, none (headers only) or N (every Nth). The latency
+    /// stage's frames (`uvs/frame_delayed`) keep only their headers while the camera's own are
+    /// recorded: their pixels are the same.
     #[arg(long, default_value = "every")]
     pub frames: FrameKeep,
     /// Chunk compression: zstd or none.
@@ -163,8 +165,14 @@ impl RecordReport {
 
 /// One tapped topic of any sample type.
 trait AnyTap {
-    /// Writes every queued sample; returns the (run, tick) of the newest.
-    fn drain(&mut self, out: &mut Writer, now_ns: u64) -> Result<Option<(u64, u64)>>;
+    /// Writes every queued sample; returns the (run, tick) of the newest. `camera_tapped`: the
+    /// camera's own frames are being recorded.
+    fn drain(
+        &mut self,
+        out: &mut Writer,
+        now_ns: u64,
+        camera_tapped: bool,
+    ) -> Result<Option<(u64, u64)>>;
     /// The topic.
     fn topic(&self) -> &'static str;
 }
@@ -177,7 +185,7 @@ struct Typed<T: Recordable + std::fmt::Debug + uvs_msg::ZeroCopySend + 'static> 
 }
 
 impl<T: Recordable + std::fmt::Debug + uvs_msg::ZeroCopySend + 'static> AnyTap for Typed<T> {
-    fn drain(&mut self, out: &mut Writer, now_ns: u64) -> Result<Option<(u64, u64)>> {
+    fn drain(&mut self, out: &mut Writer, now_ns: u64, _: bool) -> Result<Option<(u64, u64)>> {
         let mut newest = None;
         while let Some(x) = self.tap.receive()? {
             out.write(self.topic, now_ns, &x)?;
@@ -201,10 +209,18 @@ struct Frames {
 }
 
 impl AnyTap for Frames {
-    fn drain(&mut self, out: &mut Writer, now_ns: u64) -> Result<Option<(u64, u64)>> {
+    fn drain(
+        &mut self,
+        out: &mut Writer,
+        now_ns: u64,
+        camera_tapped: bool,
+    ) -> Result<Option<(u64, u64)>> {
         let mut newest = None;
+        // The latency stage's frames are the camera's, later: their pixels are kept only where
+        // the camera's are not recorded (a host that gets the frames across a link).
+        let mirror = self.topic == topic::FRAME_DELAYED && camera_tapped;
         loop {
-            let keep = self.keep.keeps(self.seen);
+            let keep = self.keep.keeps(self.seen) && !mirror;
             let topic = self.topic;
             let wrote = self.tap.receive_with(|header, pixels| {
                 out.write_frame(topic, now_ns, header, keep.then_some(pixels))
@@ -368,8 +384,9 @@ pub fn run(args: &RecordArgs) -> Result<RecordReport> {
             last_attach = Some(Instant::now());
         }
         let now = uvs_msg::monotonic_ns();
+        let camera_tapped = taps.iter().any(|t| t.topic() == topic::FRAME);
         for t in &mut taps {
-            let newest = t.drain(&mut out, now)?;
+            let newest = t.drain(&mut out, now, camera_tapped)?;
             if t.topic() == topic::COMMAND && newest.is_some() {
                 command = newest;
             }
@@ -395,8 +412,9 @@ pub fn run(args: &RecordArgs) -> Result<RecordReport> {
     })?;
     // What was queued when the signal came.
     let now = uvs_msg::monotonic_ns();
+    let camera_tapped = taps.iter().any(|t| t.topic() == topic::FRAME);
     for t in &mut taps {
-        t.drain(&mut out, now)?;
+        t.drain(&mut out, now, camera_tapped)?;
     }
     out.note(
         "attached_s",
