@@ -7,6 +7,7 @@
 //!   ports are up, and again for each run after a `START` (when it has rebuilt its stage for the
 //!   run's method and seed); the supervisor sends `GO` when all are ready and `EXIT` at the end.
 
+pub mod observer;
 pub mod resume;
 pub mod routes;
 

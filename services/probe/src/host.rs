@@ -266,22 +266,11 @@ fn wanted() -> Vec<Wanted> {
         .collect()
 }
 
-/// There is no live run on the prefix to probe.
-#[derive(Debug, thiserror::Error)]
-#[error("no live run on prefix {0:?}: start one with `uvs run CONFIG --prefix {0}` (or `--probe`)")]
-pub struct NoLiveRun(pub String);
-
 /// The exit status for a failed probe: 2 for bad input (a bad prefix, a probe already attached
 /// to it), 1 otherwise (no live run to probe among them).
 pub fn exit_status(e: &anyhow::Error) -> u8 {
-    match e.downcast_ref::<uvs_bus::BusError>() {
-        Some(uvs_bus::BusError::BadPrefix(_) | uvs_bus::BusError::PrefixInUse { .. }) => 2,
-        _ => 1,
-    }
+    uvs_service::observer::exit_status(e)
 }
-
-/// Attach passes (1 s apart) at which the probe says it is attached.
-const READY_PASSES: u32 = 3;
 
 /// How often the probe drains its taps.
 pub const DRAIN: Duration = Duration::from_millis(2);
@@ -289,28 +278,15 @@ pub const DRAIN: Duration = Duration::from_millis(2);
 /// Attaches to the pipeline under `args.prefix` until `args.duration` is over or SIGINT/SIGTERM,
 /// printing the table every second (unless quiet); returns the report (and writes the JSON).
 pub fn run(args: &ProbeArgs) -> Result<ProbeReport> {
-    let bus = Bus::open(&args.prefix, "probe")?;
-    // What a killed earlier probe left (its ports) goes first.
-    bus.cleanup_dead_nodes();
-    // A probe measures a live run: with nothing but itself on the prefix, it says so (and
-    // leaves nothing behind).
-    let me = std::process::id();
-    if uvs_bus::live_nodes(&args.prefix)?
-        .iter()
-        .all(|&(_, pid)| pid == me)
-    {
-        drop(bus);
-        let _ = uvs_bus::remove_run_files(&args.prefix);
-        return Err(NoLiveRun(args.prefix.clone()).into());
-    }
+    // A probe measures a live run.
+    let bus = uvs_service::observer::attach(&args.prefix, "probe", "--probe")?;
     let mut pending = wanted();
     let mut taps: Vec<Box<dyn AnyTap>> = Vec::new();
     let mut stats = ProbeStats::default();
     let started = Instant::now();
     let mut last_attach = None::<Instant>;
     let mut last_print = Instant::now();
-    let mut ready = None::<uvs_bus::Publisher<uvs_msg::Ready>>;
-    let mut ready_sent = 0u32;
+    let mut announcer = uvs_service::observer::Announcer::new(StageId::Probe);
     // Across hosts, the bridge's clock offsets (a topic only a bridge publishes).
     let mut clock_tap = None::<Tap<uvs_msg::ClockOffset>>;
     let mut clocks = BTreeMap::new();
@@ -330,25 +306,7 @@ pub fn run(args: &ProbeArgs) -> Result<ProbeReport> {
             if clock_tap.is_none() {
                 clock_tap = bus.tap(topic::CLOCK_OFFSET)?;
             }
-            // Tell a supervisor that started us that we are attached, at the first passes
-            // (a sample sent before the subscriber has connected to the new publisher is lost;
-            // only a few, as the protocol topic does not drop and nobody may drain it later).
-            if ready_sent < READY_PASSES {
-                ready_sent += 1;
-                if ready.is_none() {
-                    ready = bus
-                        .publisher::<uvs_msg::Ready>(topic::READY, &uvs_service::control_qos())
-                        .ok();
-                }
-                if let Some(ready) = &ready {
-                    let _ = ready.send(uvs_msg::Ready {
-                        stage: StageId::Probe as u32,
-                        instance: 0,
-                        run: u64::MAX,
-                        ready_ns: uvs_msg::monotonic_ns(),
-                    });
-                }
-            }
+            announcer.pass(&bus);
             last_attach = Some(Instant::now());
         }
         let now = uvs_msg::monotonic_ns();

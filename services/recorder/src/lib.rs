@@ -105,13 +105,6 @@ fn parse_compression(s: &str) -> Result<Compression, String> {
 #[error("{0}")]
 pub struct UsageError(pub String);
 
-/// There is no live run on the prefix to record.
-#[derive(Debug, thiserror::Error)]
-#[error(
-    "no live run on prefix {0:?}: start one with `uvs run CONFIG --prefix {0}` (or `--record`)"
-)]
-pub struct NoLiveRun(pub String);
-
 /// The exit status of a failed recording: 2 for bad input (a bad prefix, a recorder already
 /// attached to it, an unknown topic, a bad file), 1 otherwise.
 pub fn exit_status(e: &anyhow::Error) -> u8 {
@@ -121,10 +114,7 @@ pub fn exit_status(e: &anyhow::Error) -> u8 {
     if let Some(r) = e.downcast_ref::<uvs_record::RecordError>() {
         return if r.is_bad_input() { 2 } else { 1 };
     }
-    match e.downcast_ref::<uvs_bus::BusError>() {
-        Some(uvs_bus::BusError::BadPrefix(_) | uvs_bus::BusError::PrefixInUse { .. }) => 2,
-        _ => 1,
-    }
+    uvs_service::observer::exit_status(e)
 }
 
 /// What was recorded.
@@ -306,9 +296,6 @@ fn wanted(topics: &[String]) -> Result<Vec<(&'static str, Opener)>, UsageError> 
         .collect()
 }
 
-/// Attach passes (1 s apart) at which the recorder says it is attached.
-const READY_PASSES: u32 = 3;
-
 /// How often the recorder drains its taps.
 pub const DRAIN: Duration = Duration::from_millis(2);
 
@@ -316,17 +303,7 @@ pub const DRAIN: Duration = Duration::from_millis(2);
 /// SIGINT/SIGTERM; returns what it recorded.
 pub fn run(args: &RecordArgs) -> Result<RecordReport> {
     let mut pending = wanted(&args.topics)?;
-    let bus = Bus::open(&args.prefix, "recorder")?;
-    bus.cleanup_dead_nodes();
-    let me = std::process::id();
-    if uvs_bus::live_nodes(&args.prefix)?
-        .iter()
-        .all(|&(_, pid)| pid == me)
-    {
-        drop(bus);
-        let _ = uvs_bus::remove_run_files(&args.prefix);
-        return Err(NoLiveRun(args.prefix.clone()).into());
-    }
+    let bus = uvs_service::observer::attach(&args.prefix, "recorder", "--record")?;
     let options = WriteOptions {
         compression: args.compression,
         ..WriteOptions::default()
@@ -344,8 +321,7 @@ pub fn run(args: &RecordArgs) -> Result<RecordReport> {
     let mut taps: Vec<Box<dyn AnyTap>> = Vec::new();
     let started = Instant::now();
     let mut last_attach = None::<Instant>;
-    let mut ready = None::<uvs_bus::Publisher<uvs_msg::Ready>>;
-    let mut ready_sent = 0u32;
+    let mut announcer = uvs_service::observer::Announcer::new(StageId::Recorder);
     let end = args
         .duration
         .map(|s| started + Duration::from_secs_f64(s.max(0.0)));
@@ -364,23 +340,7 @@ pub fn run(args: &RecordArgs) -> Result<RecordReport> {
                 }
             }
             pending = still;
-            // Tell a supervisor that started us that we are attached (as the probe does).
-            if ready_sent < READY_PASSES {
-                ready_sent += 1;
-                if ready.is_none() {
-                    ready = bus
-                        .publisher::<uvs_msg::Ready>(topic::READY, &uvs_service::control_qos())
-                        .ok();
-                }
-                if let Some(ready) = &ready {
-                    let _ = ready.send(uvs_msg::Ready {
-                        stage: StageId::Recorder as u32,
-                        instance: 0,
-                        run: u64::MAX,
-                        ready_ns: uvs_msg::monotonic_ns(),
-                    });
-                }
-            }
+            announcer.pass(&bus);
             last_attach = Some(Instant::now());
         }
         let now = uvs_msg::monotonic_ns();
