@@ -278,18 +278,17 @@ fn rendered_frames_are_recorded_once_with_their_pixels() {
     assert_eq!(Some(counts["uvs/frame"].messages), samples("uvs/frame"));
     assert_eq!(counts["uvs/frame"].pixels_kept, Some(30), "{counts:?}");
     // The latency stage's frames are the camera's: their stamps are kept, not their pixels.
-    // Known defect, not understood yet: the recorder never receives the latency stage's first
-    // frame of a run (seq 0, "no frame yet"), which the probe and the features stage do; it is
-    // not counted as a gap either. Asserted exactly, so that a fix shows here.
+    // Every one is there: with a lock-step frame queue of 4 the run's first delayed frame was
+    // dropped before the recorder's first pass (and, being the first, counted as no gap).
     assert_eq!(samples("uvs/frame_delayed"), Some(30));
-    assert_eq!(counts["uvs/frame_delayed"].messages, 29, "{counts:?}");
+    assert_eq!(counts["uvs/frame_delayed"].messages, 30, "{counts:?}");
     let mut delayed = Vec::new();
     r.frames("uvs/frame_delayed", |f| {
         delayed.push(f.header.header.seq);
         Ok(())
     })
     .expect("frame_delayed");
-    assert_eq!(delayed, (1..30).collect::<Vec<u64>>());
+    assert_eq!(delayed, (0..30).collect::<Vec<u64>>());
     assert_eq!(
         counts["uvs/frame_delayed"].pixels_kept,
         Some(0),
