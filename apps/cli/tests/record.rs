@@ -278,8 +278,8 @@ fn rendered_frames_are_recorded_once_with_their_pixels() {
     assert_eq!(Some(counts["uvs/frame"].messages), samples("uvs/frame"));
     assert_eq!(counts["uvs/frame"].pixels_kept, Some(30), "{counts:?}");
     // The latency stage's frames are the camera's: their stamps are kept, not their pixels.
-    // Every one is there: with a lock-step frame queue of 4 the run's first delayed frame was
-    // dropped before the recorder's first pass (and, being the first, counted as no gap).
+    // Every one is there: when the pipeline could run 4 ticks ahead of the recorder, its queue
+    // of 4 frames dropped the run's first delayed frame (and, being the first, no gap counted).
     assert_eq!(samples("uvs/frame_delayed"), Some(30));
     assert_eq!(counts["uvs/frame_delayed"].messages, 30, "{counts:?}");
     let mut delayed = Vec::new();

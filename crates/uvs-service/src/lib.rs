@@ -661,10 +661,9 @@ pub fn frame_qos(scenario: &Scenario) -> Qos {
         ((scenario.pipeline.frame_queue_ms / scenario.pipeline.camera_period_ms).ceil() as usize)
             .max(4)
     } else {
-        // Lock-step, the pipeline runs up to 4 ticks ahead of the slowest recorder (its own,
-        // and the MCAP recorder, whose view lags a 2 ms pass): with 4 frames the recorder's
-        // queue dropped the run's first delayed frame before its first pass.
-        8
+        // Lock-step, a recorded run runs at most 1 tick ahead of the MCAP recorder
+        // (`uvs_msg::Recorded::window`), so 4 frames are enough for it too.
+        4
     };
     Qos {
         buffer,

@@ -123,6 +123,17 @@ pub fn check_launch(scenario: &Scenario, launch: &Launch) -> Result<(), Pipeline
     check_shared_memory(scenario)
 }
 
+/// Lock-step: the ticks the odometry may run ahead of the slowest recorder. The MCAP recorder
+/// drains on a 2 ms clock and its view of a tick lags one pass; its frame queues hold 4 frames,
+/// which a lead of 4 ticks overran (the run's first delayed frame was lost): 1 with it.
+fn window(ports: &Ports) -> u64 {
+    if ports.recorder.is_some() {
+        1
+    } else {
+        RECORDER_WINDOW
+    }
+}
+
 /// Refuses frames whose queues would not fit in /dev/shm (they would fail mid-start, or
 /// crowd out every other process's shared memory).
 fn check_shared_memory(scenario: &Scenario) -> Result<(), PipelineError> {
@@ -420,7 +431,7 @@ impl<'a> Supervisor<'a> {
             ports.recorded.send(Recorded {
                 run: id.attempt,
                 upto: NO_TICK,
-                window: RECORDER_WINDOW,
+                window: window(ports),
             })?;
         }
         ports.control.send(control(CONTROL_GO))?;
@@ -597,7 +608,7 @@ impl<'a> Supervisor<'a> {
                 }
             }
             if (progressed || recorder_moved) && !realtime && state.complete > 0 {
-                // Lock-step flow control: the odometry may run RECORDER_WINDOW ticks ahead of
+                // Lock-step flow control: the odometry may run `window` ticks ahead of
                 // this recorder, and of the MCAP recorder when the run is recorded.
                 let own = state.complete as u64 - 1;
                 let upto = match (&ports.recorder, recorder_upto) {
@@ -608,7 +619,7 @@ impl<'a> Supervisor<'a> {
                 ports.recorded.send(Recorded {
                     run: state.run,
                     upto,
-                    window: RECORDER_WINDOW,
+                    window: window(ports),
                 })?;
             }
             self.drain_clocks(ports)?;
