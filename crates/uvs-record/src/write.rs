@@ -274,16 +274,12 @@ impl<W: Write + Seek> RecordWriter<W> {
         let (channel_id, sequence) = self.account(topic, T::SAMPLE, sample.header(), log_ns)?;
         self.buf.clear();
         encode_into(sample, &mut self.buf);
-        let header = MessageHeader {
+        self.emit(
             channel_id,
             sequence,
-            log_time: log_ns,
-            publish_time: publish_ns(sample.header(), log_ns),
-        };
-        let buf = std::mem::take(&mut self.buf);
-        let result = self.mcap.write_to_known_channel(&header, &buf);
-        self.buf = buf;
-        result.map_err(self.err())
+            log_ns,
+            publish_ns(sample.header(), log_ns),
+        )
     }
 
     /// Writes one frame of `topic`, taken at `log_ns`: its header and, if given, its pixels
@@ -306,15 +302,29 @@ impl<W: Write + Seek> RecordWriter<W> {
         self.buf.clear();
         encode_into(frame, &mut self.buf);
         self.buf.extend_from_slice(pixels.unwrap_or(&[]));
+        self.emit(
+            channel_id,
+            sequence,
+            log_ns,
+            publish_ns(Some(&frame.header), log_ns),
+        )
+    }
+
+    /// Writes the message encoded in the writer's buffer.
+    fn emit(
+        &mut self,
+        channel_id: u16,
+        sequence: u32,
+        log_ns: u64,
+        publish_ns: u64,
+    ) -> Result<(), RecordError> {
         let header = MessageHeader {
             channel_id,
             sequence,
             log_time: log_ns,
-            publish_time: publish_ns(Some(&frame.header), log_ns),
+            publish_time: publish_ns,
         };
-        let buf = std::mem::take(&mut self.buf);
-        let result = self.mcap.write_to_known_channel(&header, &buf);
-        self.buf = buf;
+        let result = self.mcap.write_to_known_channel(&header, &self.buf);
         result.map_err(self.err())
     }
 
