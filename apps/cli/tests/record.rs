@@ -136,6 +136,76 @@ fn a_lock_step_run_is_recorded_whole_and_equal_to_its_steps_csv() {
         "uvs/command",
     ]));
     assert_eq!(column(&csv, "dp_y"), column(&steps, "cmd_y"));
+    view_agrees_with_steps_csv(&r, &steps);
+}
+
+/// The JSON messages of a view channel.
+fn view_messages(r: &Recording, topic: &str) -> Vec<serde_json::Value> {
+    let mut out = Vec::new();
+    r.for_each_message(topic, |_, m| {
+        out.push(serde_json::from_slice(m.data).expect("JSON"));
+        Ok(())
+    })
+    .expect(topic);
+    out
+}
+
+/// The view channels say what steps.csv says: each tick's errors to the bit, and each frame's
+/// predicted, observed and true positions those of its tick (observed: of the tick its frame
+/// was delivered at, 2 ticks later).
+fn view_agrees_with_steps_csv(r: &Recording, steps: &str) {
+    let mut lines = steps.lines();
+    let head: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let cell = |row: &[&str], name: &str| {
+        row[head.iter().position(|h| *h == name).expect(name)].to_owned()
+    };
+    let seeds: Vec<String> = rows
+        .iter()
+        .map(|r| cell(r, "seed"))
+        .fold(Vec::new(), |mut v, s| {
+            if !v.contains(&s) {
+                v.push(s);
+            }
+            v
+        });
+    let row_of = |run: u64, tick: u64| {
+        rows.iter()
+            .find(|r| cell(r, "seed") == seeds[run as usize] && cell(r, "step") == tick.to_string())
+    };
+    let num = |v: &serde_json::Value| v.as_f64().map_or(String::new(), |v| v.to_string());
+    let errors = view_messages(r, "view/errors");
+    assert_eq!(errors.len(), rows.len());
+    for name in ["image_err_px", "workspace_err_mm", "jacobian_rel_err"] {
+        let view: Vec<String> = errors.iter().map(|e| num(&e[name])).collect();
+        assert_eq!(view, column(steps, name), "{name}");
+    }
+    let predictions = view_messages(r, "view/prediction");
+    assert_eq!(
+        predictions.len(),
+        rows.len(),
+        "one per frame: the direct camera's, every tick"
+    );
+    let mut observed = 0;
+    for p in &predictions {
+        let (run, tick) = (p["run"].as_u64().unwrap(), p["tick"].as_u64().unwrap());
+        let row = row_of(run, tick).unwrap_or_else(|| panic!("no row for {p}"));
+        let at = |key: &str, axis: &str| num(&p[key][axis]);
+        assert_eq!(at("predicted_robot", "x"), cell(row, "pred_robot_u"), "{p}");
+        assert_eq!(
+            at("predicted_target", "y"),
+            cell(row, "pred_target_v"),
+            "{p}"
+        );
+        assert_eq!(at("true_robot", "x"), cell(row, "robot_u"), "{p}");
+        assert_eq!(at("true_target", "y"), cell(row, "target_v"), "{p}");
+        if let Some(later) = row_of(run, tick + 2) {
+            assert_eq!(at("observed_robot", "y"), cell(later, "obs_robot_v"), "{p}");
+            observed += usize::from(p["observed_robot"].is_object());
+        }
+    }
+    // All but the 2 last frames of each run are delivered, and seen.
+    assert_eq!(observed, rows.len() - 2 * seeds.len());
 }
 
 /// The Python interpreter with the `mcap` package (scripts/test installs it), if any.
@@ -156,12 +226,26 @@ fn an_independent_reader_finds_every_channel_of_a_real_time_recording() {
         );
         return;
     };
-    let (out, probe) = recorded_run("rec-rt", REALTIME, &["--seeds", "1", "--method", "paper"]);
+    // Rendered frames, so that the view has the camera's images to check.
+    let (out, probe) = recorded_run(
+        "rec-rt",
+        REALTIME,
+        &[
+            "--seeds",
+            "1",
+            "--method",
+            "paper",
+            "--set",
+            "run.features=\"image\"",
+        ],
+    );
     let mcap = out.with_extension("mcap");
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/python/read_mcap.py");
+    let schemas = std::env::var("UVS_FOXGLOVE_SCHEMAS").ok();
     let o = Command::new(&python)
         .arg(&script)
         .arg(&mcap)
+        .args(&schemas)
         .output()
         .expect("python runs");
     let report: serde_json::Value = serde_json::from_str(&ok(&o)).expect("the reader's JSON");
@@ -191,6 +275,37 @@ fn an_independent_reader_finds_every_channel_of_a_real_time_recording() {
         );
         assert!(messages > 0, "{topic}");
     }
+    let Some(schemas) = schemas else {
+        println!(
+            "SKIPPED (the Foxglove schema checks): no UVS_FOXGLOVE_SCHEMAS (scripts/test fetches Foxglove's published schemas with npm)"
+        );
+        return;
+    };
+    // What Foxglove shows: every view channel, each message valid under its schema (Foxglove's
+    // own, as published: the reader compares the file's copy with the registry's).
+    for (topic, schema) in [
+        ("view/camera", "foxglove.CompressedImage"),
+        ("view/annotations", "foxglove.ImageAnnotations"),
+        ("view/robot_path", "foxglove.PosesInFrame"),
+        ("view/target_path", "foxglove.PosesInFrame"),
+        ("view/errors", "uvs.view.Errors"),
+        ("view/prediction", "uvs.view.Prediction"),
+    ] {
+        let c = &report["channels"][topic];
+        assert_eq!(c["schema"], schema, "{topic} ({schemas}): {c}");
+        assert_eq!(c["invalid"], serde_json::Value::Null, "{topic}: {c}");
+        assert_eq!(c["valid"], c["messages"], "{topic}: {c}");
+        assert_eq!(
+            c["published"],
+            schema.starts_with("foxglove."),
+            "{topic}: {c}"
+        );
+        assert!(c["messages"].as_u64() > Some(0), "{topic}: {c}");
+    }
+    // One image, one drawing and one prediction per frame shown.
+    let count = |t: &str| report["channels"][t]["messages"].as_u64();
+    assert_eq!(count("view/camera"), count("view/annotations"));
+    assert_eq!(count("view/camera"), count("view/prediction"));
 }
 
 #[test]

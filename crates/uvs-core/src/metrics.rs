@@ -13,6 +13,31 @@ pub struct StepErrors {
     pub jacobian_rel: f64,
 }
 
+impl StepErrors {
+    /// Measures one step through the true `camera`: the robot and target on the plane (mm) and
+    /// the Ĵ the controller used, if any. A point the camera does not see, or no Ĵ, gives NaN.
+    pub fn measure(
+        camera: &crate::camera::Camera,
+        robot: &crate::Vec2,
+        target: &crate::Vec2,
+        jacobian: Option<&crate::Mat2>,
+    ) -> Self {
+        let image_px = match (camera.project_plane(robot), camera.project_plane(target)) {
+            (Some(a), Some(b)) => (a - b).norm(),
+            _ => f64::NAN,
+        };
+        let jacobian_rel = match (camera.plane_jacobian(robot), jacobian) {
+            (Some(j), Some(e)) => (e - j).norm() / j.norm(),
+            _ => f64::NAN,
+        };
+        Self {
+            image_px,
+            workspace_mm: (robot - target).norm(),
+            jacobian_rel,
+        }
+    }
+}
+
 /// Thresholds and the steady-state window of a run summary.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -13,9 +13,19 @@ pub struct SequenceTracker {
     restarts: u64,
     first_ns: Option<u64>,
     last_ns: u64,
+    from_start: bool,
 }
 
 impl SequenceTracker {
+    /// A tracker of an observer attached before the publisher's first sample: publishers number
+    /// from 0, so a first number n > 0 counts the n before it as missed.
+    pub fn from_start() -> Self {
+        Self {
+            from_start: true,
+            ..Self::default()
+        }
+    }
+
     /// Takes sample number `seq` of the topic's publisher, received at `recv_ns`. A number more
     /// than one past the previous counts the numbers in between as gaps (samples sent but never
     /// seen: lost to a full queue); a number not past the previous is a new publisher (a
@@ -28,6 +38,7 @@ impl SequenceTracker {
                 self.restarts += 1;
                 0
             }
+            None if self.from_start => seq,
             None => 0,
         };
         self.gaps += missed;
@@ -61,5 +72,25 @@ impl SequenceTracker {
             }
             _ => 0.0,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gaps_count_from_the_first_number_seen_or_from_zero() {
+        let mut seen = SequenceTracker::default();
+        let mut start = SequenceTracker::from_start();
+        for (seq, missed_seen, missed_start) in [(3, 0, 3), (4, 0, 0), (7, 2, 2), (1, 0, 0)] {
+            assert_eq!(seen.record(seq, seq), missed_seen, "seq {seq}");
+            assert_eq!(start.record(seq, seq), missed_start, "seq {seq}");
+        }
+        assert_eq!((seen.count(), seen.gaps(), seen.restarts()), (4, 2, 1));
+        assert_eq!((start.count(), start.gaps(), start.restarts()), (4, 5, 1));
+        // Seen from 0: nothing missed at the start.
+        let mut whole = SequenceTracker::from_start();
+        assert_eq!(whole.record(0, 0), 0);
     }
 }

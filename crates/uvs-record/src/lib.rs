@@ -20,6 +20,7 @@
 mod csv;
 mod error;
 mod read;
+pub mod view;
 mod write;
 
 pub use csv::export_csv;
@@ -79,8 +80,8 @@ impl SchemaDoc {
 pub struct Gap {
     /// The topic.
     pub topic: String,
-    /// The number seen before the gap.
-    pub after_seq: u64,
+    /// The first number missed.
+    pub first_missed: u64,
     /// Numbers missed.
     pub missed: u64,
 }

@@ -1,5 +1,6 @@
 //! Writing a recording: [`RecordWriter`].
 
+use crate::view::{self, ViewMessage, ViewSchema};
 use crate::{
     GAPS_TOPIC, Gap, LAYOUT_KEY, MESSAGE_ENCODING, PROFILE, RecordError, RecordingSummary,
     SCHEMA_ENCODING, SUMMARY_METADATA, SchemaDoc, TopicCounts,
@@ -34,6 +35,10 @@ pub struct WriteOptions {
     pub chunk_size: u64,
     /// The zstd level (1: fastest; rendered frames, mostly background, still shrink ~3×).
     pub level: u32,
+    /// The recorder was attached before the run's first samples: publisher numbers count from
+    /// 0, so what it missed before the first number it saw is a gap too
+    /// ([`SequenceTracker::from_start`]).
+    pub from_start: bool,
 }
 
 impl Default for WriteOptions {
@@ -42,6 +47,7 @@ impl Default for WriteOptions {
             compression: Compression::Zstd,
             chunk_size: 4 << 20,
             level: 1,
+            from_start: false,
         }
     }
 }
@@ -105,8 +111,15 @@ struct Channel {
     pixels_kept: u64,
 }
 
+/// A view channel being written.
+struct ViewChannel {
+    id: u16,
+    schema: ViewSchema,
+    messages: u64,
+}
+
 /// The JSON schema of a [`Gap`] message.
-const GAP_SCHEMA: &str = r#"{"title":"uvs.Gap","description":"Publisher numbers the recorder never saw on a topic","type":"object","properties":{"topic":{"type":"string"},"after_seq":{"type":"integer","minimum":0},"missed":{"type":"integer","minimum":1}},"required":["topic","after_seq","missed"]}"#;
+const GAP_SCHEMA: &str = r#"{"title":"uvs.Gap","description":"Publisher numbers the recorder never saw on a topic","type":"object","properties":{"topic":{"type":"string"},"first_missed":{"type":"integer","minimum":0},"missed":{"type":"integer","minimum":1}},"required":["topic","first_missed","missed"]}"#;
 
 /// Writes samples into an MCAP file, one channel per topic (see the [crate](crate) docs).
 /// [`finish`](Self::finish) writes the counts and the summary. A writer dropped without it still
@@ -117,8 +130,10 @@ pub struct RecordWriter<W: Write + Seek> {
     mcap: mcap::Writer<W>,
     channels: HashMap<String, Channel>,
     gaps: Option<u16>,
+    views: HashMap<String, ViewChannel>,
     buf: Vec<u8>,
     notes: BTreeMap<String, String>,
+    from_start: bool,
 }
 
 impl RecordWriter<BufWriter<File>> {
@@ -157,8 +172,10 @@ impl<W: Write + Seek> RecordWriter<W> {
             mcap,
             channels: HashMap::new(),
             gaps: None,
+            views: HashMap::new(),
             buf: Vec::new(),
             notes: BTreeMap::new(),
+            from_start: options.from_start,
         })
     }
 
@@ -177,6 +194,10 @@ impl<W: Write + Seek> RecordWriter<W> {
     /// The channel of `topic`, added with its schema on first use.
     fn channel(&mut self, topic: &str, sample: SampleType) -> Result<&mut Channel, RecordError> {
         if !self.channels.contains_key(topic) {
+            let seq = match self.from_start {
+                true => SequenceTracker::from_start(),
+                false => SequenceTracker::default(),
+            };
             let doc = serde_json::to_vec(&SchemaDoc::of(sample)).expect("a schema doc serialises");
             let schema = self
                 .mcap
@@ -192,7 +213,7 @@ impl<W: Write + Seek> RecordWriter<W> {
                 Channel {
                     id,
                     sample,
-                    seq: SequenceTracker::default(),
+                    seq,
                     messages: 0,
                     pixels_kept: 0,
                 },
@@ -228,7 +249,7 @@ impl<W: Write + Seek> RecordWriter<W> {
         if missed > 0 {
             let gap = Gap {
                 topic: topic.to_owned(),
-                after_seq: h.seq - missed - 1,
+                first_missed: h.seq - missed,
                 missed,
             };
             self.write_gap(&gap, log_ns)?;
@@ -310,6 +331,52 @@ impl<W: Write + Seek> RecordWriter<W> {
         )
     }
 
+    /// Writes one message of a view channel (see [`crate::view`]), JSON under its schema, with
+    /// its log and publish times; the channel is added on first use.
+    pub fn write_view<M: ViewMessage>(
+        &mut self,
+        topic: &str,
+        log_ns: u64,
+        publish_ns: u64,
+        message: &M,
+    ) -> Result<(), RecordError> {
+        if !self.views.contains_key(topic) {
+            let schema = self
+                .mcap
+                .add_schema(
+                    M::SCHEMA.name(),
+                    view::SCHEMA_ENCODING,
+                    M::SCHEMA.json().trim_end().as_bytes(),
+                )
+                .map_err(self.err())?;
+            let id = self
+                .mcap
+                .add_channel(schema, topic, view::MESSAGE_ENCODING, &BTreeMap::new())
+                .map_err(self.err())?;
+            self.views.insert(
+                topic.to_owned(),
+                ViewChannel {
+                    id,
+                    schema: M::SCHEMA,
+                    messages: 0,
+                },
+            );
+        }
+        let ch = self.views.get_mut(topic).expect("added above");
+        if ch.schema != M::SCHEMA {
+            return Err(RecordError::WrongType {
+                topic: topic.to_owned(),
+                found: ch.schema.name().to_owned(),
+                wanted: M::SCHEMA.name().to_owned(),
+            });
+        }
+        let (id, sequence) = (ch.id, ch.messages as u32);
+        ch.messages += 1;
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, message).expect("a view message serialises");
+        self.emit(id, sequence, log_ns, publish_ns)
+    }
+
     /// Writes the message encoded in the writer's buffer.
     fn emit(
         &mut self,
@@ -343,6 +410,13 @@ impl<W: Write + Seek> RecordWriter<W> {
                     };
                     (topic.clone(), counts)
                 })
+                .chain(self.views.iter().map(|(topic, ch)| {
+                    let counts = TopicCounts {
+                        messages: ch.messages,
+                        ..TopicCounts::default()
+                    };
+                    (topic.clone(), counts)
+                }))
                 .collect(),
             notes: self.notes.clone(),
         }

@@ -90,8 +90,8 @@ fn samples_read_back_bit_for_bit_with_their_gaps() {
         assert!(odo.windows(2).all(|w| w[0].log_ns < w[1].log_ns));
         let gaps = r.gaps().unwrap();
         assert_eq!(gaps.len(), 2, "{gaps:?}");
-        assert_eq!((gaps[0].1.after_seq, gaps[0].1.missed), (6, 2));
-        assert_eq!((gaps[1].1.after_seq, gaps[1].1.missed), (29, 1));
+        assert_eq!((gaps[0].1.first_missed, gaps[0].1.missed), (7, 2));
+        assert_eq!((gaps[1].1.first_missed, gaps[1].1.missed), (30, 1));
         assert_eq!(gaps[0].1.topic, "uvs/odometry");
         let written = r.written_summary().unwrap();
         assert_eq!(written.topics["uvs/odometry"].messages, 47);
@@ -112,6 +112,70 @@ fn samples_read_back_bit_for_bit_with_their_gaps() {
         assert_eq!(frames[4], (4, Some((4..12).collect())));
         assert_eq!(frames[5], (5, None));
     }
+}
+
+#[test]
+fn view_messages_are_json_channels_under_their_schemas() {
+    use uvs_record::view::{Errors, ImageAnnotations, Time, ViewSchema, topic};
+    let mut out = Cursor::new(Vec::new());
+    let mut w =
+        RecordWriter::new(&mut out, Path::new("<memory>"), &WriteOptions::default()).unwrap();
+    for k in 0..3u64 {
+        let e = Errors {
+            timestamp: Time::from_ns(k * 20_000_000),
+            run: 0,
+            tick: k,
+            workspace_err_mm: 1.0 / (k as f64 + 3.0),
+            image_err_px: f64::NAN,
+            jacobian_rel_err: 0.5,
+        };
+        w.write_view(topic::ERRORS, 100 + k, 50 + k, &e).unwrap();
+    }
+    // A topic keeps its schema.
+    let e = w
+        .write_view(topic::ERRORS, 200, 200, &ImageAnnotations::default())
+        .unwrap_err();
+    assert!(matches!(e, RecordError::WrongType { .. }), "{e}");
+    let summary = w.finish().unwrap();
+    assert_eq!(summary.topics[topic::ERRORS].messages, 3);
+    let r = Recording::from_bytes(Path::new("<memory>"), out.into_inner()).unwrap();
+    let c = r.channel(topic::ERRORS).unwrap();
+    assert_eq!((c.sample, c.messages), (None, 3));
+    assert_eq!(c.schema, "uvs.view.Errors (jsonschema)");
+    assert_eq!(c.message_encoding, "json");
+    let mut seen = Vec::new();
+    r.for_each_message(topic::ERRORS, |_, m| {
+        let v: serde_json::Value = serde_json::from_slice(m.data).unwrap();
+        seen.push((
+            m.log_ns,
+            m.publish_ns,
+            v["tick"].as_u64(),
+            v["workspace_err_mm"].as_f64(),
+        ));
+        assert!(v["image_err_px"].is_null());
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(seen[2], (102, 52, Some(2), Some(1.0 / 5.0)));
+    assert!(c.schema.starts_with(ViewSchema::Errors.name()));
+}
+
+#[test]
+fn a_recorder_attached_from_the_start_counts_the_first_numbers_it_missed() {
+    let mut out = Cursor::new(Vec::new());
+    let options = WriteOptions {
+        from_start: true,
+        ..WriteOptions::default()
+    };
+    let mut w = RecordWriter::new(&mut out, Path::new("<memory>"), &options).unwrap();
+    for k in 3..6 {
+        w.write("uvs/odometry", k, &odometry(k, k)).unwrap();
+    }
+    assert_eq!(w.finish().unwrap().topics["uvs/odometry"].gaps, 3);
+    let r = Recording::from_bytes(Path::new("<memory>"), out.into_inner()).unwrap();
+    let gaps = r.gaps().unwrap();
+    assert_eq!(gaps.len(), 1);
+    assert_eq!((gaps[0].1.first_missed, gaps[0].1.missed), (0, 3));
 }
 
 #[test]

@@ -104,20 +104,8 @@ pub fn record_step(camera: &Camera, s: StepInputs<'_>) -> (StepErrors, StepRow) 
     let true_j = camera.plane_jacobian(&s.robot);
     let robot_px = camera.project_plane(&s.robot);
     let target_px = camera.project_plane(&s.target);
-    let image_px = match (robot_px, target_px) {
-        (Some(a), Some(b)) => (a - b).norm(),
-        _ => f64::NAN,
-    };
     let est = s.estimate;
-    let jacobian_rel = match (true_j, est) {
-        (Some(j), Some(e)) => (e.jacobian - j).norm() / j.norm(),
-        _ => f64::NAN,
-    };
-    let e = StepErrors {
-        image_px,
-        workspace_mm: (s.robot - s.target).norm(),
-        jacobian_rel,
-    };
+    let e = StepErrors::measure(camera, &s.robot, &s.target, est.map(|e| &e.jacobian));
     let row = StepRow {
         seed: s.seed,
         method: s.method.name(),

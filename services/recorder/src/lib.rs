@@ -12,6 +12,7 @@
 //! file's summary and exits.
 
 pub mod mcap;
+pub mod view;
 
 use anyhow::{Context, Result};
 use serde::Serialize;
@@ -23,6 +24,7 @@ use uvs_msg::{
     SampleType, StageId, Truth, topic,
 };
 use uvs_record::{Compression, RecordWriter, Recordable, RecordingSummary, WriteOptions};
+use view::{View, ViewImage, ViewOptions};
 
 /// Which frames keep their pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -84,6 +86,24 @@ pub struct RecordArgs {
     /// Chunk compression: zstd or none.
     #[arg(long, default_value = "zstd", value_parser = parse_compression)]
     pub compression: Compression,
+    /// How the view channels show the camera's frames (`view/camera`, for Foxglove): jpeg, raw
+    /// or none. The frames' own channels keep their pixels as `--frames` says either way.
+    #[arg(long, default_value = "jpeg")]
+    pub view_image: ViewImage,
+    /// Show every Nth camera frame in `view/camera` (and draw the markers over it).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub view_every: u64,
+    /// The run's config (and its --set overrides): the true camera, for the true marker
+    /// positions and the errors in the view channels, kept in the file too.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// An override of the config, `key=value` (repeatable).
+    #[arg(long = "set", requires = "config")]
+    pub overrides: Vec<String>,
+    /// The recorder is attached before the run starts (`uvs run --record`): what it missed
+    /// before the first sample it saw of a topic counts as a gap too (publishers number from 0).
+    #[arg(long)]
+    pub from_start: bool,
     /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
     #[arg(long)]
     pub duration: Option<f64>,
@@ -160,6 +180,7 @@ trait AnyTap {
     fn drain(
         &mut self,
         out: &mut Writer,
+        view: &mut View,
         now_ns: u64,
         camera_tapped: bool,
     ) -> Result<Option<(u64, u64)>>;
@@ -169,16 +190,65 @@ trait AnyTap {
 
 type Writer = RecordWriter<std::io::BufWriter<std::fs::File>>;
 
-struct Typed<T: Recordable + std::fmt::Debug + uvs_msg::ZeroCopySend + 'static> {
+/// A sample type the view may show.
+trait Shown: Recordable + std::fmt::Debug + uvs_msg::ZeroCopySend + 'static {
+    /// Gives a sample of `topic` to the view.
+    fn show(&self, _topic: &str, _view: &mut View, _out: &mut Writer, _now_ns: u64) -> Result<()> {
+        Ok(())
+    }
+}
+
+impl Shown for Truth {
+    fn show(&self, topic: &str, view: &mut View, out: &mut Writer, now_ns: u64) -> Result<()> {
+        match topic {
+            topic::TRUTH => view.truth(out, now_ns, self),
+            _ => Ok(()),
+        }
+    }
+}
+
+impl Shown for EstimateMsg {
+    fn show(&self, topic: &str, view: &mut View, out: &mut Writer, now_ns: u64) -> Result<()> {
+        match topic {
+            topic::ESTIMATE => view.estimate(out, now_ns, self),
+            _ => Ok(()),
+        }
+    }
+}
+
+impl Shown for Features {
+    fn show(&self, topic: &str, view: &mut View, out: &mut Writer, now_ns: u64) -> Result<()> {
+        match topic {
+            topic::FEATURES => view.features(out, now_ns, self),
+            topic::OBSERVED => view.direct(out, now_ns, self),
+            _ => Ok(()),
+        }
+    }
+}
+
+impl Shown for Odometry {}
+impl Shown for CommandMsg {}
+impl Shown for RobotTwist {}
+impl Shown for EstimatorInput {}
+impl Shown for ClockOffset {}
+
+struct Typed<T: Shown> {
     topic: &'static str,
     tap: Tap<T>,
 }
 
-impl<T: Recordable + std::fmt::Debug + uvs_msg::ZeroCopySend + 'static> AnyTap for Typed<T> {
-    fn drain(&mut self, out: &mut Writer, now_ns: u64, _: bool) -> Result<Option<(u64, u64)>> {
+impl<T: Shown> AnyTap for Typed<T> {
+    fn drain(
+        &mut self,
+        out: &mut Writer,
+        view: &mut View,
+        now_ns: u64,
+        _: bool,
+    ) -> Result<Option<(u64, u64)>> {
         let mut newest = None;
         while let Some(x) = self.tap.receive()? {
             out.write(self.topic, now_ns, &x)?;
+            x.show(self.topic, view, out, now_ns)?;
             if let (Some(run), Some(h)) = (x.run(), x.header()) {
                 newest = Some((run, h.tick));
             }
@@ -202,6 +272,7 @@ impl AnyTap for Frames {
     fn drain(
         &mut self,
         out: &mut Writer,
+        view: &mut View,
         now_ns: u64,
         camera_tapped: bool,
     ) -> Result<Option<(u64, u64)>> {
@@ -212,10 +283,15 @@ impl AnyTap for Frames {
         loop {
             let keep = self.keep.keeps(self.seen) && !mirror;
             let topic = self.topic;
-            let wrote = self.tap.receive_with(|header, pixels| {
-                out.write_frame(topic, now_ns, header, keep.then_some(pixels))
-                    .map(|()| (header.run, header.header.tick))
-            })?;
+            let wrote = self
+                .tap
+                .receive_with(|header, pixels| -> Result<(u64, u64)> {
+                    out.write_frame(topic, now_ns, header, keep.then_some(pixels))?;
+                    if topic == topic::FRAME {
+                        view.frame(out, now_ns, header, keep.then_some(pixels))?;
+                    }
+                    Ok((header.run, header.header.tick))
+                })?;
             match wrote {
                 Some(result) => newest = Some(result?),
                 None => return Ok(newest),
@@ -232,11 +308,7 @@ impl AnyTap for Frames {
 /// Taps a topic; `None` if it is not there (yet).
 type Opener = fn(&Bus, &'static str, FrameKeep) -> Result<Option<Box<dyn AnyTap>>>;
 
-fn open<T: Recordable + std::fmt::Debug + uvs_msg::ZeroCopySend + 'static>(
-    bus: &Bus,
-    topic: &'static str,
-    _: FrameKeep,
-) -> Result<Option<Box<dyn AnyTap>>> {
+fn open<T: Shown>(bus: &Bus, topic: &'static str, _: FrameKeep) -> Result<Option<Box<dyn AnyTap>>> {
     Ok(bus
         .tap::<T>(topic)?
         .map(|tap| Box::new(Typed { topic, tap }) as Box<dyn AnyTap>))
@@ -303,9 +375,21 @@ pub const DRAIN: Duration = Duration::from_millis(2);
 /// SIGINT/SIGTERM; returns what it recorded.
 pub fn run(args: &RecordArgs) -> Result<RecordReport> {
     let mut pending = wanted(&args.topics)?;
+    let scenario = args
+        .config
+        .as_ref()
+        .map(|path| uvs_config::Scenario::load(path, &args.overrides))
+        .transpose()
+        .map_err(|e| UsageError(format!("--config: {e}")))?;
+    let camera = scenario
+        .as_ref()
+        .map(|s| s.camera_model())
+        .transpose()
+        .map_err(|e| UsageError(format!("--config: {e}")))?;
     let bus = uvs_service::observer::attach(&args.prefix, "recorder", "--record")?;
     let options = WriteOptions {
         compression: args.compression,
+        from_start: args.from_start,
         ..WriteOptions::default()
     };
     let mut out = RecordWriter::create(&args.out, &options)?;
@@ -317,6 +401,19 @@ pub fn run(args: &RecordArgs) -> Result<RecordReport> {
             FrameKeep::Nth(n) => n.to_string(),
             FrameKeep::None => "none".to_owned(),
         },
+    );
+    if let Some(s) = &scenario {
+        out.note(
+            "config",
+            &toml::to_string(&s.to_toml_value()).unwrap_or_default(),
+        );
+    }
+    let mut view = View::new(
+        ViewOptions {
+            image: args.view_image,
+            every: args.view_every,
+        },
+        camera,
     );
     let mut taps: Vec<Box<dyn AnyTap>> = Vec::new();
     let started = Instant::now();
@@ -346,11 +443,12 @@ pub fn run(args: &RecordArgs) -> Result<RecordReport> {
         let now = uvs_msg::monotonic_ns();
         let camera_tapped = taps.iter().any(|t| t.topic() == topic::FRAME);
         for t in &mut taps {
-            let newest = t.drain(&mut out, now, camera_tapped)?;
+            let newest = t.drain(&mut out, &mut view, now, camera_tapped)?;
             if t.topic() == topic::COMMAND && newest.is_some() {
                 command = newest;
             }
         }
+        view.settle(&mut out, now)?;
         // Lock-step, a tick's command is the last sample of the tick: every sample of the
         // tick of the newest command seen before this pass was published before this pass
         // began, so this pass took it (whichever topic it drained first).
@@ -374,8 +472,10 @@ pub fn run(args: &RecordArgs) -> Result<RecordReport> {
     let now = uvs_msg::monotonic_ns();
     let camera_tapped = taps.iter().any(|t| t.topic() == topic::FRAME);
     for t in &mut taps {
-        t.drain(&mut out, now, camera_tapped)?;
+        t.drain(&mut out, &mut view, now, camera_tapped)?;
     }
+    view.settle(&mut out, now)?;
+    view.finish(&mut out, now)?;
     out.note(
         "attached_s",
         &format!("{:.3}", started.elapsed().as_secs_f64()),

@@ -111,13 +111,13 @@ pub fn run(c: McapCommand) -> Result<(), RecordError> {
             }
             println!("{}", one_line(&r));
             println!(
-                "{:<26} {:<22} {:>6} {:>9} {:>6} {:>8} {:>7}",
+                "{:<26} {:<38} {:>6} {:>9} {:>6} {:>8} {:>7}",
                 "topic", "schema", "layout", "messages", "gaps", "restarts", "pixels"
             );
             let opt = |v: Option<u64>| v.map_or("-".to_owned(), |v| v.to_string());
             for c in &i.channels {
                 println!(
-                    "{:<26} {:<22} {:>6} {:>9} {:>6} {:>8} {:>7}",
+                    "{:<26} {:<38} {:>6} {:>9} {:>6} {:>8} {:>7}",
                     c.topic,
                     c.schema,
                     c.layout.map_or("-".to_owned(), |v| v.to_string()),
@@ -128,7 +128,10 @@ pub fn run(c: McapCommand) -> Result<(), RecordError> {
                 );
             }
             for (k, v) in &i.notes {
-                println!("{k}: {v}");
+                match v.lines().count() {
+                    0 | 1 => println!("{k}: {v}"),
+                    n => println!("{k}: {n} lines (in --json)"),
+                }
             }
             Ok(())
         }

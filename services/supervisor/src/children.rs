@@ -446,7 +446,13 @@ impl ObserverChild {
     /// Starts `uvs-recorder record` on the run's prefix, writing the recording to `mcap`.
     pub(crate) fn recorder(launch: &Launch, mcap: &Path) -> Result<Self> {
         let mut cmd = Command::new(recorder_exe(launch)?);
-        cmd.args(["record", "--quiet", "--out"]).arg(mcap);
+        cmd.args(["record", "--quiet", "--from-start", "--out"])
+            .arg(mcap);
+        // The run's config: the true camera for the view's markers and errors, kept in the file.
+        cmd.arg("--config").arg(&launch.config);
+        for o in &launch.overrides {
+            cmd.arg("--set").arg(o);
+        }
         spawn_observer(cmd, launch, "recorder").map(Self)
     }
 }
