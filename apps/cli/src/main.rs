@@ -64,6 +64,15 @@ enum Command {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<std::ffi::OsString>,
     },
+    /// Run methods open loop over a recording's frames and odometry and score them: prediction
+    /// against later frames, Ĵ against image changes and the true J (runs `uvs-replay
+    /// reestimate`: cargo build --release -p uvs-replay).
+    #[command(disable_help_flag = true)]
+    Reestimate {
+        /// `uvs-replay reestimate`'s arguments (--help lists them).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
     /// Measure the pipeline (`uvs bench idle`).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -117,6 +126,7 @@ fn main() -> ExitCode {
         },
         Command::Record { args } => return beside("uvs-recorder", "record", &args),
         Command::Mcap { args } => return beside("uvs-recorder", "mcap", &args),
+        Command::Reestimate { args } => return beside("uvs-replay", "reestimate", &args),
         Command::Service { .. } => Ok(()),
     };
     match result {

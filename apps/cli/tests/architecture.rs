@@ -117,7 +117,13 @@ fn the_uvs_command_builds_no_big_dependency() {
         }
         i += 1;
     }
-    for big in ["uvs-bridge", "uvs-robot-ros2", "uvs-record", "uvs-recorder"] {
+    for big in [
+        "uvs-bridge",
+        "uvs-robot-ros2",
+        "uvs-record",
+        "uvs-recorder",
+        "uvs-replay",
+    ] {
         assert!(
             by_name.contains_key(big) && !reached.contains(&big),
             "uvs-cli builds {big}: {reached:?}"

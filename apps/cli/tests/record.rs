@@ -137,6 +137,76 @@ fn a_lock_step_run_is_recorded_whole_and_equal_to_its_steps_csv() {
     ]));
     assert_eq!(column(&csv, "dp_y"), column(&steps, "cmd_y"));
     view_agrees_with_steps_csv(&r, &steps);
+    // Re-estimated with its own method, open loop, the run's estimates come back to the bit,
+    // so its Jacobian errors are steps.csv's; another method's differ.
+    let (report, csv) = reestimate(&mcap, "paper,smith", &out.join("re"));
+    let paper = rows_of(&csv, "paper");
+    assert_eq!(paper.len(), 200);
+    for name in ["j11", "j22", "jacobian_rel_err"] {
+        assert_eq!(cells(&csv, &paper, name), column(&steps, name), "{name}");
+    }
+    assert_eq!(
+        cells(&csv, &paper, "pred_robot_u"),
+        column(&steps, "pred_robot_u")
+    );
+    let smith = rows_of(&csv, "smith");
+    assert_ne!(cells(&csv, &smith, "j11"), column(&steps, "j11"));
+    assert_eq!(report["runs"], 2);
+    ranked(&report, 2);
+}
+
+/// `uvs reestimate FILE --method METHODS --out DIR`: its report and its per-step CSV.
+fn reestimate(mcap: &Path, methods: &str, dir: &Path) -> (serde_json::Value, String) {
+    let stdout = ok(&uvs(&[
+        "reestimate",
+        mcap.to_str().expect("utf-8"),
+        "--method",
+        methods,
+        "--out",
+        dir.to_str().expect("utf-8"),
+    ]));
+    assert!(stdout.contains("rank"), "{stdout}");
+    let report = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("reestimate.json")).expect("reestimate.json"),
+    )
+    .expect("JSON");
+    let svg = std::fs::read_to_string(dir.join("prediction.svg")).expect("prediction.svg");
+    assert!(svg.contains("<svg"), "an SVG");
+    let csv = std::fs::read_to_string(dir.join("reestimate.csv")).expect("reestimate.csv");
+    (report, csv)
+}
+
+/// The lines of a reestimate.csv of one method.
+fn rows_of<'a>(csv: &'a str, method: &str) -> Vec<&'a str> {
+    csv.lines()
+        .skip(1)
+        .filter(|l| l.split(',').next() == Some(method))
+        .collect()
+}
+
+/// The cells of `name` in `rows` of a CSV with `csv`'s header.
+fn cells(csv: &str, rows: &[&str], name: &str) -> Vec<String> {
+    let head: Vec<&str> = csv.lines().next().expect("header").split(',').collect();
+    let i = head.iter().position(|h| *h == name).expect(name);
+    rows.iter()
+        .map(|l| l.split(',').nth(i).expect("cell").to_owned())
+        .collect()
+}
+
+/// The methods of a reestimate report are ranked 1..n by prediction error, each scored on
+/// some predictions.
+fn ranked(report: &serde_json::Value, n: usize) {
+    let methods = report["methods"].as_array().expect("methods");
+    assert_eq!(methods.len(), n, "{report}");
+    let rms: Vec<f64> = methods
+        .iter()
+        .map(|m| m["prediction_rms_px"].as_f64().expect("a finite RMS"))
+        .collect();
+    assert!(rms.windows(2).all(|w| w[0] <= w[1]), "best first: {rms:?}");
+    for (i, m) in methods.iter().enumerate() {
+        assert_eq!(m["rank"], i + 1, "{m}");
+        assert!(m["predictions"].as_u64() > Some(50), "{m}");
+    }
 }
 
 /// The JSON messages of a view channel.
@@ -306,6 +376,29 @@ fn an_independent_reader_finds_every_channel_of_a_real_time_recording() {
     let count = |t: &str| report["channels"][t]["messages"].as_u64();
     assert_eq!(count("view/camera"), count("view/annotations"));
     assert_eq!(count("view/camera"), count("view/prediction"));
+    reestimated_real_time_run(&mcap, &out);
+}
+
+/// A real-time run of `paper`, re-estimated: the methods ranked by prediction error, and
+/// `paper` itself giving back the recorded estimates to the bit (what its estimator took is in
+/// the file).
+fn reestimated_real_time_run(mcap: &Path, out: &Path) {
+    let (report, csv) = reestimate(mcap, "smith,paper,tracking", &out.join("re"));
+    ranked(&report, 3);
+    let recorded = ok(&uvs(&[
+        "mcap",
+        "export",
+        mcap.to_str().expect("utf-8"),
+        "--topic",
+        "uvs/estimate",
+    ]));
+    let paper = rows_of(&csv, "paper");
+    assert_eq!(paper.len(), recorded.lines().count() - 1);
+    assert_eq!(cells(&csv, &paper, "j12"), column(&recorded, "j12"));
+    assert_eq!(
+        cells(&csv, &paper, "pred_target_v"),
+        column(&recorded, "target_v")
+    );
 }
 
 #[test]

@@ -51,6 +51,24 @@ impl Scenario {
         Self::from_table(overlay::read_layered(path)?, overrides)
     }
 
+    /// [`Scenario::load`], and the scenario as one self-contained TOML text: its bases laid
+    /// under it and the overrides applied, before units are turned into ticks, so that
+    /// [`Scenario::from_toml`] reads it back to the same scenario (what a recording keeps).
+    pub fn load_with_text(
+        path: &Path,
+        overrides: &[String],
+    ) -> Result<(Self, String), ConfigError> {
+        let mut table = overlay::read_layered(path)?;
+        for o in overrides {
+            apply_override(&mut table, o)?;
+        }
+        let text = toml::to_string(&table).map_err(|e| ConfigError::Key {
+            key: "(the whole config)".into(),
+            reason: e.to_string(),
+        })?;
+        Ok((Self::from_table(table, &[])?, text))
+    }
+
     /// Parses, overrides, deserializes and validates scenario text. Text that `extends` a base
     /// has no folder to find it in: load it from its file with [`Scenario::load`].
     pub fn from_toml(text: &str, overrides: &[String]) -> Result<Self, ConfigError> {
@@ -96,6 +114,22 @@ mod tests {
     fn err(overrides: &[&str]) -> String {
         let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
         Scenario::from_toml(PAPER, &o).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn a_loaded_config_as_text_reads_back_to_the_same_scenario() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        for name in [
+            "paper-ring.toml",
+            "paper-ring-realtime.toml",
+            "two-hosts.toml",
+        ] {
+            let overrides = vec!["run.steps=7".to_owned()];
+            let (s, text) = Scenario::load_with_text(&root.join(name), &overrides).unwrap();
+            assert_eq!(s.run.steps, 7, "{name}");
+            let back = Scenario::from_toml(&text, &[]).unwrap();
+            assert_eq!(back.to_toml_value(), s.to_toml_value(), "{name}");
+        }
     }
 
     #[test]

@@ -42,6 +42,9 @@ pub const MESSAGE_ENCODING: &str = "uvs-bincode";
 pub const LAYOUT_KEY: &str = "uvs.layout";
 /// The channel of the recorder's gaps ([`Gap`], JSON).
 pub const GAPS_TOPIC: &str = "uvs/recorder/gaps";
+/// The [`RecordingSummary::notes`] key of the run's config (self-contained TOML, as
+/// `uvs_config::Scenario::load_with_text` gives it), when the recorder was given it.
+pub const CONFIG_NOTE: &str = "config";
 /// The name of the metadata record holding the [`RecordingSummary`].
 pub const SUMMARY_METADATA: &str = "uvs.recording";
 

@@ -274,6 +274,45 @@ pub fn millis(ms: f64) -> std::time::Duration {
 /// meant).
 pub const QUIET_LOGS: &str = "warn,zenoh=error,zenoh_transport=error,zenoh_link_tcp=error,zenoh_config=error,ros2_client=error";
 
+/// Parses a binary's command line; a bad one is printed as one line (clap's message, without its
+/// usage note and hint) and gives status 2, `--help` and `--version` status 0.
+pub fn parse_args<C: clap::Parser>() -> Result<C, ExitCode> {
+    C::try_parse().map_err(|e| {
+        if !e.use_stderr() {
+            let _ = e.print();
+            return ExitCode::SUCCESS;
+        }
+        eprintln!("{}", one_line(&e.to_string()));
+        ExitCode::from(2)
+    })
+}
+
+/// An error and its causes on one line, a cause left out where the message before already says
+/// it (an error whose text includes its source's).
+pub fn error_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if !line.contains(&text) {
+            if !line.is_empty() {
+                line += ": ";
+            }
+            line += &text;
+        }
+    }
+    line
+}
+
+/// The first paragraph of an error message, on one line.
+fn one_line(message: &str) -> String {
+    message
+        .lines()
+        .take_while(|l| !l.trim().is_empty())
+        .map(str::trim)
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 /// Logging to stderr, filtered by `RUST_LOG` (default [`QUIET_LOGS`]); iceoryx2 logs errors
 /// only, unless `IOX2_LOG_LEVEL` says otherwise ([`uvs_bus::quiet_iceoryx2`]).
 pub fn init_logging() {
@@ -693,6 +732,25 @@ pub fn frame_memory_bytes(scenario: &Scenario) -> u64 {
 mod tests {
     use super::Ticker;
     use std::time::Duration;
+
+    #[test]
+    fn a_clap_error_is_its_first_paragraph_on_one_line() {
+        let message = "error: the following required arguments were not provided:\n  --method <METHODS>\n\nUsage: uvs-replay reestimate --method <METHODS>\n\nFor more information, try '--help'.\n";
+        assert_eq!(
+            super::one_line(message),
+            "error: the following required arguments were not provided: --method <METHODS>"
+        );
+        assert_eq!(super::one_line("error: bad\n"), "error: bad");
+    }
+
+    #[test]
+    fn an_error_line_says_each_cause_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let e = anyhow::Error::new(io).context("f.mcap: no such file");
+        assert_eq!(super::error_line(&e), "f.mcap: no such file");
+        let e = anyhow::anyhow!("disk full").context("cannot write f.mcap");
+        assert_eq!(super::error_line(&e), "cannot write f.mcap: disk full");
+    }
 
     #[test]
     fn a_ticker_keeps_its_schedule_and_drops_only_a_backlog() {

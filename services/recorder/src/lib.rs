@@ -378,12 +378,12 @@ pub fn run(args: &RecordArgs) -> Result<RecordReport> {
     let scenario = args
         .config
         .as_ref()
-        .map(|path| uvs_config::Scenario::load(path, &args.overrides))
+        .map(|path| uvs_config::Scenario::load_with_text(path, &args.overrides))
         .transpose()
         .map_err(|e| UsageError(format!("--config: {e}")))?;
     let camera = scenario
         .as_ref()
-        .map(|s| s.camera_model())
+        .map(|(s, _)| s.camera_model())
         .transpose()
         .map_err(|e| UsageError(format!("--config: {e}")))?;
     let bus = uvs_service::observer::attach(&args.prefix, "recorder", "--record")?;
@@ -402,11 +402,8 @@ pub fn run(args: &RecordArgs) -> Result<RecordReport> {
             FrameKeep::None => "none".to_owned(),
         },
     );
-    if let Some(s) = &scenario {
-        out.note(
-            "config",
-            &toml::to_string(&s.to_toml_value()).unwrap_or_default(),
-        );
+    if let Some((_, text)) = &scenario {
+        out.note(uvs_record::CONFIG_NOTE, text);
     }
     let mut view = View::new(
         ViewOptions {

@@ -22,18 +22,9 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
+    let cli = match uvs_service::parse_args::<Cli>() {
         Ok(cli) => cli,
-        Err(e) if !e.use_stderr() => {
-            let _ = e.print();
-            return ExitCode::SUCCESS;
-        }
-        // A bad argument: its one line (clap adds a usage note and a hint), status 2.
-        Err(e) => {
-            let text = e.to_string();
-            eprintln!("{}", text.lines().next().unwrap_or("error: bad arguments"));
-            return ExitCode::from(2);
-        }
+        Err(status) => return status,
     };
     uvs_service::init_logging();
     match cli.command {
@@ -45,7 +36,7 @@ fn main() -> ExitCode {
                 ExitCode::SUCCESS
             }
             Err(e) => {
-                eprintln!("error: {e:#}");
+                eprintln!("error: {}", uvs_service::error_line(&e));
                 ExitCode::from(uvs_recorder::exit_status(&e))
             }
         },
