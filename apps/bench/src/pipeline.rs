@@ -208,6 +208,7 @@ pub fn run(b: &PipelineBench) -> Result<PipelineReport> {
                 probe: probed.then(|| json.clone()),
                 record: None,
                 faults: Vec::new(),
+                replay: None,
                 host: None,
             };
             let records = run_pipeline(&scenario, &methods, &launch)?.into_complete()?;

@@ -307,6 +307,7 @@ pub fn run(b: &StageBench) -> Result<StageReport> {
         probe: None,
         record: None,
         faults: Vec::new(),
+        replay: None,
         host: None,
     };
     uvs_bus::check_prefix(&launch.prefix)?;

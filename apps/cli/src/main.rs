@@ -73,6 +73,15 @@ enum Command {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<std::ffi::OsString>,
     },
+    /// Replay a recording into a live pipeline: its odometry and camera published in place of
+    /// those services, the other stages as usual (runs `uvs-replay replay`: cargo build
+    /// --release -p uvs-replay).
+    #[command(disable_help_flag = true)]
+    Replay {
+        /// `uvs-replay replay`'s arguments (--help lists them).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
     /// Measure the pipeline (`uvs bench idle`).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -127,6 +136,7 @@ fn main() -> ExitCode {
         Command::Record { args } => return beside("uvs-recorder", "record", &args),
         Command::Mcap { args } => return beside("uvs-recorder", "mcap", &args),
         Command::Reestimate { args } => return beside("uvs-replay", "reestimate", &args),
+        Command::Replay { args } => return beside("uvs-replay", "replay", &args),
         Command::Service { .. } => Ok(()),
     };
     match result {

@@ -36,6 +36,14 @@ pub struct RunArgs {
     /// Record the whole run into this MCAP file (`uvs record` attached beside the pipeline).
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
+    /// Replay this recording: `uvs-replay`'s stand-ins publish its odometry and camera in place
+    /// of those services (what `uvs replay FILE.mcap` runs; it sets the config, the runs and
+    /// the steps from the file).
+    #[arg(long, value_name = "FILE.mcap")]
+    replay: Option<PathBuf>,
+    /// A real-time replay publishes the recorded ticks this many times as fast as recorded.
+    #[arg(long, default_value_t = 1.0, requires = "replay")]
+    replay_rate: f64,
     /// Inject a fault in the first run: SERVICE@TICK[:kill|:stop=MS|:term] sends SIGKILL (the
     /// default), SIGSTOP then SIGCONT after MS, or SIGTERM to the service when the robot's
     /// clock reaches TICK (repeatable). summary.json lists every fault and restart.
@@ -150,7 +158,18 @@ pub fn run(args: RunArgs) -> Result<()> {
             .map(|f| f.parse::<FaultSpec>().map_err(UsageError))
             .collect::<Result<_, _>>()?,
         host: host.clone(),
+        replay: args.replay.clone().map(|file| uvs_supervisor::Replay {
+            file,
+            rate: args.replay_rate,
+        }),
     };
+    if !(args.replay_rate > 0.0 && args.replay_rate.is_finite()) {
+        return Err(UsageError(format!(
+            "--replay-rate {}: a rate above 0",
+            args.replay_rate
+        ))
+        .into());
+    }
     let main = scenario.host_of(uvs_config::SUPERVISOR);
     if host.is_some() && host.as_deref() != main {
         return follow(&scenario, &launch);

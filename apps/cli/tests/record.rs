@@ -153,6 +153,43 @@ fn a_lock_step_run_is_recorded_whole_and_equal_to_its_steps_csv() {
     assert_ne!(cells(&csv, &smith, "j11"), column(&steps, "j11"));
     assert_eq!(report["runs"], 2);
     ranked(&report, 2);
+    // Replayed into a pipeline (the recorded odometry and camera in place of those services),
+    // the run comes back to the bit: the same steps.csv.
+    let replay = out.join("replay");
+    ok(&uvs(&[
+        "replay",
+        mcap.to_str().expect("utf-8"),
+        "--out",
+        replay.to_str().expect("utf-8"),
+    ]));
+    let replayed = std::fs::read_to_string(replay.join("steps.csv")).expect("steps.csv");
+    assert!(
+        replayed == steps,
+        "a lock-step replay gives the recorded run's steps.csv"
+    );
+    // With another method, what the in-process open-loop runner (reestimate) gives, to the
+    // bit: the robot moves as recorded, the estimates are smith's.
+    let other = out.join("replay-smith");
+    ok(&uvs(&[
+        "replay",
+        mcap.to_str().expect("utf-8"),
+        "--method",
+        "smith",
+        "--out",
+        other.to_str().expect("utf-8"),
+    ]));
+    let replayed = std::fs::read_to_string(other.join("steps.csv")).expect("steps.csv");
+    assert_eq!(column(&replayed, "robot_x"), column(&steps, "robot_x"));
+    assert_ne!(column(&replayed, "cmd_x"), column(&steps, "cmd_x"));
+    for name in [
+        "j11",
+        "j21",
+        "pred_robot_u",
+        "pred_target_v",
+        "jacobian_rel_err",
+    ] {
+        assert_eq!(column(&replayed, name), cells(&csv, &smith, name), "{name}");
+    }
 }
 
 /// `uvs reestimate FILE --method METHODS --out DIR`: its report and its per-step CSV.
@@ -399,6 +436,42 @@ fn reestimated_real_time_run(mcap: &Path, out: &Path) {
         cells(&csv, &paper, "pred_target_v"),
         column(&recorded, "target_v")
     );
+    // Replayed in real time, and in lock-step (--max): the robot moves as recorded.
+    let truth = ok(&uvs(&[
+        "mcap",
+        "export",
+        mcap.to_str().expect("utf-8"),
+        "--topic",
+        "uvs/truth",
+    ]));
+    for (name, extra) in [("replay-rt", None), ("replay-max", Some("--max"))] {
+        let dir = out.join(name);
+        let mut args = vec![
+            "replay",
+            mcap.to_str().expect("utf-8"),
+            "--out",
+            dir.to_str().expect("utf-8"),
+        ];
+        args.extend(extra);
+        ok(&uvs(&args));
+        let steps = std::fs::read_to_string(dir.join("steps.csv")).expect("steps.csv");
+        let summary: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("summary.json")).expect("summary.json"),
+        )
+        .expect("JSON");
+        assert_eq!(summary["status"], "complete", "{name}: {summary}");
+        let robot = column(&steps, "robot_x");
+        let recorded = column(&truth, "robot_x");
+        // Real time may lose a tick to a stall (a row without it); every tick it has is the
+        // recorded one.
+        assert_eq!(robot.len(), recorded.len(), "{name}");
+        let same = robot.iter().zip(&recorded).filter(|(a, b)| a == b).count();
+        assert!(
+            same + 3 >= recorded.len(),
+            "{name}: {same} of {}",
+            recorded.len()
+        );
+    }
 }
 
 #[test]

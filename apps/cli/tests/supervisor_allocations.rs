@@ -39,6 +39,7 @@ fn run(config: &str, tag: &str, steps: u64, extra: &[&str]) {
         probe: None,
         record: None,
         faults: Vec::new(),
+        replay: None,
         host: None,
     };
     let bus = uvs_bus::counters();

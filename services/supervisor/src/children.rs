@@ -215,6 +215,15 @@ fn command(launch: &Launch, spec: &ServiceSpec) -> Result<Command> {
     };
     let mut cmd = if spec.stage == StageId::Bridge {
         bridge_command(launch)?
+    } else if let Some(replay) = launch.replay.as_ref().filter(|_| {
+        spec.link.is_none() && matches!(spec.stage, StageId::Odometry | StageId::Camera)
+    }) {
+        let mut cmd = Command::new(replay_exe(launch)?);
+        cmd.args(["serve", name, "--recording"])
+            .arg(&replay.file)
+            .arg("--rate")
+            .arg(replay.rate.to_string());
+        cmd
     } else if let Some(binary) = spec.binary {
         Command::new(beside_uvs(
             launch,
@@ -455,6 +464,15 @@ impl ObserverChild {
         }
         spawn_observer(cmd, launch, "recorder").map(Self)
     }
+}
+
+/// The replay's binary beside `uvs` (its own, so that `uvs` never builds MCAP and zstd).
+pub(crate) fn replay_exe(launch: &Launch) -> Result<PathBuf> {
+    beside_uvs(
+        launch,
+        crate::launch::REPLAY_BINARY,
+        "replaying needs it (cargo build --release -p uvs-replay)",
+    )
 }
 
 /// The recorder's binary beside `uvs` (its own, so that `uvs` never builds MCAP and zstd).

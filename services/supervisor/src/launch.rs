@@ -121,10 +121,26 @@ pub struct Launch {
     pub record: Option<PathBuf>,
     /// Faults to inject in the first run.
     pub faults: Vec<FaultSpec>,
+    /// Replay a recording: the odometry and the camera are `uvs-replay`'s stand-ins, which
+    /// publish what the recording holds in their place (`uvs replay`).
+    pub replay: Option<Replay>,
     /// This host's name in `[hosts]`, for a pipeline that spans hosts (`None`: one host). The
     /// supervisor then starts only the services placed on this host, and the bridge.
     pub host: Option<String>,
 }
+
+/// A recording replayed in place of the odometry and the camera.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Replay {
+    /// The MCAP file.
+    pub file: PathBuf,
+    /// How many times as fast as recorded a real-time replay publishes (lock-step: paced by the
+    /// pipeline).
+    pub rate: f64,
+}
+
+/// The stand-ins' binary of a replay (`uvs-replay serve odometry|camera`).
+pub const REPLAY_BINARY: &str = "uvs-replay";
 
 /// The running `uvs` executable and its directory (where cargo puts the service binaries too).
 pub fn current_exe() -> Result<(PathBuf, PathBuf)> {

@@ -25,8 +25,8 @@ pub mod steal;
 
 pub use children::{Children, Exit, NotReady, spawn, wait_ready, wait_ready_asking};
 pub use launch::{
-    BRIDGE, FaultKind, FaultSpec, Launch, PipelineError, SERVICES, ServiceExe, ServiceSpec,
-    current_exe, local_services, services,
+    BRIDGE, FaultKind, FaultSpec, Launch, PipelineError, REPLAY_BINARY, Replay, SERVICES,
+    ServiceExe, ServiceSpec, current_exe, local_services, services,
 };
 
 /// Across hosts, how often a `START` is sent again until every service has answered it.
@@ -115,6 +115,9 @@ pub fn check_launch(scenario: &Scenario, launch: &Launch) -> Result<(), Pipeline
     uvs_bus::check_prefix(&launch.prefix).map_err(|e| PipelineError::Usage(e.to_string()))?;
     for f in &launch.faults {
         f.check(scenario)?;
+    }
+    if launch.replay.is_some() {
+        children::replay_exe(launch).map_err(|e| PipelineError::Usage(format!("--replay: {e}")))?;
     }
     if launch.record.is_some() {
         children::recorder_exe(launch)
