@@ -409,10 +409,14 @@ fn an_independent_reader_finds_every_channel_of_a_real_time_recording() {
         );
         assert!(c["messages"].as_u64() > Some(0), "{topic}: {c}");
     }
-    // One image, one drawing and one prediction per frame shown.
+    // One drawing per frame shown (every 5th: 20 of 100), one prediction per frame.
     let count = |t: &str| report["channels"][t]["messages"].as_u64();
     assert_eq!(count("view/camera"), count("view/annotations"));
-    assert_eq!(count("view/camera"), count("view/prediction"));
+    assert_eq!(count("view/prediction"), count("uvs/frame"));
+    assert_eq!(
+        count("view/camera"),
+        count("uvs/frame").map(|n| n.div_ceil(5))
+    );
     reestimated_real_time_run(&mcap, &out);
 }
 

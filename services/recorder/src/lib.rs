@@ -90,8 +90,9 @@ pub struct RecordArgs {
     /// or none. The frames' own channels keep their pixels as `--frames` says either way.
     #[arg(long, default_value = "jpeg")]
     pub view_image: ViewImage,
-    /// Show every Nth camera frame in `view/camera` (and draw the markers over it).
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    /// Show every Nth camera frame in `view/camera` and draw the markers over it (5: 10 Hz of a
+    /// 50 Hz camera; a JPEG of 640×480 costs ~4 ms of a core; 1: every frame).
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
     pub view_every: u64,
     /// The run's config (and its --set overrides): the true camera, for the true marker
     /// positions and the errors in the view channels, kept in the file too.
@@ -287,8 +288,10 @@ impl AnyTap for Frames {
                 .tap
                 .receive_with(|header, pixels| -> Result<(u64, u64)> {
                     out.write_frame(topic, now_ns, header, keep.then_some(pixels))?;
+                    // The view shows frames whatever `--frames` keeps (`--frames none` with a
+                    // JPEG view: the camera as JPEG only).
                     if topic == topic::FRAME {
-                        view.frame(out, now_ns, header, keep.then_some(pixels))?;
+                        view.frame(out, now_ns, header, Some(pixels))?;
                     }
                     Ok((header.run, header.header.tick))
                 })?;

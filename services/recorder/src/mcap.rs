@@ -96,43 +96,61 @@ pub fn one_line(r: &Recording) -> String {
     )
 }
 
+/// `uvs mcap info`'s table.
+fn table(r: &Recording, i: &Info) -> String {
+    use std::fmt::Write;
+    let mut s = one_line(r) + "\n";
+    let row = |s: &mut String, cells: [&str; 7]| {
+        let _ = writeln!(
+            s,
+            "{:<26} {:<38} {:>6} {:>9} {:>6} {:>8} {:>7}",
+            cells[0], cells[1], cells[2], cells[3], cells[4], cells[5], cells[6]
+        );
+    };
+    row(
+        &mut s,
+        [
+            "topic", "schema", "layout", "messages", "gaps", "restarts", "pixels",
+        ],
+    );
+    let opt = |v: Option<u64>| v.map_or("-".to_owned(), |v| v.to_string());
+    for c in &i.channels {
+        row(
+            &mut s,
+            [
+                &c.topic,
+                &c.schema,
+                &opt(c.layout.map(u64::from)),
+                &c.messages.to_string(),
+                &opt(c.gaps),
+                &opt(c.restarts),
+                &opt(c.pixels_kept),
+            ],
+        );
+    }
+    for (k, v) in &i.notes {
+        let _ = match v.lines().count() {
+            0 | 1 => writeln!(s, "{k}: {v}"),
+            n => writeln!(s, "{k}: {n} lines (in --json)"),
+        };
+    }
+    s
+}
+
 /// Runs one `uvs mcap` subcommand, printing to standard output.
 pub fn run(c: McapCommand) -> Result<(), RecordError> {
     match c {
         McapCommand::Info { file, json } => {
             let r = Recording::open(&file)?;
             let i = info(&r);
-            if json {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&i).expect("the info serialises")
-                );
-                return Ok(());
-            }
-            println!("{}", one_line(&r));
-            println!(
-                "{:<26} {:<38} {:>6} {:>9} {:>6} {:>8} {:>7}",
-                "topic", "schema", "layout", "messages", "gaps", "restarts", "pixels"
-            );
-            let opt = |v: Option<u64>| v.map_or("-".to_owned(), |v| v.to_string());
-            for c in &i.channels {
-                println!(
-                    "{:<26} {:<38} {:>6} {:>9} {:>6} {:>8} {:>7}",
-                    c.topic,
-                    c.schema,
-                    c.layout.map_or("-".to_owned(), |v| v.to_string()),
-                    c.messages,
-                    opt(c.gaps),
-                    opt(c.restarts),
-                    opt(c.pixels_kept)
-                );
-            }
-            for (k, v) in &i.notes {
-                match v.lines().count() {
-                    0 | 1 => println!("{k}: {v}"),
-                    n => println!("{k}: {n} lines (in --json)"),
-                }
-            }
+            let text = if json {
+                serde_json::to_string_pretty(&i).expect("the info serialises") + "\n"
+            } else {
+                table(&r, &i)
+            };
+            // A reader that went away (`| head`) is no failure.
+            use std::io::Write;
+            let _ = std::io::stdout().lock().write_all(text.as_bytes());
             Ok(())
         }
         McapCommand::Export { file, topic, out } => {
@@ -153,7 +171,14 @@ pub fn run(c: McapCommand) -> Result<(), RecordError> {
                 None => {
                     let stdout = std::io::stdout();
                     let mut w = std::io::BufWriter::new(stdout.lock());
-                    export_csv(&r, &topic, &mut w)?;
+                    match export_csv(&r, &topic, &mut w) {
+                        // A reader that went away (`| head`) is no failure.
+                        Err(RecordError::Io { source, .. })
+                            if source.kind() == std::io::ErrorKind::BrokenPipe => {}
+                        other => {
+                            other?;
+                        }
+                    }
                 }
             }
             Ok(())

@@ -38,13 +38,17 @@ impl std::str::FromStr for ViewImage {
 
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
-            "jpeg" => Ok(ViewImage::Jpeg(uvs_jpeg::DEFAULT_QUALITY)),
+            "jpeg" => Ok(ViewImage::Jpeg(VIEW_QUALITY)),
             "raw" => Ok(ViewImage::Raw),
             "none" => Ok(ViewImage::None),
             _ => Err(format!("{s:?}: expected jpeg, raw or none")),
         }
     }
 }
+
+/// The JPEG quality of the view's frames: below 90 the encoder subsamples the colours, which
+/// takes less CPU per frame; enough to look at.
+pub const VIEW_QUALITY: u8 = 75;
 
 /// What the view shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -570,7 +574,10 @@ mod tests {
     #[test]
     fn view_images_parse() {
         assert_eq!("raw".parse::<ViewImage>(), Ok(ViewImage::Raw));
-        assert_eq!("jpeg".parse::<ViewImage>(), Ok(ViewImage::Jpeg(90)));
+        assert_eq!(
+            "jpeg".parse::<ViewImage>(),
+            Ok(ViewImage::Jpeg(VIEW_QUALITY))
+        );
         assert!(
             "png"
                 .parse::<ViewImage>()
