@@ -18,10 +18,9 @@ use anyhow::{Context, Result, bail};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::mpsc::{Receiver, sync_channel};
-use uvs_config::{FeatureSource, Link};
+use uvs_config::FeatureSource;
 use uvs_msg::{
-    CommandMsg, Features, FrameHeader, Header, Odometry, Recorded, StageId, Truth, monotonic_ns,
-    topic,
+    Features, FrameHeader, Header, Odometry, Recorded, StageId, Truth, monotonic_ns, topic,
 };
 use uvs_record::Recording;
 use uvs_service::{Flow, RunEvent, ServiceArgs, UsageError, Wake, start};
@@ -115,15 +114,12 @@ fn odometry(args: &ServeArgs) -> Result<()> {
         Recording::open(&args.recording).map_err(|e| UsageError(format!("--recording: {e}")))?;
     let runs = recorded_ticks(&recording)?;
     drop(recording);
-    let qos = uvs_service::data_qos(s);
-    let truth = svc.bus.publisher::<Truth>(topic::TRUTH, &qos)?;
-    let odometry = svc.bus.publisher::<Odometry>(topic::ODOMETRY, &qos)?;
-    let commands = svc
-        .bus
-        .subscriber::<CommandMsg>(uvs_service::input_topic(s, Link::Command), &qos)?;
-    let recorded = svc
-        .bus
-        .subscriber::<Recorded>(topic::RECORDED, &uvs_service::control_qos())?;
+    let uvs_service::OdometryPorts {
+        truth,
+        odometry,
+        commands,
+        recorded,
+    } = uvs_service::OdometryPorts::open(&svc)?;
     let realtime = s.realtime();
     let rate = args.rate;
     let publish = |r: &mut Replaying<'_>, tick_ns: u64| -> Result<()> {
@@ -313,19 +309,8 @@ fn camera(args: &ServeArgs) -> Result<()> {
     let qos = uvs_service::data_qos(s);
     let frame_len = s.frame_geometry().byte_len()?;
     let truth = svc.bus.subscriber::<Truth>(topic::TRUTH, &qos)?;
-    let (observed, frames) = match s.run.features {
-        FeatureSource::Direct => (
-            Some(svc.bus.publisher::<Features>(topic::OBSERVED, &qos)?),
-            None,
-        ),
-        FeatureSource::Image => (
-            None,
-            Some(
-                svc.bus
-                    .frame_publisher(topic::FRAME, frame_len, &uvs_service::frame_qos(s))?,
-            ),
-        ),
-    };
+    let uvs_service::CameraPorts { observed, frames } =
+        uvs_service::CameraPorts::open(&svc, frame_len)?;
     let shots = stream_shots(args.recording.clone(), s.run.features)?;
     let mut pending: Option<Shot> = None;
     let mut run = None;

@@ -85,6 +85,62 @@ pub struct Service {
     pub resume: Option<Resume>,
 }
 
+/// The odometry stage's ports: what the odometry service and a replay's stand-in for it
+/// publish and take.
+pub struct OdometryPorts {
+    /// Ground truth (`uvs/truth`).
+    pub truth: Publisher<uvs_msg::Truth>,
+    /// The odometry (`uvs/odometry`).
+    pub odometry: Publisher<uvs_msg::Odometry>,
+    /// The controller's commands (through the command link's latency stage, if any).
+    pub commands: Subscriber<uvs_msg::CommandMsg>,
+    /// Lock-step: the supervisor's flow control.
+    pub recorded: Subscriber<uvs_msg::Recorded>,
+}
+
+impl OdometryPorts {
+    /// Opens the ports on the service's bus.
+    pub fn open(svc: &Service) -> Result<Self> {
+        let s = &svc.scenario;
+        let qos = data_qos(s);
+        Ok(Self {
+            truth: svc.bus.publisher(topic::TRUTH, &qos)?,
+            odometry: svc.bus.publisher(topic::ODOMETRY, &qos)?,
+            commands: svc.bus.subscriber(input_topic(s, Link::Command), &qos)?,
+            recorded: svc.bus.subscriber(topic::RECORDED, &control_qos())?,
+        })
+    }
+}
+
+/// What a camera publishes: a direct camera's projections (`uvs/observed`), or frames
+/// (`uvs/frame`), as the config's `run.features` says.
+pub struct CameraPorts {
+    /// Projections (`features = "direct"`).
+    pub observed: Option<Publisher<uvs_msg::Features>>,
+    /// Frames of `frame_len` bytes (`features = "image"`).
+    pub frames: Option<uvs_bus::FramePublisher>,
+}
+
+impl CameraPorts {
+    /// Opens the port the config's features need.
+    pub fn open(svc: &Service, frame_len: usize) -> Result<Self> {
+        let s = &svc.scenario;
+        Ok(match s.run.features {
+            uvs_config::FeatureSource::Direct => Self {
+                observed: Some(svc.bus.publisher(topic::OBSERVED, &data_qos(s))?),
+                frames: None,
+            },
+            uvs_config::FeatureSource::Image => Self {
+                observed: None,
+                frames: Some(
+                    svc.bus
+                        .frame_publisher(topic::FRAME, frame_len, &frame_qos(s))?,
+                ),
+            },
+        })
+    }
+}
+
 /// Why a service's callback is called.
 #[derive(Debug, Clone, Copy)]
 pub enum Wake<'a> {

@@ -88,22 +88,8 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
     let geometry = s.frame_geometry();
     let frame_len = geometry.byte_len()?;
     let truth = svc.bus.subscriber::<Truth>(topic::TRUTH, &qos)?;
-    let (observed, frames) = match s.run.features {
-        FeatureSource::Direct => (
-            Some(
-                svc.bus
-                    .publisher::<uvs_msg::Features>(topic::OBSERVED, &qos)?,
-            ),
-            None,
-        ),
-        FeatureSource::Image => (
-            None,
-            Some(
-                svc.bus
-                    .frame_publisher(topic::FRAME, frame_len, &uvs_service::frame_qos(s))?,
-            ),
-        ),
-    };
+    let uvs_service::CameraPorts { observed, frames } =
+        uvs_service::CameraPorts::open(&svc, frame_len)?;
     // Recorded frames: the folder is listed once, each run reads it from its first image.
     let folder = match &s.camera.source {
         CameraSource::Images { dir, .. } => Some(

@@ -23,10 +23,7 @@
 use crate::OdometryStage;
 use anyhow::Result;
 use uvs_bus::BusError;
-use uvs_config::Link;
-use uvs_msg::{
-    CommandMsg, Execution, Header, NO_TICK, Odometry, Recorded, StageId, Truth, monotonic_ns, topic,
-};
+use uvs_msg::{Execution, Header, NO_TICK, Odometry, Recorded, StageId, Truth, monotonic_ns};
 use uvs_service::{Flow, RobotState, RunEvent, ServiceArgs, Ticker, Wake, millis, start};
 use uvs_sim::path::TargetPath;
 use uvs_sim::plant::{AnyPlant, Pose2};
@@ -88,15 +85,12 @@ fn not_simulated() -> anyhow::Error {
 pub fn run(args: &ServiceArgs) -> Result<()> {
     let svc = start(args, StageId::Odometry, "odometry")?;
     let s = &svc.scenario;
-    let qos = uvs_service::data_qos(s);
-    let truth = svc.bus.publisher::<Truth>(topic::TRUTH, &qos)?;
-    let odometry = svc.bus.publisher::<Odometry>(topic::ODOMETRY, &qos)?;
-    let commands = svc
-        .bus
-        .subscriber::<CommandMsg>(uvs_service::input_topic(s, Link::Command), &qos)?;
-    let recorded = svc
-        .bus
-        .subscriber::<Recorded>(topic::RECORDED, &uvs_service::control_qos())?;
+    let uvs_service::OdometryPorts {
+        truth,
+        odometry,
+        commands,
+        recorded,
+    } = uvs_service::OdometryPorts::open(&svc)?;
     let steps = s.run.steps;
     let period = millis(s.pipeline.period_ms);
     let timeout_ns = millis(s.robot.command_timeout_ms).as_nanos() as u64;
