@@ -47,3 +47,49 @@ fn bad_files_and_methods_are_refused_in_one_line() {
     assert!(e.contains("--method"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A recording of nothing but commands: no truth, odometry, features or estimator input.
+fn commands_only(path: &std::path::Path) {
+    use uvs_msg::{CommandMsg, Header};
+    use uvs_record::{RecordWriter, WriteOptions};
+    let mut w = RecordWriter::create(path, &WriteOptions::default()).unwrap();
+    for k in 0..5 {
+        let c = CommandMsg {
+            header: Header::new(k),
+            run: 0,
+            dp: [1.0, 0.0],
+        };
+        w.write("uvs/command", k, &c).unwrap();
+    }
+    w.note(
+        uvs_record::CONFIG_NOTE,
+        include_str!("../../../configs/paper-ring.toml"),
+    );
+    w.finish().unwrap();
+}
+
+#[test]
+fn a_recording_without_the_topics_needed_is_refused_naming_them() {
+    let dir = tmp("topics");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("commands.mcap");
+    commands_only(&file);
+    let out = dir.join("out");
+    let f = file.to_str().unwrap();
+    let e = refused(&[f, "--method", "paper"], &out);
+    assert!(
+        e.contains("uvs/estimator_input") && e.contains("uvs/odometry"),
+        "{e}"
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_uvs-replay"))
+        .args(["replay", f, "--out"])
+        .arg(&out)
+        .output()
+        .expect("uvs-replay runs");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(err.contains("uvs/truth"), "{err}");
+    assert!(!out.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

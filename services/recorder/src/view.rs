@@ -122,7 +122,9 @@ pub struct View {
     options: ViewOptions,
     camera: Option<Camera>,
     run: Option<u64>,
-    slots: BTreeMap<u64, Slot>,
+    /// By frame number, then the publisher's number: a real-time camera numbers a frame by the
+    /// tick of its pose, so two exposures of one tick share a frame number.
+    slots: BTreeMap<(u64, u64), Slot>,
     ticks: BTreeMap<u64, TickSlot>,
     newest_tick: u64,
     newest_estimate: Option<u64>,
@@ -211,7 +213,8 @@ impl View {
                 ViewImage::None => self.spare.push(data),
             }
         }
-        self.open(seq, frame.header.tick, frame.header.capture_ns, image);
+        let key = (seq, frame.header.seq);
+        self.open(key, frame.header.tick, frame.header.capture_ns, image);
         Ok(())
     }
 
@@ -223,12 +226,17 @@ impl View {
         if !self.enter(out, f.run, log_ns)? {
             return Ok(());
         }
-        self.open(seq, f.header.tick, f.header.capture_ns, None);
+        self.open(
+            (seq, f.header.seq),
+            f.header.tick,
+            f.header.capture_ns,
+            None,
+        );
         Ok(())
     }
 
-    fn open(&mut self, seq: u64, tick: u64, capture_ns: u64, image: Option<Shown>) {
-        self.slots.entry(seq).or_insert(Slot {
+    fn open(&mut self, key: (u64, u64), tick: u64, capture_ns: u64, image: Option<Shown>) {
+        self.slots.entry(key).or_insert(Slot {
             tick,
             capture_ns,
             image,
@@ -244,7 +252,14 @@ impl View {
         if !self.enter(out, f.run, log_ns)? {
             return Ok(());
         }
-        if let Some(slot) = self.slots.get_mut(&seq) {
+        // The first frame of that number still without its features (two frames of a number
+        // deliver two features, in order).
+        if let Some(slot) = self
+            .slots
+            .range_mut((seq, 0)..=(seq, u64::MAX))
+            .map(|(_, slot)| slot)
+            .find(|slot| slot.observed.is_none())
+        {
             slot.observed = Some(*f);
         }
         self.newest_observed = self.newest_observed.max(Some(seq));
@@ -315,7 +330,8 @@ impl View {
     /// a later frame's did: theirs were lost) once their tick's estimate is in (or a later
     /// tick's), and those too old to get them; forgets ticks no frame needs.
     pub fn settle(&mut self, out: &mut Writer, log_ns: u64) -> Result<()> {
-        while let Some((&seq, slot)) = self.slots.first_key_value() {
+        while let Some((&key, slot)) = self.slots.first_key_value() {
+            let seq = key.0;
             let observed = slot.observed.is_some() || self.newest_observed.is_some_and(|s| s > seq);
             let estimated = self
                 .ticks
@@ -326,7 +342,7 @@ impl View {
             if !(observed && estimated || stale) {
                 break;
             }
-            let slot = self.slots.remove(&seq).expect("the first slot");
+            let slot = self.slots.remove(&key).expect("the first slot");
             self.close(out, log_ns, seq, slot)?;
         }
         let keep_from = self
@@ -445,7 +461,7 @@ impl View {
 
     /// The end of a run (or of the recording): closes every slot, writes the whole paths.
     pub fn finish(&mut self, out: &mut Writer, log_ns: u64) -> Result<()> {
-        while let Some((seq, slot)) = self.slots.pop_first() {
+        while let Some(((seq, _), slot)) = self.slots.pop_first() {
             self.close(out, log_ns, seq, slot)?;
         }
         self.write_paths(out, log_ns)?;
@@ -569,6 +585,67 @@ mod tests {
         assert_eq!(a.points[0].points, vec![at(1.0).unwrap(), at(1.5).unwrap()]);
         assert_eq!(a.texts.len(), 3);
         assert!(a.circles.iter().all(|c| c.timestamp == p.timestamp));
+    }
+
+    #[test]
+    fn two_frames_of_one_number_are_each_shown_with_their_own_features() {
+        use uvs_msg::{Header, pixel_format};
+        let path = std::env::temp_dir().join(format!("uvs-view-{}.mcap", std::process::id()));
+        let mut out =
+            uvs_record::RecordWriter::create(&path, &uvs_record::WriteOptions::default()).unwrap();
+        let options = ViewOptions {
+            image: ViewImage::Raw,
+            every: 1,
+        };
+        let mut view = View::new(options, None);
+        let header = |tick: u64, seq: u64, frame: u64| {
+            let mut h = Header::new(tick);
+            (h.seq, h.frame_seq) = (seq, frame);
+            h
+        };
+        // A real-time camera's two exposures of tick 3's pose: frame number 3 twice.
+        for seq in [0, 1] {
+            let frame = FrameHeader {
+                header: header(3, seq, 3),
+                run: 0,
+                width: 2,
+                height: 1,
+                stride: 2,
+                format: pixel_format::MONO8,
+                valid: 1,
+                reserved: 0,
+            };
+            view.frame(&mut out, 10 + seq, &frame, Some(&[1, 2]))
+                .unwrap();
+        }
+        for (seq, x) in [(0, 5.0), (1, 6.0)] {
+            let f = Features {
+                header: header(5, seq, 3),
+                run: 0,
+                robot: [x, 1.0],
+                target: [0.0; 2],
+                robot_found: 1,
+                target_found: 0,
+                reserved: [0; 6],
+                bad_frames: 0,
+            };
+            view.features(&mut out, 20, &f).unwrap();
+        }
+        view.settle(&mut out, 30).unwrap();
+        view.finish(&mut out, 40).unwrap();
+        let summary = out.finish().unwrap();
+        assert_eq!(summary.topics[view::topic::PREDICTION].messages, 2);
+        assert_eq!(summary.topics[view::topic::CAMERA].messages, 2);
+        let r = uvs_record::Recording::open(&path).unwrap();
+        let mut observed = Vec::new();
+        r.for_each_message(view::topic::PREDICTION, |_, m| {
+            let v: serde_json::Value = serde_json::from_slice(m.data).unwrap();
+            observed.push(v["observed_robot"]["x"].as_f64());
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(observed, [Some(5.0), Some(6.0)]);
+        let _ = std::fs::remove_file(&path);
     }
 
     #[test]
