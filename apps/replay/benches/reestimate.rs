@@ -24,7 +24,7 @@ fn recording(scenario: &Scenario) -> Vec<u8> {
     let mut w = RecordWriter::new(&mut out, Path::new("<memory>"), &WriteOptions::default())
         .expect("a writer");
     w.note(CONFIG_NOTE, PAPER);
-    let mut result = Ok(());
+    let mut failed = None;
     uvs_inprocess::run_lockstep_traced(scenario, Method::Paper, 1, false, &mut |t| {
         let k = t.tick;
         let log = k * 20_000_000;
@@ -49,15 +49,18 @@ fn recording(scenario: &Scenario) -> Vec<u8> {
         let seen = Features::from_frame(header(Some(t.seen.seq)), 0, Some(t.seen));
         let delivered = Features::from_frame(header(t.delivered.map(|f| f.seq)), 0, t.delivered);
         let estimate = EstimateMsg::pack(header(t.estimate.frame_seq), 0, t.estimate);
-        result = result
-            .and_then(|()| w.write(topic::TRUTH, log, &truth))
+        let written = w
+            .write(topic::TRUTH, log, &truth)
             .and_then(|()| w.write(topic::ODOMETRY, log, &odometry))
             .and_then(|()| w.write(topic::OBSERVED, log, &seen))
             .and_then(|()| w.write(topic::FEATURES, log, &delivered))
             .and_then(|()| w.write(topic::ESTIMATE, log, &estimate));
+        if let Err(e) = written {
+            failed.get_or_insert(e);
+        }
     })
     .expect("the run");
-    result.expect("written");
+    assert!(failed.is_none(), "written: {failed:?}");
     w.finish().expect("finished");
     out.into_inner()
 }
