@@ -18,15 +18,17 @@
 //! [`RecordError::OlderLayout`]) rather than decode it wrongly.
 
 mod csv;
+pub mod direct;
 mod error;
 mod read;
 pub mod view;
 mod write;
 
 pub use csv::export_csv;
+pub use direct::DirectFile;
 pub use error::RecordError;
 pub use read::{ChannelInfo, FrameMessage, Logged, MAX_CHUNK_BYTES, RawMessage, Recording};
-pub use write::{Compression, RecordWriter, Recordable, WriteOptions};
+pub use write::{Compression, FileRecordWriter, RecordWriter, Recordable, WriteOptions};
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

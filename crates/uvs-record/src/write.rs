@@ -1,5 +1,6 @@
 //! Writing a recording: [`RecordWriter`].
 
+use crate::direct::DirectFile;
 use crate::view::{self, ViewMessage, ViewSchema};
 use crate::{
     GAPS_TOPIC, Gap, LAYOUT_KEY, MESSAGE_ENCODING, PROFILE, RecordError, RecordingSummary,
@@ -7,8 +8,7 @@ use crate::{
 };
 use mcap::records::{MessageHeader, Metadata};
 use std::collections::{BTreeMap, HashMap};
-use std::fs::File;
-use std::io::{BufWriter, Seek, Write};
+use std::io::{Seek, Write};
 use std::path::{Path, PathBuf};
 use uvs_msg::layout::{Layout, encode_into};
 use uvs_msg::{
@@ -39,6 +39,10 @@ pub struct WriteOptions {
     /// 0, so what it missed before the first number it saw is a gap too
     /// ([`SequenceTracker::from_start`]).
     pub from_start: bool,
+    /// Chunks and the data section carry CRC32s (MCAP's 0 where not: not computed). Without,
+    /// as rosbag2's `fastwrite` preset, an uncompressed 46 MB/s camera costs ~1.5 % of a core
+    /// less (docs/performance.md).
+    pub checksums: bool,
 }
 
 impl Default for WriteOptions {
@@ -48,6 +52,7 @@ impl Default for WriteOptions {
             chunk_size: 4 << 20,
             level: 1,
             from_start: false,
+            checksums: true,
         }
     }
 }
@@ -136,14 +141,18 @@ pub struct RecordWriter<W: Write + Seek> {
     from_start: bool,
 }
 
-impl RecordWriter<BufWriter<File>> {
-    /// Creates (or truncates) the file at `path`.
+/// A [`RecordWriter`] into a file.
+pub type FileRecordWriter = RecordWriter<DirectFile>;
+
+impl FileRecordWriter {
+    /// Creates (or truncates) the file at `path`, written around the page cache where its file
+    /// system allows ([`DirectFile`]).
     pub fn create(path: &Path, options: &WriteOptions) -> Result<Self, RecordError> {
-        let file = File::create(path).map_err(|source| RecordError::Io {
+        let file = DirectFile::create(path).map_err(|source| RecordError::Io {
             path: path.to_owned(),
             source,
         })?;
-        Self::new(BufWriter::with_capacity(1 << 20, file), path, options)
+        Self::new(file, path, options)
     }
 }
 
@@ -162,6 +171,8 @@ impl<W: Write + Seek> RecordWriter<W> {
             // In the writing thread: zstd's worker threads would take the pipeline's cores.
             .compression_threads(0)
             .chunk_size(Some(options.chunk_size))
+            .calculate_chunk_crcs(options.checksums)
+            .calculate_data_section_crc(options.checksums)
             .create(out)
             .map_err(|source| RecordError::Write {
                 path: path.to_owned(),

@@ -30,10 +30,16 @@ fn odometry(tick: u64, seq: u64) -> Odometry {
 /// A file of odometry ticks 0..n with the numbers in `skip` never seen, commands on every tick
 /// and one 4×2 mono frame every tick, pixels kept on even ticks.
 fn recording(n: u64, skip: &[u64], compression: Compression) -> Vec<u8> {
+    recording_with(n, skip, compression, true)
+}
+
+/// [`recording`], with or without CRC32s.
+fn recording_with(n: u64, skip: &[u64], compression: Compression, checksums: bool) -> Vec<u8> {
     let mut out = Cursor::new(Vec::new());
     let options = WriteOptions {
         compression,
         chunk_size: 1024,
+        checksums,
         ..WriteOptions::default()
     };
     let mut w = RecordWriter::new(&mut out, Path::new("<memory>"), &options).unwrap();
@@ -112,6 +118,43 @@ fn samples_read_back_bit_for_bit_with_their_gaps() {
         assert_eq!(frames[4], (4, Some((4..12).collect())));
         assert_eq!(frames[5], (5, None));
     }
+}
+
+#[test]
+fn a_recording_without_crcs_reads_the_same_and_a_damaged_chunk_is_caught_only_with_them() {
+    for compression in [Compression::Zstd, Compression::None] {
+        let with = Recording::from_bytes(Path::new("a.mcap"), recording(20, &[3], compression))
+            .unwrap()
+            .samples::<Odometry>("uvs/odometry")
+            .unwrap();
+        let bytes = recording_with(20, &[3], compression, false);
+        let without = Recording::from_bytes(Path::new("b.mcap"), bytes)
+            .unwrap()
+            .samples::<Odometry>("uvs/odometry")
+            .unwrap();
+        assert_eq!(with.len(), 19);
+        assert!(with.iter().zip(&without).all(|(a, b)| a.sample == b.sample));
+    }
+    // One bit of a command's payload changed in an uncompressed chunk: its CRC refuses it.
+    let damage = |mut bytes: Vec<u8>| {
+        let dp = (1.0f64 / 6.0).to_le_bytes();
+        let at = bytes
+            .windows(8)
+            .position(|w| w == dp)
+            .expect("tick 5's command");
+        bytes[at] ^= 1;
+        bytes
+    };
+    let checked = damage(recording(20, &[], Compression::None));
+    let read = Recording::from_bytes(Path::new("c.mcap"), checked)
+        .and_then(|r| r.samples::<CommandMsg>("uvs/command"));
+    assert!(read.is_err(), "a damaged chunk read back: {read:?}");
+    let unchecked = damage(recording_with(20, &[], Compression::None, false));
+    let commands = Recording::from_bytes(Path::new("d.mcap"), unchecked)
+        .unwrap()
+        .samples::<CommandMsg>("uvs/command")
+        .unwrap();
+    assert_ne!(commands[5].sample.dp[0], 1.0 / 6.0);
 }
 
 #[test]

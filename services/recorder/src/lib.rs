@@ -86,6 +86,10 @@ pub struct RecordArgs {
     /// Chunk compression: zstd or none.
     #[arg(long, default_value = "zstd", value_parser = parse_compression)]
     pub compression: Compression,
+    /// Write no CRC32s of the chunks and the data section (as rosbag2's `fastwrite`): ~1.5 % of
+    /// a core less for an uncompressed 640×480 rgb8 50 Hz camera; damage is then not detected.
+    #[arg(long)]
+    pub no_crc: bool,
     /// How the view channels show the camera's frames (`view/camera`, for Foxglove): jpeg, raw
     /// or none. The frames' own channels keep their pixels as `--frames` says either way.
     #[arg(long, default_value = "jpeg")]
@@ -189,7 +193,7 @@ trait AnyTap {
     fn topic(&self) -> &'static str;
 }
 
-type Writer = RecordWriter<std::io::BufWriter<std::fs::File>>;
+type Writer = uvs_record::FileRecordWriter;
 
 /// A sample type the view may show.
 trait Shown: Recordable + std::fmt::Debug + uvs_msg::ZeroCopySend + 'static {
@@ -393,6 +397,7 @@ pub fn run(args: &RecordArgs) -> Result<RecordReport> {
     let options = WriteOptions {
         compression: args.compression,
         from_start: args.from_start,
+        checksums: !args.no_crc,
         ..WriteOptions::default()
     };
     let mut out = RecordWriter::create(&args.out, &options)?;

@@ -115,7 +115,7 @@ impl Path {
     }
 }
 
-type Writer = uvs_record::RecordWriter<std::io::BufWriter<std::fs::File>>;
+type Writer = uvs_record::FileRecordWriter;
 
 /// The view being made of a recording.
 pub struct View {
