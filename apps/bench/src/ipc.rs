@@ -325,10 +325,10 @@ pub fn peer(
     let kept = lat.split_off(WARMUP.min(lat.len()));
     let n = kept.len();
     let (p50, p99) = quantiles(kept);
-    writeln!(
-        out,
-        "{{\"p50_us\": {p50}, \"p99_us\": {p99}, \"samples\": {n}, \"checksum\": {checksum}}}"
-    )?;
+    // JSON has no NaN: no sample kept after warm-up is null.
+    let result =
+        serde_json::json!({"p50_us": p50, "p99_us": p99, "samples": n, "checksum": checksum});
+    writeln!(out, "{result}")?;
     Ok(())
 }
 

@@ -8,8 +8,9 @@ use common::{assert_usage_error, bench_json};
 
 #[test]
 fn every_wait_and_payload_is_measured_and_the_ratios_are_their_quotients() {
-    // uvs-bus only (its receiver is a separate process), one round, 60 samples: 10 kept after
-    // warm-up when none is lost.
+    // uvs-bus only (its receiver is a separate process), one round, 150 samples: 100 kept after
+    // warm-up when none is lost (a fresh-clone CI run of 60 lost more than 10 of one row, which
+    // then kept none).
     let (o, r) = bench_json(
         "ipcbench",
         &[
@@ -20,7 +21,7 @@ fn every_wait_and_payload_is_measured_and_the_ratios_are_their_quotients() {
             "--rounds",
             "1",
             "--samples",
-            "60",
+            "150",
         ],
     );
     let rows = r["rows"].as_array().expect("rows");
@@ -42,7 +43,7 @@ fn every_wait_and_payload_is_measured_and_the_ratios_are_their_quotients() {
         // busy machine (a CI run beside other builds kept 4 of 10: 6 lost), so only some are
         // asserted, never more than were sent after warm-up.
         let n = row["samples"].as_u64().expect("samples");
-        assert!((1..=10).contains(&n), "{n} samples kept: {row}");
+        assert!((1..=100).contains(&n), "{n} samples kept: {row}");
         let (a, b) = (
             row["p50_us"].as_f64().expect("p50"),
             row["p99_us"].as_f64().expect("p99"),
