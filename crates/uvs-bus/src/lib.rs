@@ -372,6 +372,28 @@ impl Bus {
         }
     }
 
+    /// A listener on an existing `topic`'s wake-ups, for an observer that paces itself by one
+    /// topic (the recorder by the commands, each a lock-step tick's last sample): its publishers
+    /// then notify it too, once a sample, and never wait for it. `None` if the topic's wake-up
+    /// service does not exist (yet) or has no room for another listener.
+    pub fn wake_on(&self, topic: &str) -> Result<Option<Listener<Ipc>>, BusError> {
+        use iceoryx2::service::builder::event::EventOpenError;
+        let name = format!("{topic}/event");
+        let service_name = try_ipc!(ServiceName::new(&name), "service name {name}")?;
+        let service = match self.node.service_builder(&service_name).event().open() {
+            Ok(s) => s,
+            Err(EventOpenError::DoesNotExist) => return Ok(None),
+            Err(e) => return Err(ipc_err(format!("open event service {name}"))(&e)),
+        };
+        match service.listener_builder().create() {
+            Ok(listener) => Ok(Some(listener)),
+            Err(e) => {
+                tracing::warn!(topic, error = ?e, "cannot listen on topic");
+                Ok(None)
+            }
+        }
+    }
+
     /// A [`FrameTap`] on an existing frame `topic`: like [`Bus::tap`], for an observer that
     /// reads only the frames' headers. `None` if the topic does not exist (yet) or has no room
     /// for another subscriber.

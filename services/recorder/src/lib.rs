@@ -18,7 +18,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use uvs_bus::{Bus, Flow, FrameTap, Tap, WaitMode, serve};
+use uvs_bus::{Bus, Flow, FrameTap, Stopped, Tap, WaitMode, serve};
 use uvs_msg::{
     ClockOffset, CommandMsg, EstimateMsg, EstimatorInput, Features, Odometry, RobotTwist,
     SampleType, StageId, Truth, topic,
@@ -375,8 +375,11 @@ fn wanted(topics: &[String]) -> Result<Vec<(&'static str, Opener)>, UsageError> 
         .collect()
 }
 
-/// How often the recorder drains its taps.
+/// How often the recorder drains its taps until it can listen to the commands.
 pub const DRAIN: Duration = Duration::from_millis(2);
+
+/// The longest the recorder waits for a command before it drains its taps anyway.
+pub const IDLE: Duration = Duration::from_millis(10);
 
 /// Records the pipeline under `args.prefix` into `args.out` until `args.duration` is over or
 /// SIGINT/SIGTERM; returns what it recorded.
@@ -431,48 +434,65 @@ pub fn run(args: &RecordArgs) -> Result<RecordReport> {
     let progress = bus
         .publisher::<uvs_msg::Recorded>(topic::RECORDER_PROGRESS, &uvs_service::progress_qos())
         .ok();
-    let (mut command, mut before, mut reported) = (None, None, None);
-    serve::<anyhow::Error>(&[], WaitMode::Block, DRAIN, || {
-        if last_attach.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
-            let mut still = Vec::new();
-            for (t, open) in pending.drain(..) {
-                match open(&bus, t, args.frames)? {
-                    Some(tap) => taps.push(tap),
-                    None => still.push((t, open)),
+    // Lock-step, a tick's command is the tick's last sample. The commands are drained first in
+    // a pass, so every other sample of the newest command's tick was published before the
+    // pass drains its topic: the pass has the whole tick. Once the command topic is there, each
+    // command wakes the recorder (a listener: one wake-up a tick instead of a pass every
+    // DRAIN), with a pass at least every IDLE for a run whose commands stop.
+    let (mut command, mut reported) = (None, None);
+    let (mut wake, mut woken) = (None, None);
+    loop {
+        let inputs: Vec<_> = wake.iter().collect();
+        let idle = if wake.is_some() { IDLE } else { DRAIN };
+        let stopped = serve::<anyhow::Error>(&inputs, WaitMode::Block, idle, || {
+            if last_attach.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+                let mut still = Vec::new();
+                for (t, open) in pending.drain(..) {
+                    match open(&bus, t, args.frames)? {
+                        Some(tap) if t == topic::COMMAND => taps.insert(0, tap),
+                        Some(tap) => taps.push(tap),
+                        None => still.push((t, open)),
+                    }
+                }
+                pending = still;
+                if wake.is_none() && taps.iter().any(|t| t.topic() == topic::COMMAND) {
+                    woken = bus.wake_on(topic::COMMAND)?;
+                }
+                announcer.pass(&bus);
+                last_attach = Some(Instant::now());
+            }
+            let now = uvs_msg::monotonic_ns();
+            let camera_tapped = taps.iter().any(|t| t.topic() == topic::FRAME);
+            for t in &mut taps {
+                let newest = t.drain(&mut out, &mut view, now, camera_tapped)?;
+                if t.topic() == topic::COMMAND && newest.is_some() {
+                    command = newest;
                 }
             }
-            pending = still;
-            announcer.pass(&bus);
-            last_attach = Some(Instant::now());
-        }
-        let now = uvs_msg::monotonic_ns();
-        let camera_tapped = taps.iter().any(|t| t.topic() == topic::FRAME);
-        for t in &mut taps {
-            let newest = t.drain(&mut out, &mut view, now, camera_tapped)?;
-            if t.topic() == topic::COMMAND && newest.is_some() {
-                command = newest;
+            view.settle(&mut out, now)?;
+            if let (Some(p), Some((run, tick))) = (&progress, command)
+                && command != reported
+            {
+                let _ = p.send(uvs_msg::Recorded {
+                    run,
+                    upto: tick,
+                    window: 0,
+                });
+                reported = command;
             }
+            Ok(match end {
+                Some(e) if Instant::now() >= e => Flow::Stop,
+                // Back with the commands' listener.
+                _ if woken.is_some() => Flow::Stop,
+                _ if wake.is_some() => Flow::Continue,
+                _ => Flow::WakeIn(DRAIN),
+            })
+        })?;
+        if stopped == Stopped::Signal || woken.is_none() {
+            break;
         }
-        view.settle(&mut out, now)?;
-        // Lock-step, a tick's command is the last sample of the tick: every sample of the
-        // tick of the newest command seen before this pass was published before this pass
-        // began, so this pass took it (whichever topic it drained first).
-        if let (Some(p), Some((run, tick))) = (&progress, before)
-            && before != reported
-        {
-            let _ = p.send(uvs_msg::Recorded {
-                run,
-                upto: tick,
-                window: 0,
-            });
-            reported = before;
-        }
-        before = command;
-        Ok(match end {
-            Some(e) if Instant::now() >= e => Flow::Stop,
-            _ => Flow::WakeIn(DRAIN),
-        })
-    })?;
+        wake = woken.take();
+    }
     // What was queued when the signal came.
     let now = uvs_msg::monotonic_ns();
     let camera_tapped = taps.iter().any(|t| t.topic() == topic::FRAME);
