@@ -9,7 +9,9 @@
 //!   as fast; commands are drained unread.
 //! * The camera publishes, on each truth of tick k, the frames recorded at tick k: their pixels
 //!   (`uvs/frame`) or a direct camera's projections (`uvs/observed`), with their recorded
-//!   numbers and a capture time of now.
+//!   numbers and a capture time of now. Lock-step, exactly one a tick: the newest recorded up to
+//!   it, else the last one again (a real-time recording replayed with `--max` may have none of
+//!   a tick).
 //!
 //! Recorded run r replays as run r of the batch. Frames are streamed from the file by a reader
 //! thread a bounded queue ahead of the pipeline, so a long recording is never all in memory.
@@ -243,6 +245,7 @@ fn odometry(args: &ServeArgs) -> Result<()> {
 }
 
 /// One recorded camera sample: a frame with its pixels, or a direct camera's projection.
+#[derive(Clone)]
 enum Shot {
     Frame(FrameHeader, Vec<u8>),
     Direct(Features),
@@ -313,6 +316,8 @@ fn camera(args: &ServeArgs) -> Result<()> {
         uvs_service::CameraPorts::open(&svc, frame_len)?;
     let shots = stream_shots(args.recording.clone(), s.run.features)?;
     let mut pending: Option<Shot> = None;
+    let mut last: Option<Shot> = None;
+    let lockstep = !s.realtime();
     let mut run = None;
     svc.serve(&[truth.listener()], |wake| {
         if let Wake::Control(event) = wake {
@@ -326,6 +331,8 @@ fn camera(args: &ServeArgs) -> Result<()> {
                 continue;
             }
             let now_key = (t.run, t.header.tick);
+            // The shots recorded at this tick (lock-step: up to it).
+            let mut due = Vec::new();
             loop {
                 let shot = match pending.take() {
                     Some(shot) => shot,
@@ -342,8 +349,24 @@ fn camera(args: &ServeArgs) -> Result<()> {
                     pending = Some(shot);
                     break;
                 }
-                if shot.key() < now_key {
-                    continue;
+                if shot.key() == now_key || lockstep {
+                    due.push(shot);
+                }
+            }
+            if lockstep {
+                // A lock-step pipeline waits for one frame a tick. A lock-step recording has
+                // it; a real-time one (replayed with --max) may have two exposures numbered by
+                // one pose's tick and none of the next, or none in a stall: the newest recorded
+                // up to this tick, else the last one again (else, before the first, the next).
+                let one = due
+                    .pop()
+                    .or_else(|| last.clone())
+                    .or_else(|| pending.clone());
+                due = one.into_iter().collect();
+            }
+            for shot in due {
+                if lockstep {
+                    last = Some(shot.clone());
                 }
                 let capture_ns = monotonic_ns();
                 match shot {
