@@ -476,6 +476,66 @@ fn reestimated_real_time_run(mcap: &Path, out: &Path) {
             recorded.len()
         );
     }
+    // A camera that recorded no frame of ticks 40 and 41 (a stall): lock-step waits for a frame
+    // every tick, and the stand-in shows the last one again; the replay completes.
+    let gappy = out.join("gappy.mcap");
+    without_frames(mcap, &gappy, &[40, 41]);
+    let dir = out.join("replay-gappy");
+    let args = [
+        "replay",
+        gappy.to_str().expect("utf-8"),
+        "--out",
+        dir.to_str().expect("utf-8"),
+        "--max",
+    ];
+    ok(&uvs(&args));
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("summary.json")).expect("summary.json"),
+    )
+    .expect("JSON");
+    assert_eq!(summary["status"], "complete", "{summary}");
+    let steps = std::fs::read_to_string(dir.join("steps.csv")).expect("steps.csv");
+    assert_eq!(column(&steps, "robot_x"), column(&truth, "robot_x"));
+}
+
+/// A copy of the recording `from` at `to` without the camera's frames of `ticks`.
+fn without_frames(from: &Path, to: &Path, ticks: &[u64]) {
+    let mut dropped = Vec::new();
+    let mut i = 0;
+    Recording::open(from)
+        .expect("recording")
+        .frames("uvs/frame", |f| {
+            if ticks.contains(&f.header.header.tick) {
+                dropped.push(i);
+            }
+            i += 1;
+            Ok(())
+        })
+        .expect("frames");
+    assert!(!dropped.is_empty(), "no frame of ticks {ticks:?}");
+    let bytes = std::fs::read(from).expect("recording");
+    let file = std::io::BufWriter::new(std::fs::File::create(to).expect("copy"));
+    let mut w = mcap::WriteOptions::new()
+        .profile(uvs_record::PROFILE)
+        .create(file)
+        .expect("writer");
+    let mut frame = 0;
+    for m in mcap::MessageStream::new(&bytes).expect("MCAP") {
+        let m = m.expect("message");
+        if m.channel.topic == "uvs/frame" {
+            frame += 1;
+            if dropped.contains(&(frame - 1)) {
+                continue;
+            }
+        }
+        w.write(&m).expect("written");
+    }
+    for record in mcap::read::LinearReader::new(&bytes).expect("MCAP") {
+        if let mcap::records::Record::Metadata(m) = record.expect("record") {
+            w.write_metadata(&m).expect("metadata");
+        }
+    }
+    w.finish().expect("finished");
 }
 
 #[test]
