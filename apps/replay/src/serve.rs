@@ -360,24 +360,24 @@ fn camera(args: &ServeArgs) -> Result<()> {
                 // up to this tick, else the last one again (else, before the first, the next).
                 let one = due
                     .pop()
-                    .or_else(|| last.clone())
+                    .or_else(|| last.take())
                     .or_else(|| pending.clone());
                 due = one.into_iter().collect();
             }
             for shot in due {
-                if lockstep {
-                    last = Some(shot.clone());
-                }
                 let capture_ns = monotonic_ns();
-                match shot {
+                match &shot {
                     Shot::Frame(recorded, pixels) => {
                         let Some(p) = &frames else { continue };
                         let mut header = Header::new(t.header.tick);
                         header.frame_seq = recorded.header.frame_seq;
                         header.capture_ns = capture_ns;
                         header.push_hop(StageId::Camera, capture_ns, monotonic_ns());
-                        let mut loan = p.loan_copy(&pixels)?;
-                        *loan.user_header_mut() = FrameHeader { header, ..recorded };
+                        let mut loan = p.loan_copy(pixels)?;
+                        *loan.user_header_mut() = FrameHeader {
+                            header,
+                            ..*recorded
+                        };
                         p.send(loan)?;
                     }
                     Shot::Direct(recorded) => {
@@ -386,8 +386,14 @@ fn camera(args: &ServeArgs) -> Result<()> {
                         header.frame_seq = recorded.header.frame_seq;
                         header.capture_ns = capture_ns;
                         header.push_hop(StageId::Camera, capture_ns, monotonic_ns());
-                        p.send(Features { header, ..recorded })?;
+                        p.send(Features {
+                            header,
+                            ..*recorded
+                        })?;
                     }
+                }
+                if lockstep {
+                    last = Some(shot);
                 }
             }
         }

@@ -63,11 +63,6 @@ impl DirectFile {
         })
     }
 
-    /// Whether the file is written around the page cache (`false`: its file system refused).
-    pub fn is_direct(&self) -> bool {
-        self.direct.is_some()
-    }
-
     fn end(&self) -> u64 {
         self.written + self.len as u64
     }
@@ -79,19 +74,16 @@ impl DirectFile {
             return Ok(());
         }
         let bytes = &self.storage[self.start..self.start + blocks];
-        let refused = match &self.direct {
+        let direct = match &self.direct {
             Some(direct) => match direct.write_all_at(bytes, self.written) {
-                Ok(()) => false,
+                Ok(()) => true,
                 // Opened, but not written so (some file systems): the page cache from here on.
-                Err(e) if e.raw_os_error() == Some(libc::EINVAL) => true,
+                Err(e) if e.raw_os_error() == Some(libc::EINVAL) => false,
                 Err(e) => return Err(e),
             },
-            None => {
-                self.plain.write_all_at(bytes, self.written)?;
-                false
-            }
+            None => false,
         };
-        if refused {
+        if !direct {
             self.direct = None;
             self.plain.write_all_at(bytes, self.written)?;
         }
