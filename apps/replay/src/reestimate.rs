@@ -102,28 +102,32 @@ impl Report {
     }
 }
 
-/// The scenario a recording was made with (its kept config, else `--config`), with the
-/// command line's overrides.
+/// The TOML of the config a recording was made with: `config` (`--config`, made
+/// self-contained), else the one the recording kept; refused if it has neither.
+pub(crate) fn recorded_config(r: &Recording, file: &Path, config: Option<&Path>) -> Result<String> {
+    let kept = r.written_summary().and_then(|s| s.notes.get(CONFIG_NOTE));
+    match (config, kept) {
+        (Some(path), _) => Ok(Scenario::load_with_text(path, &[])
+            .map_err(|e| UsageError(format!("--config: {e}")))?
+            .1),
+        (None, Some(text)) => Ok(text.clone()),
+        (None, None) => Err(UsageError(format!(
+            "{}: holds no config (recorded without --config): give --config FILE",
+            file.display()
+        ))
+        .into()),
+    }
+}
+
+/// The scenario a recording was made with ([`recorded_config`]), with the command line's
+/// overrides.
 fn scenario_of(r: &Recording, args: &ReestimateArgs) -> Result<Scenario> {
     let mut overrides = args.overrides.clone();
     if let Some(e) = &args.estimator {
         overrides.push(format!("estimator.kind={e:?}"));
     }
-    let kept = r
-        .written_summary()
-        .and_then(|s| s.notes.get(CONFIG_NOTE).cloned());
-    let scenario = match (&args.config, kept) {
-        (Some(path), _) => Scenario::load(path, &overrides),
-        (None, Some(text)) => Scenario::from_toml(&text, &overrides),
-        (None, None) => {
-            return Err(UsageError(format!(
-                "{}: holds no config (recorded without --config): give --config FILE",
-                args.file.display()
-            ))
-            .into());
-        }
-    };
-    scenario.map_err(|e| UsageError(format!("config: {e}")).into())
+    let text = recorded_config(r, &args.file, args.config.as_deref())?;
+    Scenario::from_toml(&text, &overrides).map_err(|e| UsageError(format!("config: {e}")).into())
 }
 
 /// Re-estimates `args.file` with every method asked for; writes the files into `args.out`.

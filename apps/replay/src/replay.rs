@@ -9,13 +9,13 @@
 //! deterministically; `--max` replays a real-time one in lock-step too (as fast as the pipeline
 //! goes), `--rate X` in real time X times as fast as recorded.
 
-use crate::reestimate::UsageError;
+use crate::reestimate::{UsageError, recorded_config};
 use anyhow::Result;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use uvs_core::delay::Method;
 use uvs_msg::{Truth, topic};
-use uvs_record::{CONFIG_NOTE, Recording};
+use uvs_record::Recording;
 
 /// `uvs replay`'s command line.
 #[derive(Debug, Clone, clap::Args)]
@@ -51,24 +51,7 @@ pub fn command(args: &ReplayArgs) -> Result<std::process::Command> {
         return Err(UsageError(format!("--rate {}: a rate above 0", args.rate)).into());
     }
     let r = Recording::open(&args.file)?;
-    let text = match (
-        &args.config,
-        r.written_summary().and_then(|s| s.notes.get(CONFIG_NOTE)),
-    ) {
-        (Some(path), _) => {
-            uvs_config::Scenario::load_with_text(path, &[])
-                .map_err(|e| UsageError(format!("--config: {e}")))?
-                .1
-        }
-        (None, Some(text)) => text.clone(),
-        (None, None) => {
-            return Err(UsageError(format!(
-                "{}: holds no config (recorded without --config): give --config FILE",
-                args.file.display()
-            ))
-            .into());
-        }
-    };
+    let text = recorded_config(&r, &args.file, args.config.as_deref())?;
     let scenario = uvs_config::Scenario::from_toml(&text, &args.overrides)
         .map_err(|e| UsageError(format!("config: {e}")))?;
     // The recorded ticks of each run.
