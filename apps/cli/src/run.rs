@@ -282,7 +282,7 @@ fn writable(path: &std::path::Path) -> std::io::Result<()> {
 /// A batch that ended early; its outputs are written all the same.
 #[derive(Debug, thiserror::Error)]
 #[error(
-    "the run ended early ({status:?}): {reason}; {finished} runs finished, all recorded are in {}",
+    "the batch ended {status:?}: {reason}; {finished} runs ran to their end, all recorded are in {}",
     out.display()
 )]
 pub struct EndedEarly {

@@ -98,14 +98,13 @@ pub fn sim(args: SimArgs) -> Result<()> {
     prepare_out(&out)?;
     let records =
         run_batch(&scenario, &methods, true, threads(&args.common), &|| {}).map_err(sim_error)?;
-    let table = write_sim(
-        &out,
-        &scenario,
-        &methods,
-        &records,
-        &BatchOutcome::complete(),
-    )?;
+    let mut outcome = BatchOutcome::complete();
+    outcome.fail_incomplete_starts(&records);
+    let table = write_sim(&out, &scenario, &methods, &records, &outcome)?;
     print!("{table}");
+    for w in &outcome.warnings {
+        eprintln!("warning: {w}");
+    }
     println!(
         "wrote {}/{{steps.csv,summary.json,trajectory.svg,error.svg}}",
         out.display()
@@ -114,7 +113,16 @@ pub fn sim(args: SimArgs) -> Result<()> {
         let n = write_frames(dir, &scenario, &methods)?;
         println!("wrote {n} frames under {}", dir.display());
     }
-    Ok(())
+    match outcome.status {
+        uvs_report::BatchStatus::Complete => Ok(()),
+        status => Err(crate::run::EndedEarly {
+            status,
+            reason: outcome.reason.unwrap_or_default(),
+            finished: records.len(),
+            out,
+        }
+        .into()),
+    }
 }
 
 pub fn parse_delays(spec: &str) -> Result<Vec<i64>> {

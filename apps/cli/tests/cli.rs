@@ -249,3 +249,56 @@ fn a_bad_out_is_refused_before_any_work() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A start that cannot complete ends the batch `failed` with its reason, exit status 1, the
+/// robot never moved: a camera that never shows the robot (markers out of the image), and
+/// exploratory moves whose frames come after the bound (`max_ticks` 3 at h = 2). A start
+/// that completes is servoing from tick 2h + 2 = 6 at the earliest (summary.json's runs[].start).
+#[test]
+fn a_start_that_cannot_complete_fails_the_run_with_its_reason() {
+    let out = tmp("start-fails");
+    for (set, why) in [
+        ("camera.look_at=[20000.0, 470.0, 0.0]", "did not complete"),
+        (
+            "estimator.init={kind=\"explore\",step_mm=30.0,max_ticks=3}",
+            "by tick 3",
+        ),
+    ] {
+        let o = sim(&out, &["--method", "paper", "--set", set]);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{set}: {stderr}");
+        assert!(
+            stderr.contains("start") && stderr.contains(why),
+            "{set}: {stderr}"
+        );
+        let summary: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(out.join("summary.json")).expect("summary.json written"),
+        )
+        .expect("json");
+        assert_eq!(summary["status"], "failed", "{set}");
+        assert!(summary["reason"].as_str().is_some_and(|r| r.contains(why)));
+        let steps = std::fs::read_to_string(out.join("steps.csv")).expect("steps.csv");
+        let header: Vec<&str> = steps.lines().next().expect("a header").split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).expect("column");
+        let (x, y) = (col("exec_x"), col("exec_y"));
+        for line in steps.lines().skip(1) {
+            let f: Vec<&str> = line.split(',').collect();
+            let moved = |i: usize| f[i].parse::<f64>().is_ok_and(|v| v != 0.0);
+            assert!(
+                !moved(x) && !moved(y) || set.contains("max_ticks"),
+                "{set}: {line}"
+            );
+        }
+    }
+    let o = sim(&out, &["--method", "paper"]);
+    assert!(o.status.success());
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    for run in summary["runs"].as_array().expect("runs") {
+        let from = run["start"]["servo_from"].as_u64().expect("servoed");
+        assert!((6..=15).contains(&from), "{run}");
+        assert!(run["start"]["failed_at"].is_null());
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}

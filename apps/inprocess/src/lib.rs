@@ -191,6 +191,7 @@ pub fn run_lockstep_traced(
     let steps = scenario.run.steps;
     let mut rows = Vec::with_capacity(if record_rows { steps as usize } else { 0 });
     let mut errors = Vec::with_capacity(steps as usize);
+    let mut start = uvs_report::StartRecord::default();
     for k in 0..steps {
         let robot = odometry.truth().position;
         let target = path.position(k);
@@ -206,6 +207,7 @@ pub fn run_lockstep_traced(
             .flatten();
         let est = estimator.step(delivered.as_ref(), &reading, true_j.as_ref());
         let command = controller.step(&est);
+        start.observe(k, Some(&est.phase));
         on_tick(TickTrace {
             tick: k,
             robot: odometry.truth(),
@@ -250,6 +252,7 @@ pub fn run_lockstep_traced(
         complete: true,
         gaps: Default::default(),
         steal_ms: None,
+        start,
     })
 }
 

@@ -198,10 +198,10 @@ impl Scenario {
     pub fn compensator(&self, method: Method) -> Result<CompensatorConfig<2, 2>, ConfigError> {
         let e = &self.estimator;
         let init = match e.init {
-            InitSection::Guess { jacobian: g } => {
+            InitSection::Guess { jacobian: g, .. } => {
                 InitialJacobian::Guess(Matrix2::new(g[0][0], g[0][1], g[1][0], g[1][1]))
             }
-            InitSection::Explore { step_mm } => {
+            InitSection::Explore { step_mm, .. } => {
                 InitialJacobian::Explore(Matrix2::identity() * step_mm)
             }
         };
@@ -213,6 +213,7 @@ impl Scenario {
             target: self.compensation.target,
             tracking: self.compensation.tracking,
             init,
+            start: e.init.start_limits(),
             min_step_mm: e.min_step_mm,
             accumulate: e.accumulate,
             max_delay_ticks: self.compensation.max_delay_ticks,

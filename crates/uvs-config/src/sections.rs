@@ -313,16 +313,55 @@ pub struct EstimatorSection {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum InitSection {
-    /// Two orthogonal exploratory moves (along x, then y) of `step_mm` each; Ĵ₀ = ΔF·ΔP⁻¹.
+    /// Two orthogonal exploratory moves (along x, then y) of `step_mm` each, once a frame has
+    /// shown the robot; Ĵ₀ = ΔF·ΔP⁻¹ (or the least squares of every pair the moves gave).
     Explore {
         /// Size of each move, mm.
         step_mm: f64,
+        /// A move is commanded until the robot made half of it along its direction, or for
+        /// this many ticks at most (`move_s`: in seconds).
+        #[serde(default = "default_move_ticks")]
+        move_ticks: u64,
+        /// The run fails if it does not servo by this tick (`max_s`: in seconds).
+        #[serde(default = "default_max_ticks")]
+        max_ticks: u64,
     },
-    /// A given initial Ĵ, rows in px/mm.
+    /// A given initial Ĵ, rows in px/mm, used once a frame has shown the robot.
     Guess {
         /// [[j11, j12], [j21, j22]].
         jacobian: [[f64; 2]; 2],
+        /// The run fails if no frame has shown the robot by this tick (`max_s`: in seconds).
+        #[serde(default = "default_max_ticks")]
+        max_ticks: u64,
     },
+}
+
+fn default_move_ticks() -> u64 {
+    uvs_core::delay::StartLimits::default().move_ticks
+}
+
+fn default_max_ticks() -> u64 {
+    uvs_core::delay::StartLimits::default().max_ticks
+}
+
+impl InitSection {
+    /// The bounds of the start it sets.
+    pub fn start_limits(&self) -> uvs_core::delay::StartLimits {
+        match *self {
+            InitSection::Explore {
+                move_ticks,
+                max_ticks,
+                ..
+            } => uvs_core::delay::StartLimits {
+                move_ticks,
+                max_ticks,
+            },
+            InitSection::Guess { max_ticks, .. } => uvs_core::delay::StartLimits {
+                max_ticks,
+                ..Default::default()
+            },
+        }
+    }
 }
 
 /// `[estimator.broyden]`.

@@ -85,6 +85,8 @@ pub const TWINS: &[Twin] = &[
         "max_turn_deg_s",
         Conversion::PerTick,
     ),
+    twin("estimator.init", "move_ticks", "move_s", Conversion::Ticks),
+    twin("estimator.init", "max_ticks", "max_s", Conversion::Ticks),
     twin("controller", "gain", "time_constant_s", Conversion::Gain),
     twin(
         "controller",

@@ -704,14 +704,14 @@ impl Scenario {
             ));
         }
         match e.init {
-            InitSection::Explore { step_mm } if !(step_mm > 0.0 && step_mm.is_finite()) => {
+            InitSection::Explore { step_mm, .. } if !(step_mm > 0.0 && step_mm.is_finite()) => {
                 return Err(range(
                     "estimator.init.step_mm",
                     step_mm,
                     "a finite number > 0",
                 ));
             }
-            InitSection::Guess { jacobian }
+            InitSection::Guess { jacobian, .. }
                 if !jacobian.iter().flatten().all(|v| v.is_finite()) =>
             {
                 return Err(range(
@@ -721,6 +721,13 @@ impl Scenario {
                 ));
             }
             _ => {}
+        }
+        let limits = e.init.start_limits();
+        if limits.move_ticks == 0 {
+            return Err(range("estimator.init.move_ticks", 0, "at least 1 tick"));
+        }
+        if limits.max_ticks == 0 {
+            return Err(range("estimator.init.max_ticks", 0, "at least 1 tick"));
         }
         let b = e.broyden.alpha;
         if !(b > 0.0 && b <= 1.0) {

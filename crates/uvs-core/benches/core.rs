@@ -44,6 +44,7 @@ fn config(method: Method) -> CompensatorConfig<2, 2> {
         },
         tracking: Default::default(),
         init: InitialJacobian::Guess(Matrix2::new(0.4, 0.05, 0.06, -0.35)),
+        start: Default::default(),
         min_step_mm: 1.0,
         accumulate: false,
         max_delay_ticks: 16,

@@ -83,7 +83,7 @@ impl ImageController {
         let c = &self.config;
         let dp = match est.phase {
             Phase::Explore(dp) => dp,
-            Phase::Hold => SVector::zeros(),
+            Phase::Hold | Phase::StartFailed => SVector::zeros(),
             Phase::Servo => {
                 let mut v = (est.target - est.robot) * c.gain;
                 if c.feed_forward {

@@ -778,6 +778,8 @@ pub mod phase {
     pub const HOLD: u32 = 2;
     /// Servo.
     pub const SERVO: u32 = 3;
+    /// Hold still for good: the start failed.
+    pub const START_FAILED: u32 = 4;
 }
 
 fn mat(j: &Mat2) -> [f64; 4] {
@@ -822,6 +824,7 @@ impl EstimateMsg {
             Phase::Explore(dp) => (phase::EXPLORE, [dp.x, dp.y]),
             Phase::Hold => (phase::HOLD, [0.0; 2]),
             Phase::Servo => (phase::SERVO, [0.0; 2]),
+            Phase::StartFailed => (phase::START_FAILED, [0.0; 2]),
         };
         Self {
             header,
@@ -845,6 +848,7 @@ impl EstimateMsg {
             phase: match self.phase {
                 phase::EXPLORE => Phase::Explore(Vec2::from(self.explore)),
                 phase::SERVO => Phase::Servo,
+                phase::START_FAILED => Phase::StartFailed,
                 _ => Phase::Hold,
             },
             jacobian: unmat(&self.jacobian),

@@ -78,6 +78,8 @@ struct RunEntry {
     /// Real time: the machine's steal time during the run, ms (see `RunRecord::steal_ms`).
     #[serde(skip_serializing_if = "Option::is_none")]
     steal_ms: Option<f64>,
+    /// How its start went: the first tick that servoed, or when it failed.
+    start: crate::record::StartRecord,
 }
 
 #[derive(Serialize)]
@@ -226,6 +228,7 @@ pub fn write_sim(
                 ticks: r.rows.len().max(r.errors.len()),
                 gaps: r.gaps,
                 steal_ms: r.steal_ms,
+                start: r.start,
             })
             .collect(),
         faults: &outcome.faults,

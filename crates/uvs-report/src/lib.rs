@@ -21,7 +21,7 @@ pub use files::{
     ReportError, SweepRow, delay_table, measured_delays, method_summaries, write_sim, write_sweep,
 };
 pub use outcome::{BatchOutcome, BatchStatus, ClockRecord, FaultRecord, Gaps, recovered_tick};
-pub use record::{FrameDelay, RunRecord, StepInputs, record_step};
+pub use record::{FrameDelay, RunRecord, StartRecord, StepInputs, record_step};
 pub use steps::{STEPS_HEADER, StepRow, write_steps_csv};
 pub use summary::{
     FrameDelaySummary, MethodSummary, cell, median_ms, summarize_frame_delays, summarize_methods,

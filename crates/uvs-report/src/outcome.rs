@@ -164,6 +164,34 @@ impl BatchOutcome {
     }
 }
 
+/// One line for each run that ran all its ticks but whose start did not complete
+/// ([`crate::StartRecord::failure`]): such a batch has failed.
+pub fn start_failures(records: &[crate::RunRecord]) -> Vec<String> {
+    records
+        .iter()
+        .filter(|r| r.complete)
+        .filter_map(|r| {
+            let why = r.start.failure(r.errors.len())?;
+            Some(format!("{} seed {}: {why}", r.method.name(), r.seed))
+        })
+        .collect()
+}
+
+impl BatchOutcome {
+    /// Marks a batch that ended complete as failed when a run's start did not complete
+    /// ([`start_failures`]): the first such run is the reason, every one a warning.
+    pub fn fail_incomplete_starts(&mut self, records: &[crate::RunRecord]) {
+        let failures = start_failures(records);
+        if let Some(first) = failures.first()
+            && self.status == BatchStatus::Complete
+        {
+            self.status = BatchStatus::Failed;
+            self.reason = Some(first.clone());
+        }
+        self.warnings.extend(failures);
+    }
+}
+
 /// Warnings about runs that ran but cannot have servoed: an estimator that got no frame with
 /// a marker in it (frames too large to deliver in time, markers outside the image, a camera
 /// that never ran).

@@ -5,7 +5,7 @@
 use crate::outcome::Gaps;
 use crate::steps::StepRow;
 use uvs_core::camera::Camera;
-use uvs_core::delay::{Estimate, FrameFeatures, Method};
+use uvs_core::delay::{Estimate, FrameFeatures, Method, Phase};
 use uvs_core::metrics::{RunSummary, StepErrors};
 use uvs_core::{Mat2, Vec2};
 
@@ -36,6 +36,46 @@ pub struct RunRecord {
     /// copy of the commands (empty for `uvs sim`): what `uvs bench pipeline` compares with and
     /// without the probe.
     pub end_to_end_ns: Vec<u64>,
+    /// How its start went.
+    pub start: StartRecord,
+}
+
+/// How a run's start went, from its estimates' phases: when it began to servo, or that it
+/// failed ([`Phase::StartFailed`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct StartRecord {
+    /// The first tick that servoed (`None`: none did).
+    pub servo_from: Option<u64>,
+    /// The tick the start failed at, if it did.
+    pub failed_at: Option<u64>,
+}
+
+impl StartRecord {
+    /// Takes the phase of tick `tick`'s estimate (`None`: no estimate was recorded).
+    pub fn observe(&mut self, tick: u64, phase: Option<&Phase<2>>) {
+        match phase {
+            Some(Phase::Servo) => {
+                self.servo_from.get_or_insert(tick);
+            }
+            Some(Phase::StartFailed) => {
+                self.failed_at.get_or_insert(tick);
+            }
+            _ => {}
+        }
+    }
+
+    /// Why the start of a run that ran all its `ticks` did not complete, if it did not.
+    pub fn failure(&self, ticks: usize) -> Option<String> {
+        match (self.failed_at, self.servo_from) {
+            (Some(at), _) => Some(format!(
+                "its start did not complete by tick {at} (estimator.init.max_ticks): no frame showed the robot, or the moves it made did not span the plane; the robot was held still"
+            )),
+            (None, None) => Some(format!(
+                "its start did not complete within the run's {ticks} ticks (no frame showed the robot, or its moves did not span the plane)"
+            )),
+            (None, Some(_)) => None,
+        }
+    }
 }
 
 /// How old a frame was when the estimator took it, measured from the samples' stamps.

@@ -23,15 +23,17 @@ pub enum Base {
 }
 
 /// The `Twist` that makes the displacement `dp` (mm on the plane) over a tick of `period_s`
-/// seconds, for a base of heading `heading` (rad on the plane). A `dp` that is zero or not
-/// finite, or a period that is not positive, gives [`Twist::STOP`].
-pub fn twist_for(dp: &Vec2, heading: f64, base: &Base, period_s: f64) -> Twist {
+/// seconds, for a base of heading `heading` (rad on the plane) that drove `backward` last (a
+/// differential base keeps its direction of travel within a margin: see
+/// [`uvs_core::drive::SWITCH_MARGIN_RAD`]). A `dp` that is zero or not finite, or a period that
+/// is not positive, gives [`Twist::STOP`].
+pub fn twist_for(dp: &Vec2, heading: f64, base: &Base, period_s: f64, backward: bool) -> Twist {
     if !(period_s > 0.0) || !dp.iter().all(|v| v.is_finite()) {
         return Twist::STOP;
     }
     let per_s = 1.0 / period_s;
     match base {
-        Base::Differential(limits) => match unicycle_step(heading, dp, limits) {
+        Base::Differential(limits) => match unicycle_step(heading, dp, limits, backward) {
             Some(step) => Twist {
                 linear: Vector3 {
                     x: step.forward_mm / MM_PER_M * per_s,
@@ -80,7 +82,7 @@ mod tests {
     #[test]
     fn a_differential_base_gets_speed_and_turn_rate_within_its_limits() {
         // 50 mm ahead in a 20 ms tick: capped at 20 mm, i.e. 1 m/s.
-        let t = twist_for(&Vec2::new(50.0, 0.0), 0.0, &DIFF, 0.02);
+        let t = twist_for(&Vec2::new(50.0, 0.0), 0.0, &DIFF, 0.02, false);
         assert!(
             (t.linear.x - 1.0).abs() < 1e-12 && t.angular.z == 0.0,
             "{t:?}"
@@ -90,10 +92,10 @@ mod tests {
             (0.0, 0.0, 0.0, 0.0)
         );
         // Straight to the left: the turn limit, 0.5 rad in 20 ms = 25 rad/s.
-        let t = twist_for(&Vec2::new(0.0, 10.0), 0.0, &DIFF, 0.02);
+        let t = twist_for(&Vec2::new(0.0, 10.0), 0.0, &DIFF, 0.02, false);
         assert!((t.angular.z - 25.0).abs() < 1e-12, "{t:?}");
         // Behind: backward.
-        let t = twist_for(&Vec2::new(-10.0, 0.0), 0.0, &DIFF, 0.02);
+        let t = twist_for(&Vec2::new(-10.0, 0.0), 0.0, &DIFF, 0.02, false);
         assert!((t.linear.x + 0.5).abs() < 1e-12, "{t:?}");
     }
 
@@ -101,13 +103,13 @@ mod tests {
     fn a_holonomic_base_gets_the_displacement_in_its_own_frame() {
         let base = Base::Holonomic { max_speed_mm: 20.0 };
         // Facing +y: a displacement along the plane's +x is to its right (−y in its frame).
-        let t = twist_for(&Vec2::new(10.0, 0.0), FRAC_PI_2, &base, 0.02);
+        let t = twist_for(&Vec2::new(10.0, 0.0), FRAC_PI_2, &base, 0.02, false);
         assert!(
             t.linear.x.abs() < 1e-12 && (t.linear.y + 0.5).abs() < 1e-12,
             "{t:?}"
         );
         // Beyond its speed: scaled to 20 mm per tick, the direction kept.
-        let t = twist_for(&Vec2::new(30.0, 40.0), 0.0, &base, 0.02);
+        let t = twist_for(&Vec2::new(30.0, 40.0), 0.0, &base, 0.02, false);
         assert!(
             (t.linear.x - 0.6).abs() < 1e-12 && (t.linear.y - 0.8).abs() < 1e-12,
             "{t:?}"
@@ -124,7 +126,7 @@ mod tests {
             (Vec2::new(5.0, 0.0), f64::NAN),
         ] {
             assert_eq!(
-                twist_for(&dp, 0.0, &DIFF, period),
+                twist_for(&dp, 0.0, &DIFF, period, false),
                 Twist::STOP,
                 "{dp} {period}"
             );

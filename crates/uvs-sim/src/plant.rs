@@ -130,6 +130,8 @@ impl Plant for HolonomicPlant {
 pub struct UnicyclePlant {
     pose: Pose2,
     limits: UnicycleLimits,
+    /// It drove backward last.
+    backward: bool,
 }
 
 impl UnicyclePlant {
@@ -141,6 +143,7 @@ impl UnicyclePlant {
                 max_speed_mm: max_speed,
                 max_turn_rad: max_turn,
             },
+            backward: false,
         }
     }
 }
@@ -151,9 +154,10 @@ impl Plant for UnicyclePlant {
     }
 
     fn apply(&mut self, dp: &Vec2) -> Pose2 {
-        let Some(step) = unicycle_step(self.pose.heading, dp, &self.limits) else {
+        let Some(step) = unicycle_step(self.pose.heading, dp, &self.limits, self.backward) else {
             return self.pose;
         };
+        self.backward = step.forward_mm < 0.0;
         self.pose.position += step.displacement(self.pose.heading);
         self.pose.heading = wrap_angle(self.pose.heading + step.turn_rad);
         self.pose

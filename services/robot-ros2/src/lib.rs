@@ -45,6 +45,9 @@ pub struct RobotDriver {
     truth: Option<Reading>,
     /// When the newest Twist that was not a stop was sent.
     driving_since: Option<u64>,
+    /// A differential base drove backward last (its direction of travel is kept within a
+    /// margin).
+    backward: bool,
     /// The Twists sent lately, with when (oldest first): what the robot drives by after the
     /// report it made last.
     sent: std::collections::VecDeque<(u64, Twist)>,
@@ -65,6 +68,7 @@ impl RobotDriver {
             odometry: None,
             truth: None,
             driving_since: None,
+            backward: false,
             sent: std::collections::VecDeque::with_capacity(SENT_KEPT),
         }
     }
@@ -148,7 +152,10 @@ impl RobotDriver {
             return None;
         }
         let heading = self.odometry_at(now_ns)?.heading;
-        let twist = twist_for(dp, heading, &self.base, self.period_s);
+        let twist = twist_for(dp, heading, &self.base, self.period_s, self.backward);
+        if twist.linear.x != 0.0 {
+            self.backward = twist.linear.x < 0.0;
+        }
         self.driving_since = (twist != Twist::STOP).then_some(now_ns);
         self.sent(now_ns, twist);
         Some(twist)

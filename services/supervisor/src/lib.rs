@@ -368,6 +368,7 @@ impl<'a> Supervisor<'a> {
             .collect();
         outcome.faults = std::mem::take(&mut self.faults.records);
         outcome.warnings = uvs_report::outcome::warnings(&records);
+        outcome.fail_incomplete_starts(&records);
         Ok(PipelineOutcome { records, outcome })
     }
 

@@ -355,6 +355,7 @@ impl RunState {
         let mut errors = Vec::with_capacity(upto);
         let mut frames = Vec::new();
         let mut gaps = Gaps::default();
+        let mut start = uvs_report::StartRecord::default();
         let mut last_seq = None;
         // A tick without truth: the robot where it last was (its plant was down).
         let mut robot = Vec2::from(scenario.robot.start);
@@ -431,6 +432,7 @@ impl RunState {
                 })
             }
             let estimate = p.estimate.map(|e| e.unpack());
+            start.observe(k as u64, estimate.as_ref().map(|e| &e.phase));
             let command = p.command.map(|c| Vec2::from(c.dp));
             let executed = if !realtime {
                 // Lock-step executes every command, over the period after its tick.
@@ -485,6 +487,7 @@ impl RunState {
             summary,
             complete,
             gaps,
+            start,
             steal_ms: self
                 .steal_from
                 .zip(crate::steal::steal_ticks())

@@ -26,6 +26,28 @@ pub enum InitialJacobian<const M: usize, const N: usize> {
     Guess(SMatrix<f64, M, N>),
 }
 
+/// The bounds of the start: how long an exploratory move is commanded, and by when the start
+/// must have reached servoing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StartLimits {
+    /// A move is commanded (toward its goal, from the odometry) until the robot has made at
+    /// least half of it along its direction, or for this many ticks at most: a base that
+    /// cannot move sideways turns first, within its own turn limit.
+    pub move_ticks: u64,
+    /// The start fails ([`Phase::StartFailed`]) if it has not reached servoing by this tick,
+    /// counted from the run's first: no frame showed the robot, or its moves never spread.
+    pub max_ticks: u64,
+}
+
+impl Default for StartLimits {
+    fn default() -> Self {
+        Self {
+            move_ticks: 50,
+            max_ticks: 250,
+        }
+    }
+}
+
 /// Everything a [`DelayCompensator`] is configured with.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CompensatorConfig<const M: usize, const N: usize> {
@@ -43,6 +65,8 @@ pub struct CompensatorConfig<const M: usize, const N: usize> {
     pub tracking: TrackingConfig,
     /// The initial Jacobian.
     pub init: InitialJacobian<M, N>,
+    /// The bounds of the start.
+    pub start: StartLimits,
     /// Updates with ‖Δp‖ below this (mm) are skipped.
     pub min_step_mm: f64,
     /// Motion below `min_step_mm` adds up until it is enough for an update (off: each pair of
@@ -101,8 +125,9 @@ const CARRIED_PAIRS_PER_DIM: usize = 4;
 /// State of the exploratory initialisation.
 #[derive(Debug, Clone)]
 enum Init<const M: usize, const N: usize> {
-    /// A round of moves since tick `start`. `seen` holds the frames of it that showed the
-    /// robot, as (frame seq − start, robot), oldest first: those of the moves (0 … N) and the
+    /// A round of moves since tick `start` (`None`: no frame has shown the robot yet, and it
+    /// holds still). `seen` holds the frames of it that showed the robot, as (frame seq −
+    /// start, robot), oldest first: those of the moves' ticks (0 … end, see [`Moving`]) and the
     /// first one after them, which stands in for the moves' last if that one is lost (the robot
     /// holds still after its moves, and its odometry says where it was). `carried` holds the
     /// (Δp, Δf) pairs that earlier rounds saw but that did not span the motion space (a frame
@@ -111,8 +136,31 @@ enum Init<const M: usize, const N: usize> {
         start: Option<u64>,
         seen: Vec<(usize, SVector<f64, M>)>,
         carried: Vec<Pair<M, N>>,
+        moving: Moving<N>,
     },
     Done,
+    /// The start did not complete within [`StartLimits::max_ticks`]: hold still for good.
+    Failed,
+}
+
+/// Where a round of exploratory moves is: move `index` (N: all made) toward `goal`, commanded
+/// since tick `since` from the odometry's `from`; `end` is the tick (− start) the last move
+/// ended at, once it has.
+#[derive(Debug, Clone, Copy)]
+struct Moving<const N: usize> {
+    index: usize,
+    goal: Option<(SVector<f64, N>, SVector<f64, N>)>,
+    since: u64,
+    end: Option<usize>,
+}
+
+impl<const N: usize> Moving<N> {
+    const NEW: Self = Self {
+        index: 0,
+        goal: None,
+        since: 0,
+        end: None,
+    };
 }
 
 /// One (Δp, Δf) pair of the exploration: the odometry's and the image's change between two
@@ -219,6 +267,8 @@ pub struct DelayCompensator<const M: usize, const N: usize> {
     fit: JacobianFit<M, N>,
     target: TargetPredictor<M>,
     init: Init<M, N>,
+    /// Whether a frame has shown the robot yet: nothing moves before (sight before motion).
+    sighted: bool,
     /// The newest frame that showed the robot: (frame number, robot).
     last_robot: Option<(u64, SVector<f64, M>)>,
     /// The frame the next update's motion is measured from: the newest, or with
@@ -277,6 +327,7 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
                         start: None,
                         seen: Vec::with_capacity(N + 2),
                         carried: Vec::new(),
+                        moving: Moving::NEW,
                     },
                 )
             }
@@ -308,6 +359,7 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             fit: JacobianFit::new(config.fit),
             target: TargetPredictor::new(config.target),
             init,
+            sighted: false,
             last_robot: None,
             reference: None,
             last_seq: None,
@@ -357,21 +409,15 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         if crate::all_finite(&odometry.position) {
             self.odometry.push(*odometry);
         }
-        if let Init::Exploring {
-            start: start @ None,
-            ..
-        } = &mut self.init
-        {
-            *start = Some(k);
-        }
         let estimated = self.config.alignment == Alignment::Estimated;
         for frame in frames {
+            self.sighted |= frame.robot.is_some_and(|f| crate::all_finite(&f));
             if let Some(ages) = &mut self.ages {
                 let servoing = matches!(self.init, Init::Done);
                 let j = servoing.then(|| *self.base.jacobian());
                 let moves_from = match self.init {
                     Init::Exploring { start, .. } => start,
-                    Init::Done => None,
+                    Init::Done | Init::Failed => None,
                 };
                 ages.take(frame, k, j.as_ref(), moves_from, &self.odometry);
                 while let Some(f) = self.ages.as_mut().and_then(|a| a.pop_ready()) {
@@ -414,10 +460,13 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         if let Init::Exploring {
             start: Some(start),
             seen,
+            moving,
             ..
         } = &mut self.init
             && let Some(i) = frame.seq.checked_sub(*start).map(|i| i as usize)
-            && (i <= N || seen.last().is_none_or(|(last, _)| *last <= N))
+            && moving
+                .end
+                .is_none_or(|end| i <= end || seen.last().is_none_or(|(last, _)| *last <= end))
         {
             seen.push((i, f));
         }
@@ -500,8 +549,17 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
     }
 
     fn advance_init(&mut self, k: u64) -> Phase<N> {
-        if !matches!(self.config.init, InitialJacobian::Explore(_)) {
-            return Phase::Servo;
+        let limits = self.config.start;
+        let started = matches!(self.init, Init::Done) && self.sighted;
+        if !started && k >= limits.max_ticks {
+            // No sight of the robot, or moves that never spread, within the bound.
+            self.init = Init::Failed;
+        }
+        match self.init {
+            Init::Failed => return Phase::StartFailed,
+            _ if !self.sighted => return Phase::Hold,
+            Init::Done => return Phase::Servo,
+            Init::Exploring { .. } => {}
         }
         let moves = self.moves;
         let missed = match self.init {
@@ -510,30 +568,58 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             } => self.ages.as_ref().is_some_and(|a| a.missed_moves(start)),
             _ => false,
         };
+        let odometry_now = self.odometry.get(k);
+        let first_sight = self.last_robot.filter(|(s, _)| *s == k).map(|(_, f)| f);
         let Init::Exploring {
             start,
             seen,
             carried,
+            moving,
         } = &mut self.init
         else {
             return Phase::Servo;
         };
-        let start = *start.get_or_insert(k);
+        let start = *start.get_or_insert_with(|| {
+            // The round begins at the first sight; a frame of this very tick is its first.
+            if let Some(f) = first_sight {
+                seen.push((0, f));
+            }
+            k
+        });
         let i = k.saturating_sub(start) as usize;
-        if i < N {
-            return Phase::Explore(moves.column(i).into_owned());
+        // Each move toward its goal until the robot made half of it along its direction (by
+        // odometry), or for `move_ticks`: one tick for a base that moves as commanded.
+        while moving.index < N {
+            let Some(p) = odometry_now else {
+                return Phase::Hold;
+            };
+            let m = moves.column(moving.index).into_owned();
+            let (from, goal) = *moving.goal.get_or_insert_with(|| {
+                moving.since = k;
+                (p, p + m)
+            });
+            if k == moving.since {
+                return Phase::Explore(m);
+            }
+            let made = (p - from).dot(&m) / m.norm_squared();
+            if made < 0.5 && k - moving.since < limits.move_ticks {
+                return Phase::Explore(goal - p);
+            }
+            moving.index += 1;
+            moving.goal = None;
         }
-        // The frames of the moves: start + 0 … N, or, the last of them lost (a camera that
-        // skipped that exposure), the first one after it. Frames come in order, so those of the
-        // first N are seen[..N] if all came.
-        let complete = seen.len() > N && seen[N - 1].0 == N - 1;
+        let end = *moving.end.get_or_insert(i);
+        // The frames of the moves' ticks: start + 0 … end, or, the last of them lost (a camera
+        // that skipped that exposure), the first one after it. Frames come in order, so those
+        // of the first `end` ticks are seen[..end] if all came.
+        let complete = seen.len() > end && seen[end - 1].0 == end - 1;
         // Or the round is over without them: a frame missing once a newer one is in never
         // comes (lost, or it did not show the robot). Over once the moves' last or one after it
         // is in, or once nothing came within the longest delay, or once the frame ages'
         // estimator saw the round's frames miss a move. The pairs the round did see (two
         // moves merged into one across a lost frame) are kept.
-        let over = seen.last().is_some_and(|(last, _)| *last >= N)
-            || i > N + self.config.max_delay_ticks + 1
+        let over = seen.last().is_some_and(|(last, _)| *last >= end)
+            || i > end + self.config.max_delay_ticks + 1
             || missed;
         if !complete && !over {
             return Phase::Hold;
@@ -549,8 +635,8 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             })
             .collect();
         let aligned = round.len() + 1 == seen.len();
-        let j0 = if complete && aligned && carried.is_empty() {
-            // The paper's Ĵ₀ = ΔF·ΔP⁻¹ of the N moves.
+        let j0 = if complete && aligned && carried.is_empty() && end == N {
+            // The paper's Ĵ₀ = ΔF·ΔP⁻¹ of the N moves, one a tick.
             let mut df = SMatrix::<f64, M, N>::zeros();
             let mut dp = SMatrix::<f64, N, N>::zeros();
             for (c, (p, f)) in round.iter().take(N).enumerate() {
@@ -565,7 +651,8 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         } else {
             None
         };
-        // Otherwise every pair the rounds saw, in least squares.
+        // Otherwise every pair the rounds saw (a tick each while a move took several), in
+        // least squares.
         let mut pairs = std::mem::take(carried);
         if j0.is_none() {
             pairs.extend(round);
@@ -594,10 +681,14 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         if let Some((_, f)) = self.last_robot.filter(|(s, _)| *s == k) {
             seen.push((0, f));
         }
+        let mut moving = Moving::NEW;
+        moving.goal = self.odometry.get(k).map(|p| (p, p + self.moves.column(0)));
+        moving.since = k;
         self.init = Init::Exploring {
             start: Some(k),
             seen,
             carried,
+            moving,
         };
         Phase::Explore(self.moves.column(0).into_owned())
     }

@@ -38,7 +38,9 @@ mod tests;
 pub mod tracking;
 
 pub use age::{AgeConfig, Alignment, FrameAgeEstimator};
-pub use compensator::{CompensatorConfig, CompensatorError, DelayCompensator, InitialJacobian};
+pub use compensator::{
+    CompensatorConfig, CompensatorError, DelayCompensator, InitialJacobian, StartLimits,
+};
 pub use fit::{FitConfig, JacobianFit};
 pub use method::{Compensation, Method, UnknownMethod};
 pub use odometry::OdometryRing;

@@ -32,10 +32,14 @@ pub struct OdometryReading<const N: usize> {
 pub enum Phase<const N: usize> {
     /// Make this exploratory move (mm) to initialise Ĵ.
     Explore(SVector<f64, N>),
-    /// Hold still: waiting for the frames of the exploratory moves.
+    /// Hold still: no frame has shown the robot yet (sight before motion), or waiting for
+    /// the frames of the exploratory moves.
     Hold,
     /// Servo on the estimate.
     Servo,
+    /// Hold still for good: the start did not complete within its bound
+    /// ([`super::StartLimits::max_ticks`]); the run has failed.
+    StartFailed,
 }
 
 /// The estimator's output at tick k.

@@ -14,6 +14,7 @@ fn config(method: Method) -> CompensatorConfig<2, 2> {
         target: TargetConfig::default(),
         tracking: Default::default(),
         init: InitialJacobian::Explore(Matrix2::identity() * 20.0),
+        start: Default::default(),
         min_step_mm: 0.5,
         accumulate: false,
         max_delay_ticks: 8,
@@ -115,7 +116,7 @@ fn run_linear(method: Method, h: u64) -> (Estimate<2, 2>, Matrix2<f64>, Vector2<
         let a = k as f64 * 0.3;
         let dp = match e.phase {
             Phase::Explore(dp) => dp,
-            Phase::Hold => Vector2::zeros(),
+            Phase::Hold | Phase::StartFailed => Vector2::zeros(),
             Phase::Servo => Vector2::new(10.0 * a.cos(), 10.0 * a.sin()),
         };
         est = Some(e);
@@ -184,7 +185,7 @@ fn precompensation_predicts_the_current_image() {
         }
         p += match e.phase {
             Phase::Explore(dp) => dp,
-            Phase::Hold => Vector2::zeros(),
+            Phase::Hold | Phase::StartFailed => Vector2::zeros(),
             Phase::Servo => Vector2::new(8.0, 3.0 * (k as f64).sin()),
         };
     }
@@ -219,7 +220,7 @@ fn collinear_exploration_is_retried_with_a_turned_plan() {
         match e.phase {
             Phase::Explore(dp) if k < 2 => p += Vector2::new(dp.x, 0.0),
             Phase::Explore(dp) => p += dp,
-            Phase::Hold => {}
+            Phase::Hold | Phase::StartFailed => {}
             Phase::Servo => {
                 servo_at.get_or_insert(k);
             }
@@ -306,6 +307,7 @@ fn config_1d(method: Method, init: InitialJacobian<1, 1>) -> CompensatorConfig<1
         target: TargetConfig::default(),
         tracking: Default::default(),
         init,
+        start: Default::default(),
         min_step_mm: 0.5,
         accumulate: false,
         max_delay_ticks: 8,
@@ -345,7 +347,7 @@ fn run_1d(method: Method, h: u64) -> (DelayCompensator<1, 1>, Estimate<1, 1>, f6
         last = Some((e, p));
         p += match e.phase {
             Phase::Explore(dp) => dp.x,
-            Phase::Hold => 0.0,
+            Phase::Hold | Phase::StartFailed => 0.0,
             Phase::Servo => 10.0,
         };
     }
@@ -464,27 +466,26 @@ fn the_fit_extrapolates_a_jacobian_linear_in_p_and_holds_beyond_its_limit() {
     assert!((far - held).norm() < 1e-12, "{far} vs {held}");
 }
 
-/// Runs an exploration on the linear camera of [`run_linear`] with h = 2, the robot executing
-/// each commanded move through `execute(k, dp)`; returns every tick's phase.
-fn explore_with(
-    ticks: u64,
-    frames_arrive: bool,
-    execute: impl FnMut(u64, Vector2<f64>) -> Vector2<f64>,
-) -> Vec<Phase<2>> {
-    explore_losing(ticks, |_| !frames_arrive, execute).0
-}
-
 /// The true Jacobian of [`explore_losing`]'s camera.
 const EXPLORED_J: Matrix2<f64> = Matrix2::new(0.5, 0.1, -0.05, -0.4);
 
-/// [`explore_with`], the frames of the seqs for which `lost` holds never delivered; also
-/// returns Ĵ₀, the base Jacobian of the first tick that servos.
+/// Runs an exploration on [`EXPLORED_J`] with h = 2, the frames of the seqs for which `lost`
+/// holds never delivered, the robot executing each commanded move through `execute(k, dp)`;
+/// returns every tick's phase and Ĵ₀, the base Jacobian of the first tick that servos.
 fn explore_losing(
     ticks: u64,
     lost: impl Fn(u64) -> bool,
     execute: impl FnMut(u64, Vector2<f64>) -> Vector2<f64>,
 ) -> (Vec<Phase<2>>, Option<Matrix2<f64>>) {
-    let frame = |k: u64, poses: &[Vector2<f64>]| {
+    explore(config(Method::Paper), ticks, linear_frames(lost), execute)
+}
+
+/// The frames of [`explore_losing`]: at tick k the frame of k − 2 on [`EXPLORED_J`], unless
+/// `lost` holds for its seq.
+fn linear_frames(
+    lost: impl Fn(u64) -> bool,
+) -> impl Fn(u64, &[Vector2<f64>]) -> Option<FrameFeatures<2>> {
+    move |k, poses| {
         let s = k.checked_sub(2).filter(|&s| !lost(s))?;
         Some(FrameFeatures {
             seq: s,
@@ -492,8 +493,7 @@ fn explore_losing(
             target: None,
             arrival: None,
         })
-    };
-    explore(config(Method::Paper), ticks, frame, execute)
+    }
 }
 
 /// Runs an exploration on the linear camera [`EXPLORED_J`]: at tick k the compensator takes
@@ -526,19 +526,41 @@ fn explore(
     (phases, j0)
 }
 
-/// The moves actually made must span the plane with σ_min/σ_max of ΔP at least 1/10: moves of
-/// (20, 0) and (0, 1.9) (ratio 0.095) are refused and explored again with the plan turned by
-/// 45°, i.e. (20, 0)·R = (14.14, 14.14) and (0, 20)·R = (−14.14, 14.14); (0, 2.1) (0.105) is
-/// taken and the robot servos once the second move's frame is in (tick 2 + h = 4).
+/// The moves actually made must span the plane with σ_min/σ_max of ΔP at least 1/10. Frames
+/// come from tick 2 (h = 2): the robot holds still until then (sight before motion). A robot
+/// that can move 1.9 mm in y at most (`move_ticks` 2): move (0, 20) at tick 3 makes 1.9 mm,
+/// the rest (0, 18.1) is commanded at tick 4 and not made, the move ends at tick 5, and the
+/// round's pairs (20, 0), (0, 1.9), (0, 0) (ratio 0.095) are refused once frame 5 is in (tick 7):
+/// explored again with the plan turned by 45°, i.e. (20, 0)·R = (14.14, 14.14) and
+/// (0, 20)·R = (−14.14, 14.14). With 2.1 mm (0.105) it is taken: the robot servos at tick 7.
 #[test]
 fn exploratory_moves_must_span_a_tenth_and_a_refused_plan_turns_by_45_degrees() {
-    let short_y =
-        |y: f64| move |k: u64, dp: Vector2<f64>| if k == 1 { Vector2::new(0.0, y) } else { dp };
-    let refused = explore_with(12, true, short_y(1.9));
-    assert_eq!(refused[0], Phase::Explore(Vector2::new(20.0, 0.0)));
-    assert_eq!(refused[1], Phase::Explore(Vector2::new(0.0, 20.0)));
+    let capped = |cap: f64| {
+        let mut y = 0.0f64;
+        move |_: u64, dp: Vector2<f64>| {
+            let dy = dp.y.clamp(-cap - y, cap - y);
+            y += dy;
+            Vector2::new(dp.x, dy)
+        }
+    };
+    let config = CompensatorConfig {
+        start: StartLimits {
+            move_ticks: 2,
+            ..Default::default()
+        },
+        ..config(Method::Paper)
+    };
+    let (refused, _) = explore(config.clone(), 12, linear_frames(|_| false), capped(1.9));
+    assert_eq!(&refused[..2], &[Phase::Hold; 2], "no motion before a frame");
+    assert_eq!(refused[2], Phase::Explore(Vector2::new(20.0, 0.0)));
+    assert_eq!(refused[3], Phase::Explore(Vector2::new(0.0, 20.0)));
+    assert!(
+        matches!(refused[4], Phase::Explore(dp) if (dp - Vector2::new(0.0, 18.1)).norm() < 1e-9),
+        "{:?}",
+        refused[4]
+    );
     assert_eq!(
-        &refused[2..4],
+        &refused[5..7],
         &[Phase::Hold, Phase::Hold],
         "waiting for the frames"
     );
@@ -547,65 +569,113 @@ fn exploratory_moves_must_span_a_tenth_and_a_refused_plan_turns_by_45_degrees() 
         Phase::Explore(dp) => (dp - want).norm() < 1e-12,
         _ => false,
     };
-    assert!(turned(&refused[4], Vector2::new(r, r)), "{:?}", refused[4]);
-    assert!(turned(&refused[5], Vector2::new(-r, r)), "{:?}", refused[5]);
-    let taken = explore_with(12, true, short_y(2.1));
-    assert_eq!(&taken[2..4], &[Phase::Hold, Phase::Hold]);
-    assert_eq!(taken[4], Phase::Servo, "{taken:?}");
+    assert!(turned(&refused[7], Vector2::new(r, r)), "{:?}", refused[7]);
+    let (taken, _) = explore(config, 12, linear_frames(|_| false), capped(2.1));
+    assert_eq!(&taken[5..7], &[Phase::Hold, Phase::Hold]);
+    assert_eq!(taken[7], Phase::Servo, "{taken:?}");
 }
 
-/// Frames of the exploratory moves that never come: the compensator holds for
-/// N + max_delay_ticks + 1 = 11 ticks after starting (ticks 2 … 11) and explores again at 12.
+/// No frame ever shows the robot: it never moves, and the start fails at `max_ticks`.
+/// Frames that stop after the first (seq 2, in at tick 4): the compensator holds for
+/// end + max_delay_ticks + 1 = 11 ticks after the moves began (ticks 4 … 13) and explores
+/// again at 14.
 #[test]
-fn exploration_restarts_when_its_frames_never_come() {
-    let phases = explore_with(14, false, |_, dp| dp);
-    assert!(matches!(phases[0], Phase::Explore(_)));
-    assert!(matches!(phases[1], Phase::Explore(_)));
-    for (k, phase) in phases.iter().enumerate().take(12).skip(2) {
+fn no_frame_no_motion_and_a_round_restarts_when_its_frames_never_come() {
+    let config = CompensatorConfig {
+        start: StartLimits {
+            max_ticks: 30,
+            ..Default::default()
+        },
+        ..config(Method::Paper)
+    };
+    let (phases, _) = explore(config, 40, linear_frames(|_| true), |_, dp| dp);
+    assert!(phases[..30].iter().all(|p| *p == Phase::Hold), "{phases:?}");
+    assert!(
+        phases[30..].iter().all(|p| *p == Phase::StartFailed),
+        "{phases:?}"
+    );
+    let (phases, _) = explore_losing(16, |s| s > 2, |_, dp| dp);
+    assert!(matches!(phases[2], Phase::Explore(_)));
+    assert!(matches!(phases[3], Phase::Explore(_)));
+    for (k, phase) in phases.iter().enumerate().take(14).skip(4) {
         assert_eq!(*phase, Phase::Hold, "tick {k}");
     }
-    assert!(matches!(phases[12], Phase::Explore(_)), "{:?}", phases[12]);
+    assert!(matches!(phases[14], Phase::Explore(_)), "{:?}", phases[14]);
 }
 
-/// A frame of the exploratory moves lost (frame 1, of ticks 0 … 2): once the moves' last is in
-/// (frame 2, at tick 4), the lost one can never come (frames come in order), and a round of
-/// moves starts at once rather than after the longest delay (tick 12); its frames come, and the
-/// robot servos once its last is in (frame 6 at tick 8).
+/// A frame of the exploratory moves lost (frame 3, of ticks 2 … 4): once the moves' last is in
+/// (frame 4, at tick 6), the lost one can never come (frames come in order), and a round of
+/// moves starts at once rather than after the longest delay; its frames come, and the
+/// robot servos once its last is in (frame 8 at tick 10).
 #[test]
 fn exploration_restarts_as_soon_as_one_of_its_frames_is_known_lost() {
-    let (phases, _) = explore_losing(12, |s| s == 1, |_, dp| dp);
-    assert!(matches!(phases[0], Phase::Explore(_)));
-    assert!(matches!(phases[1], Phase::Explore(_)));
-    for (k, phase) in phases.iter().enumerate().take(4).skip(2) {
+    let (phases, _) = explore_losing(14, |s| s == 3, |_, dp| dp);
+    assert!(matches!(phases[2], Phase::Explore(_)));
+    assert!(matches!(phases[3], Phase::Explore(_)));
+    for (k, phase) in phases.iter().enumerate().take(6).skip(4) {
         assert_eq!(*phase, Phase::Hold, "tick {k}");
     }
-    assert!(matches!(phases[4], Phase::Explore(_)), "{:?}", phases[4]);
-    assert!(matches!(phases[5], Phase::Explore(_)), "{:?}", phases[5]);
-    assert_eq!(&phases[6..8], &[Phase::Hold, Phase::Hold], "{phases:?}");
-    assert_eq!(phases[8], Phase::Servo, "{phases:?}");
+    assert!(matches!(phases[6], Phase::Explore(_)), "{:?}", phases[6]);
+    assert!(matches!(phases[7], Phase::Explore(_)), "{:?}", phases[7]);
+    assert_eq!(&phases[8..10], &[Phase::Hold, Phase::Hold], "{phases:?}");
+    assert_eq!(phases[10], Phase::Servo, "{phases:?}");
 }
 
-/// The frame of the moves' last tick lost (frame 2, of ticks 0 … 2; a camera that skipped that
-/// exposure): the robot holds still after its moves, so the first frame after it (frame 3, in
-/// at tick 5) shows it where frame 2 would have, and with the odometry of tick 3 it completes
-/// the pair: the robot servos at tick 5 with the exact Ĵ₀, without exploring again. Frames 2
-/// and 3 both lost: frame 4 stands in (tick 6). Every frame from 2 on lost: explored again once
-/// the longest delay is over (N + max_delay_ticks + 1 = 11 ticks after the start, tick 12).
+/// The frame of the moves' last tick lost (frame 4, of ticks 2 … 4; a camera that skipped that
+/// exposure): the robot holds still after its moves, so the first frame after it (frame 5, in
+/// at tick 7) shows it where frame 4 would have, and with the odometry of tick 5 it completes
+/// the pair: the robot servos at tick 7 with the exact Ĵ₀, without exploring again. Frames 4
+/// and 5 both lost: frame 6 stands in (tick 8). Every frame from 4 on lost: explored again once
+/// the longest delay is over (N + max_delay_ticks + 1 = 11 ticks after the start, tick 14).
 #[test]
 fn the_moves_last_frame_lost_is_stood_in_for_by_the_next() {
-    let (phases, j0) = explore_losing(12, |s| s == 2, |_, dp| dp);
-    assert_eq!(&phases[2..5], &[Phase::Hold; 3], "{phases:?}");
-    assert_eq!(phases[5], Phase::Servo, "{phases:?}");
+    let (phases, j0) = explore_losing(14, |s| s == 4, |_, dp| dp);
+    assert_eq!(&phases[4..7], &[Phase::Hold; 3], "{phases:?}");
+    assert_eq!(phases[7], Phase::Servo, "{phases:?}");
     let j0 = j0.expect("a Ĵ₀");
     assert!((j0 - EXPLORED_J).norm() < 1e-12, "{j0} vs {EXPLORED_J}");
-    let (phases, j0) = explore_losing(12, |s| s == 2 || s == 3, |_, dp| dp);
-    assert_eq!(&phases[2..6], &[Phase::Hold; 4], "{phases:?}");
-    assert_eq!(phases[6], Phase::Servo, "{phases:?}");
+    let (phases, j0) = explore_losing(14, |s| s == 4 || s == 5, |_, dp| dp);
+    assert_eq!(&phases[4..8], &[Phase::Hold; 4], "{phases:?}");
+    assert_eq!(phases[8], Phase::Servo, "{phases:?}");
     let j0 = j0.expect("a Ĵ₀");
     assert!((j0 - EXPLORED_J).norm() < 1e-12, "{j0} vs {EXPLORED_J}");
-    let (phases, _) = explore_losing(14, |s| s >= 2, |_, dp| dp);
-    assert_eq!(&phases[2..12], &[Phase::Hold; 10], "{phases:?}");
-    assert!(matches!(phases[12], Phase::Explore(_)), "{phases:?}");
+    let (phases, _) = explore_losing(16, |s| s >= 4, |_, dp| dp);
+    assert_eq!(&phases[4..14], &[Phase::Hold; 10], "{phases:?}");
+    assert!(matches!(phases[14], Phase::Explore(_)), "{phases:?}");
+}
+
+/// A base that cannot move sideways (a unicycle at 6° a tick, facing +y): each move is
+/// commanded over several ticks toward its goal until half of it is made along its direction,
+/// the round's every pair goes into a least-squares Ĵ₀, and the start completes: exact for
+/// this linear camera, within 40 ticks.
+#[test]
+fn a_base_that_turns_slowly_completes_its_start() {
+    use crate::drive::{UnicycleLimits, unicycle_step};
+    let limits = UnicycleLimits {
+        max_speed_mm: 32.0,
+        max_turn_rad: 6f64.to_radians(),
+    };
+    let (mut heading, mut backward) = (std::f64::consts::FRAC_PI_2, false);
+    let (phases, j0) = explore_losing(
+        60,
+        |_| false,
+        |_, dp| {
+            let Some(step) = unicycle_step(heading, &dp, &limits, backward) else {
+                return Vector2::zeros();
+            };
+            let moved = step.displacement(heading);
+            heading += step.turn_rad;
+            backward = step.forward_mm < 0.0;
+            moved
+        },
+    );
+    let servo = phases
+        .iter()
+        .position(|p| *p == Phase::Servo)
+        .expect("servos");
+    assert!(servo < 40, "{phases:?}");
+    let j0 = j0.expect("a Ĵ₀");
+    assert!((j0 - EXPLORED_J).norm() < 1e-9, "{j0} vs {EXPLORED_J}");
 }
 
 /// Real time, frame ages estimated: the frame of capture c arrives at c + 2.4 (taken at tick
@@ -627,56 +697,60 @@ fn explore_timed(ticks: u64, shows: impl Fn(u64) -> u64) -> (Vec<Phase<2>>, Opti
     explore(config, ticks, frame, |_, dp| dp)
 }
 
-/// Real time, ages estimated, the exposure of tick 1 made before the robot's tick (a stale
-/// frame: it shows the start pose), so the frames show the two moves as one step. The robot
-/// holds after its moves, so a second still frame after that step (frame 4, taken at tick 7)
-/// tells the round missed: another starts at once, not once the longest delay is over
-/// (N + max_delay_ticks + 1 = 11 ticks after the start), and its frames (in at ticks 10 … 12)
-/// lock the ages and give the exact Ĵ₀ at tick 12. Every frame on time: servo at tick 5.
+/// Real time, ages estimated: the first frame is taken at tick 3, so the moves are made at
+/// ticks 3 and 4; the exposure of tick 4 made before the robot's tick (a stale frame: it shows
+/// the pose of tick 3), so the frames show the two moves as one step. The robot holds after its
+/// moves, so a second still frame after that step (frame 6, taken at tick 9) tells the
+/// round missed: another starts at tick 10, not once the longest delay is over, and its frames
+/// lock the ages and give the exact Ĵ₀. Every frame on time: servo at tick 8.
 #[test]
 fn a_round_whose_frames_miss_a_move_is_explored_again_at_once() {
-    let (phases, j0) = explore_timed(16, |c| if c == 1 { 0 } else { c });
-    assert_eq!(&phases[2..7], &[Phase::Hold; 5], "{phases:?}");
-    assert!(matches!(phases[7], Phase::Explore(_)), "{phases:?}");
-    assert!(matches!(phases[8], Phase::Explore(_)), "{phases:?}");
-    assert_eq!(&phases[9..12], &[Phase::Hold; 3], "{phases:?}");
-    assert_eq!(phases[12], Phase::Servo, "{phases:?}");
+    let (phases, j0) = explore_timed(20, |c| if c == 4 { 3 } else { c });
+    assert_eq!(&phases[..3], &[Phase::Hold; 3], "{phases:?}");
+    assert!(matches!(phases[3], Phase::Explore(_)), "{phases:?}");
+    assert!(matches!(phases[4], Phase::Explore(_)), "{phases:?}");
+    assert_eq!(&phases[5..10], &[Phase::Hold; 5], "{phases:?}");
+    assert!(matches!(phases[10], Phase::Explore(_)), "{phases:?}");
+    assert!(matches!(phases[11], Phase::Explore(_)), "{phases:?}");
+    assert_eq!(&phases[12..15], &[Phase::Hold; 3], "{phases:?}");
+    assert_eq!(phases[15], Phase::Servo, "{phases:?}");
     let j0 = j0.expect("a Ĵ₀");
     assert!((j0 - EXPLORED_J).norm() < 1e-12, "{j0} vs {EXPLORED_J}");
-    let (phases, j0) = explore_timed(8, |c| c);
-    assert_eq!(phases[5], Phase::Servo, "{phases:?}");
+    let (phases, j0) = explore_timed(10, |c| c);
+    assert_eq!(phases[8], Phase::Servo, "{phases:?}");
     assert!((j0.expect("a Ĵ₀") - EXPLORED_J).norm() < 1e-12);
 }
 
 /// A lost frame before the moves' last merges two moves into one pair, which alone does not
 /// span the plane: a round of moves starts again, and the pairs the first one did see join the
 /// next one's, whose plan is turned so that losing any one of its frames still leaves pairs
-/// that span. Frame 0 lost: round 1 sees (1→2) = m₁ = (0, 20) only, is over once frame 2 is in
-/// (tick 4), and round 2 (ticks 4, 5; turned by 135°, as 45° would move along m₁ should its
-/// frame 1 be lost) completes at tick 8 with the least-squares Ĵ₀ of both rounds' pairs, exact
-/// for this linear camera. Frames 1 and 5 lost, one in each round: round 1 sees (0→2) = m₀ + m₁,
-/// round 2 (4→6) = m₀' + m₁': together they span, and the robot servos at tick 8 rather than
+/// that span. The moves are made at ticks 2 and 3 (the first frame is in at tick 2). Frame 2
+/// lost: round 1 sees (3→4) = m₁ = (0, 20) only, is over once frame 4 is in (tick 6), and
+/// round 2 (ticks 6, 7; turned by 135°, as 45° would move along m₁ should its frame 1 be lost)
+/// completes at tick 10 with the least-squares Ĵ₀ of both rounds' pairs, exact for this linear
+/// camera. Frames 3 and 7 lost, one in each round: round 1 sees (2→4) = m₀ + m₁, round 2
+/// (6→8) = m₀' + m₁': together they span, and the robot servos at tick 10 rather than
 /// exploring a third time.
 #[test]
 fn a_round_with_a_lost_frame_carries_its_pairs_into_the_next() {
-    let (phases, j0) = explore_losing(14, |s| s == 0, |_, dp| dp);
+    let (phases, j0) = explore_losing(16, |s| s == 2, |_, dp| dp);
     let r = 20.0 * std::f64::consts::FRAC_1_SQRT_2;
-    assert_eq!(&phases[2..4], &[Phase::Hold; 2], "{phases:?}");
+    assert_eq!(&phases[4..6], &[Phase::Hold; 2], "{phases:?}");
     assert!(
-        matches!(phases[4], Phase::Explore(dp) if (dp - Vector2::new(-r, r)).norm() < 1e-12),
+        matches!(phases[6], Phase::Explore(dp) if (dp - Vector2::new(-r, r)).norm() < 1e-12),
         "{phases:?}"
     );
-    assert!(matches!(phases[5], Phase::Explore(_)), "{phases:?}");
-    assert_eq!(&phases[6..8], &[Phase::Hold; 2], "{phases:?}");
-    assert_eq!(phases[8], Phase::Servo, "{phases:?}");
+    assert!(matches!(phases[7], Phase::Explore(_)), "{phases:?}");
+    assert_eq!(&phases[8..10], &[Phase::Hold; 2], "{phases:?}");
+    assert_eq!(phases[10], Phase::Servo, "{phases:?}");
     let j0 = j0.expect("a Ĵ₀");
     assert!((j0 - EXPLORED_J).norm() < 1e-12, "{j0} vs {EXPLORED_J}");
 
-    let (phases, j0) = explore_losing(14, |s| s == 1 || s == 5, |_, dp| dp);
-    assert!(matches!(phases[4], Phase::Explore(_)), "{phases:?}");
-    assert!(matches!(phases[5], Phase::Explore(_)), "{phases:?}");
-    assert_eq!(&phases[6..8], &[Phase::Hold; 2], "{phases:?}");
-    assert_eq!(phases[8], Phase::Servo, "{phases:?}");
+    let (phases, j0) = explore_losing(16, |s| s == 3 || s == 7, |_, dp| dp);
+    assert!(matches!(phases[6], Phase::Explore(_)), "{phases:?}");
+    assert!(matches!(phases[7], Phase::Explore(_)), "{phases:?}");
+    assert_eq!(&phases[8..10], &[Phase::Hold; 2], "{phases:?}");
+    assert_eq!(phases[10], Phase::Servo, "{phases:?}");
     let j0 = j0.expect("a Ĵ₀");
     assert!((j0 - EXPLORED_J).norm() < 1e-12, "{j0} vs {EXPLORED_J}");
 }
