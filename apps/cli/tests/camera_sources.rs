@@ -7,7 +7,8 @@
 //!   servos as the renderer does; the stream dropped and restored mid-run is reconnected, its
 //!   gap counted, and the run completes; a stream full of garbage (truncated JPEGs, a wrong
 //!   boundary, a 50 MB part, parts that are not JPEGs or not of the frame's size) is counted and
-//!   skipped with warnings, never a crash.
+//!   skipped with warnings, never a crash (no part shows a marker: the robot never moves and
+//!   the run fails for its start).
 
 mod common;
 
@@ -260,6 +261,17 @@ fn stream_prefix(tag: &str) -> String {
 /// `uvs run` (real time, rendered frames, `camera.source = mjpeg` on loopback `port`) with
 /// `args`; `beside` runs while it does (it may start the stream's server).
 fn stream_run(tag: &str, port: u16, args: &[&str], beside: impl FnOnce(&str)) -> StreamRun {
+    stream_run_ending(tag, port, args, beside, 0)
+}
+
+/// [`stream_run`], `uvs run` ending with exit status `code`.
+fn stream_run_ending(
+    tag: &str,
+    port: u16,
+    args: &[&str],
+    beside: impl FnOnce(&str),
+    code: i32,
+) -> StreamRun {
     // One real-time pipeline (and its camera) at a time: on 2 cores, more would each be late.
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = tmp(&format!("mjpeg-{tag}"));
@@ -291,7 +303,7 @@ fn stream_run(tag: &str, port: u16, args: &[&str], beside: impl FnOnce(&str)) ->
     beside(&prefix);
     let status = run.wait().expect("uvs run ends");
     let stderr = strip_ansi(&reader.join().expect("stderr read"));
-    assert!(status.success(), "uvs run: {status}\n{stderr}");
+    assert_eq!(status.code(), Some(code), "uvs run: {status}\n{stderr}");
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
             .expect("json");
@@ -550,15 +562,24 @@ fn garbage_on_the_stream_is_counted_and_skipped_never_a_crash() {
     let port = free_port();
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let camera = garbage_camera(port, stop.clone());
-    let r = stream_run(
+    // No part shows a marker: the robot never moves, and the run fails for its start.
+    let r = stream_run_ending(
         "garbage",
         port,
         &["--seeds", "1", "--method", "paper"],
         |_| {},
+        1,
     );
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     camera.join().expect("garbage camera");
-    assert_eq!(r.summary["status"], "complete", "{}", r.stderr);
+    assert_eq!(r.summary["status"], "failed", "{}", r.stderr);
+    assert!(
+        r.summary["reason"]
+            .as_str()
+            .is_some_and(|w| w.contains("start did not complete")),
+        "{}",
+        r.summary["reason"]
+    );
     assert_eq!(
         r.summary["faults"].as_array().map(Vec::len),
         Some(0),
