@@ -516,7 +516,7 @@ fn a_killed_supervisor_takes_its_services_along_and_the_next_run_cleans_up() {
         "--method",
         "paper",
         "--set",
-        "run.steps=5",
+        "run.steps=12", // the start servos from tick 2h + 2 = 6 at the earliest
         "--prefix",
         &prefix,
         "--out",
