@@ -253,16 +253,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         started.elapsed().as_secs_f64(),
         out.display()
     );
-    match outcome.status {
-        BatchStatus::Complete => Ok(()),
-        status => Err(EndedEarly {
-            status,
-            reason: outcome.reason.unwrap_or_default(),
-            finished: records.iter().filter(|r| r.complete).count(),
-            out,
-        }
-        .into()),
-    }
+    EndedEarly::unless_complete(outcome, records.iter().filter(|r| r.complete).count(), out)
 }
 
 /// Can `path` be written? Checked before anything starts (the recorder writes it later): a
@@ -294,6 +285,27 @@ pub struct EndedEarly {
     pub finished: usize,
     /// Where the outputs are.
     pub out: PathBuf,
+}
+
+impl EndedEarly {
+    /// `Ok` for a batch that ended complete, else how it ended, with the `finished` runs'
+    /// outputs in `out`.
+    pub fn unless_complete(
+        outcome: uvs_report::BatchOutcome,
+        finished: usize,
+        out: PathBuf,
+    ) -> Result<()> {
+        match outcome.status {
+            BatchStatus::Complete => Ok(()),
+            status => Err(EndedEarly {
+                status,
+                reason: outcome.reason.unwrap_or_default(),
+                finished,
+                out,
+            }
+            .into()),
+        }
+    }
 }
 
 /// Another host's part of a pipeline ended before the supervisor's host said `EXIT` (exit

@@ -113,16 +113,7 @@ pub fn sim(args: SimArgs) -> Result<()> {
         let n = write_frames(dir, &scenario, &methods)?;
         println!("wrote {n} frames under {}", dir.display());
     }
-    match outcome.status {
-        uvs_report::BatchStatus::Complete => Ok(()),
-        status => Err(crate::run::EndedEarly {
-            status,
-            reason: outcome.reason.unwrap_or_default(),
-            finished: records.len(),
-            out,
-        }
-        .into()),
-    }
+    crate::run::EndedEarly::unless_complete(outcome, records.len(), out)
 }
 
 pub fn parse_delays(spec: &str) -> Result<Vec<i64>> {

@@ -568,8 +568,11 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
             } => self.ages.as_ref().is_some_and(|a| a.missed_moves(start)),
             _ => false,
         };
+        if matches!(self.init, Init::Exploring { start: None, .. }) {
+            // The first round begins at the first sight, as every later one does.
+            return self.restart_exploration(k, Vec::new());
+        }
         let odometry_now = self.odometry.get(k);
-        let first_sight = self.last_robot.filter(|(s, _)| *s == k).map(|(_, f)| f);
         let Init::Exploring {
             start,
             seen,
@@ -579,13 +582,7 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         else {
             return Phase::Servo;
         };
-        let start = *start.get_or_insert_with(|| {
-            // The round begins at the first sight; a frame of this very tick is its first.
-            if let Some(f) = first_sight {
-                seen.push((0, f));
-            }
-            k
-        });
+        let start = start.unwrap_or(k);
         let i = k.saturating_sub(start) as usize;
         // Each move toward its goal until the robot made half of it along its direction (by
         // odometry), or for `move_ticks`: one tick for a base that moves as commanded.
@@ -681,9 +678,11 @@ impl<const M: usize, const N: usize> DelayCompensator<M, N> {
         if let Some((_, f)) = self.last_robot.filter(|(s, _)| *s == k) {
             seen.push((0, f));
         }
-        let mut moving = Moving::NEW;
-        moving.goal = self.odometry.get(k).map(|p| (p, p + self.moves.column(0)));
-        moving.since = k;
+        let moving = Moving {
+            goal: self.odometry.get(k).map(|p| (p, p + self.moves.column(0))),
+            since: k,
+            ..Moving::NEW
+        };
         self.init = Init::Exploring {
             start: Some(k),
             seen,
