@@ -82,6 +82,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "scripts"))
 from fake_robot import Odometry, Twist, odometry  # noqa: E402  (the ROS 2 types, as uvs's tests use)
+import dds  # noqa: E402  (world/dds.py)
 
 # The base (world/pioneer.urdf): nominal wheel radius and track, m.
 WHEEL_RADIUS = 0.0975
@@ -595,24 +596,11 @@ class Base:
 
 
 def dds_endpoints(args):
-    """A participant with ROS 2's default QoS (reliable, keep last 10): the Twist reader and a
-    wait set on it, the odometry writer, and the truth writer when --publish-truth."""
-    from cyclonedds.core import InstanceState, Policy, Qos, ReadCondition, SampleState, ViewState, WaitSet
-    from cyclonedds.domain import DomainParticipant
-    from cyclonedds.pub import DataWriter
-    from cyclonedds.sub import DataReader
-    from cyclonedds.topic import Topic
-    from cyclonedds.util import duration
-
-    participant = DomainParticipant(args.domain)
-    qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(10))
-    twists = DataReader(participant, Topic(participant, "rt" + args.cmd_vel, Twist), qos=qos)
-    waitset = WaitSet(participant)
-    waitset.attach(ReadCondition(twists, SampleState.Any | ViewState.Any | InstanceState.Any))
-    odom = DataWriter(participant, Topic(participant, "rt" + args.odom, Odometry), qos=qos)
-    truth = None
-    if args.publish_truth:
-        truth = DataWriter(participant, Topic(participant, "rt" + args.truth_topic, Odometry), qos=qos)
+    """The Twist reader and a wait set on it, the odometry writer, and the truth writer when
+    --publish-truth (world/dds.py)."""
+    truth = (args.truth_topic, Odometry) if args.publish_truth else None
+    participant, twists, waitset, (odom, truth) = dds.endpoints(
+        args.domain, (args.cmd_vel, Twist), [(args.odom, Odometry), truth])
     return participant, twists, waitset, odom, truth
 
 

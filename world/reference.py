@@ -44,6 +44,7 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "scripts"))
 from fake_robot import Odometry, Twist, Vector3  # noqa: E402
+import dds  # noqa: E402  (world/dds.py)
 
 
 def wrap(a):
@@ -276,22 +277,11 @@ def parser():
 def main(argv):
     args = parser().parse_args(argv)
 
-    from cyclonedds.core import InstanceState, Policy, Qos, ReadCondition, SampleState, ViewState, WaitSet
-    from cyclonedds.domain import DomainParticipant
-    from cyclonedds.pub import DataWriter
-    from cyclonedds.sub import DataReader
-    from cyclonedds.topic import Topic
-    from cyclonedds.util import duration
-
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-    participant = DomainParticipant(args.domain)
-    qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(10))
-    truth = DataReader(participant, Topic(participant, "rt" + args.truth_topic, Odometry), qos=qos)
-    waitset = WaitSet(participant)
-    waitset.attach(ReadCondition(truth, SampleState.Any | ViewState.Any | InstanceState.Any))
-    cmd_w = DataWriter(participant, Topic(participant, "rt" + args.cmd_vel, Twist), qos=qos)
+    participant, truth, waitset, (cmd_w,) = dds.endpoints(
+        args.domain, (args.truth_topic, Odometry), [(args.cmd_vel, Twist)])
     log = open(args.log, "w", buffering=1 << 16) if args.log else None
     rt_off = min((time.time_ns() - time.monotonic_ns()) for _ in range(20))
     ref = Reference(args)
