@@ -5,7 +5,10 @@
 //! base may extend another. [`read_layered`] reads the chain and lays each file over its base:
 //! a key the file sets replaces the base's, tables merge key by key, and a table whose `kind`
 //! differs from the base's (another plant, path or initial Jacobian) replaces the base's whole,
-//! since its other keys belong to the other variant; a quantity stated in other units than the
+//! since its other keys belong to the other variant; a table that says `merge = false`
+//! replaces the base's whole too, which is how a config drops a key its base sets (the ROS 2
+//! plant's `truth`: `plant = { merge = false, kind = "ros2", ... }` without it; every SCHED_FIFO
+//! priority: `fifo_priority = { merge = false }`); a quantity stated in other units than the
 //! base's ([`crate::units`]) replaces the base's spelling of it. A base that cannot be read and a chain
 //! that comes back to a file are one-line errors. Overrides are applied after the chain.
 
@@ -91,17 +94,23 @@ pub fn read_layered(path: &Path) -> Result<toml::Table, ConfigError> {
     Ok(layered)
 }
 
+/// The key of a table that replaces its base's whole rather than merging with it
+/// (`merge = false`); it is taken out before the scenario is read.
+pub const MERGE: &str = "merge";
+
 /// Lays `over` on `base`: its keys replace the base's, tables merge key by key, and a table of
-/// another `kind` replaces the base's whole. A key with a twin in other units
+/// another `kind`, or one that says `merge = false`, replaces the base's whole. A key with a
+/// twin in other units
 /// ([`crate::units`]) drops the base's twin: the quantity stated last wins, in either unit.
 pub fn lay_over(base: &mut toml::Table, over: toml::Table) {
     lay_over_at(base, over, "")
 }
 
 fn lay_over_at(base: &mut toml::Table, over: toml::Table, path: &str) {
-    for (key, value) in over {
+    for (key, mut value) in over {
+        let merges = take_merge(&mut value);
         match (base.get_mut(&key), value) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) if same_kind(b, &o) => {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) if merges && same_kind(b, &o) => {
                 let inner = if path.is_empty() {
                     key.clone()
                 } else {
@@ -109,12 +118,39 @@ fn lay_over_at(base: &mut toml::Table, over: toml::Table, path: &str) {
                 };
                 lay_over_at(b, o, &inner)
             }
-            (_, value) => {
+            (_, mut value) => {
+                strip_merge(&mut value);
                 if let Some(twin) = crate::units::twin_of(path, &key) {
                     base.remove(twin);
                 }
                 base.insert(key, value);
             }
+        }
+    }
+}
+
+/// Takes the [`MERGE`] key out of `value`: whether it merges with its base's (true unless it
+/// says `merge = false`).
+fn take_merge(value: &mut toml::Value) -> bool {
+    match value {
+        toml::Value::Table(t) => match t.get(MERGE) {
+            Some(toml::Value::Boolean(merges)) => {
+                let merges = *merges;
+                t.remove(MERGE);
+                merges
+            }
+            _ => true,
+        },
+        _ => true,
+    }
+}
+
+/// Takes the [`MERGE`] key out of `value` and every table within it: a value that lands whole.
+fn strip_merge(value: &mut toml::Value) {
+    take_merge(value);
+    if let toml::Value::Table(t) = value {
+        for (_, inner) in t.iter_mut() {
+            strip_merge(inner);
         }
     }
 }
@@ -159,6 +195,9 @@ pub fn apply_override(root: &mut toml::Table, assignment: &str) -> Result<(), Co
     if let Some(twin) = crate::units::twin_of(&path, last) {
         table.remove(twin);
     }
+    // A value set here replaces the file's whole: `merge = false` says nothing more.
+    let mut value = value;
+    strip_merge(&mut value);
     table.insert(last.to_owned(), value);
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! `extends`: a config laid over its base. Override order (the file over its base, its base over
 //! the base's base, `--set` over all), a table of another `kind` replacing the base's whole, and
-//! the broken chains: a missing base, a cycle, a base that is not a string, text that extends.
+//! the broken chains: a missing base, a cycle, a base that is not a string, text that extends;
+//! a table with `merge = false` replacing the base's whole (a key the base sets dropped).
 
 use std::path::{Path, PathBuf};
 use uvs_config::{ConfigError, Scenario};
@@ -160,4 +161,59 @@ fn extends_must_name_a_file_and_text_cannot_extend() {
     assert!(e.contains("load it from its file"), "{e}");
     assert_eq!(e.lines().count(), 1, "{e}");
     let _ = std::fs::remove_dir_all(dir);
+}
+
+/// `merge = false`: a config that extends `configs/ros2-robot.toml` drops its plant's `truth`
+/// (README's robot step 3) and every SCHED_FIFO priority of `paper-ring-realtime.toml`; the key
+/// itself is never read as a config key, also from `--set`; without it the tables merge.
+#[test]
+fn a_table_that_does_not_merge_drops_what_its_base_set() {
+    let configs = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs");
+    let ros2 = std::path::Path::new(configs).join("ros2-robot.toml");
+    let base = load(&ros2, &[]).expect("ros2-robot");
+    let PlantSpec::Ros2(link) = &base.robot.plant else {
+        panic!("a ros2 plant: {:?}", base.robot.plant)
+    };
+    assert!(link.truth.is_some(), "the base has truth");
+    assert!(!base.pipeline.fifo_priority.is_empty());
+    let plant = "plant = { merge = false, kind = \"ros2\", cmd_vel = \"/cmd_vel\", odom = \"/odom\", base = \"differential\", max_speed_mm = 32.0, max_turn_deg = 6.0 }";
+    let dir = folder(
+        "merge",
+        &[(
+            "robot.toml",
+            &format!(
+                "extends = \"{}\"\n[robot]\n{plant}\n[pipeline]\nfifo_priority = {{ merge = false }}\n",
+                ros2.display()
+            ),
+        )],
+    );
+    let mine = load(&dir.join("robot.toml"), &[]).expect("the robot's config");
+    let PlantSpec::Ros2(link) = &mine.robot.plant else {
+        panic!("a ros2 plant: {:?}", mine.robot.plant)
+    };
+    assert_eq!(link.truth, None, "truth dropped");
+    assert_eq!(link.cmd_vel, "/cmd_vel");
+    assert!(mine.pipeline.fifo_priority.is_empty(), "priorities dropped");
+    let merged = load(&ros2, &["pipeline.fifo_priority={merge=false,odometry=10}"]).expect("--set");
+    assert_eq!(merged.pipeline.fifo_priority.len(), 1);
+    assert_eq!(merged.pipeline.fifo_priority["odometry"], 10);
+    // Without it the same plant table merges, and the base's truth stays.
+    let dir2 = folder(
+        "merge-not",
+        &[(
+            "robot.toml",
+            &format!(
+                "extends = \"{}\"\n[robot]\n{}\n",
+                ros2.display(),
+                plant.replace("merge = false, ", "")
+            ),
+        )],
+    );
+    let kept = load(&dir2.join("robot.toml"), &[]).expect("merged");
+    let PlantSpec::Ros2(link) = &kept.robot.plant else {
+        panic!("a ros2 plant")
+    };
+    assert!(link.truth.is_some(), "merged: truth kept");
+    let _ = std::fs::remove_dir_all(dir);
+    let _ = std::fs::remove_dir_all(dir2);
 }
