@@ -89,9 +89,12 @@ fn ages_lock_within_h_plus_3_ticks_and_the_error_is_that_of_honest_numbers() {
     println!("| h | method | lock median / p90 / max (ticks) | steady RMS, sequence | estimated |");
     println!("|---|---|---|---|---|");
     for h in [2u64, 4, 6] {
+        // The steady state from tick 40: the robot makes no move before its first frame, so at
+        // h = 4 and 6 the approach, a frame longer where the ages lock, reaches past tick 20.
         let delay = format!("run.delay_ticks={h}");
-        let honest = summaries_of(&methods, &[&delay]);
-        let o = overrides(&[&delay]);
+        let from = "metrics.steady_from=40";
+        let honest = summaries_of(&methods, &[&delay, from]);
+        let o = overrides(&[&delay, from]);
         let estimated = summaries_of(&methods, &o.iter().map(String::as_str).collect::<Vec<_>>());
         for m in methods {
             let mut locks: Vec<u64> = (1..=20)

@@ -400,7 +400,10 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
                 Some(start) => self.lock_on_moves(start, odometry) || frame.arrival.is_some(),
                 None => false,
             };
-            if !locked {
+            // While a round of moves is under way the ages lock on its moves alone: the frames
+            // of the robot holding still before them fit every age that stillness allows, and
+            // the candidates' scores would take one of them a frame before the moves show.
+            if !locked && moves_from.is_none() {
                 self.try_lock(odometry);
             }
             return;
@@ -596,31 +599,68 @@ impl<const M: usize, const N: usize> FrameAgeEstimator<M, N> {
         let mut prev: Option<SVector<f64, M>> = None;
         // Frames in a row that did not move, since the first that did.
         let mut stills = 0;
+        // Lock-step: a frame came after the N that moved, so the run is known not to be longer
+        // (or, if it is, whether its first was noise); and the image changes of the run's first
+        // frame and the least of the others'.
+        let mut after = false;
+        let (mut first_change, mut rest_change) = (0.0, f64::INFINITY);
         let shown = || {
             self.unlocked
                 .iter()
                 .filter_map(move |entry| Some((entry, robot(entry)?)))
         };
         for (i, ((_, frame), image)) in shown().enumerate() {
-            let moved = prev.is_some_and(|p| (image - p).norm() > threshold);
+            let change = prev.map_or(0.0, |p| (image - p).norm());
+            let moved = change > threshold;
             prev = Some(image);
             let timed = frame.arrival.is_some();
             stills = if moved { 0 } else { stills + 1 };
             match first {
-                None if moved => (first, in_a_row) = (Some(i - 1), 1),
-                Some(_) if in_a_row < N && moved => in_a_row += 1,
+                None if moved => {
+                    (first, in_a_row) = (Some(i - 1), 1);
+                    (first_change, rest_change) = (change, f64::INFINITY);
+                }
+                Some(_) if in_a_row < N && moved => {
+                    in_a_row += 1;
+                    rest_change = rest_change.min(change);
+                }
                 Some(_) if in_a_row < N && timed && stills > 1 => {
                     // A stale exposure repeats one pose once; the robot holds after its moves.
                     self.missed = Some(start);
                     return false;
                 }
                 Some(_) if in_a_row < N && timed && i < 64 => repeats |= 1 << i,
-                Some(_) if in_a_row < N => return false,
+                // Fewer than N moved in a row (pixel noise over a threshold while the robot
+                // still held, waiting for its first frame; or a lost frame): not the moves.
+                Some(_) if in_a_row < N => (first, in_a_row) = (None, 0),
+                // More than N in a row, the first a fraction of the others: pixel noise over
+                // the threshold while the robot held still, waiting for its first frame; the
+                // moves are the N after it.
+                Some(f)
+                    if !timed
+                        && !after
+                        && moved
+                        && first_change < 0.5 * rest_change.min(change) =>
+                {
+                    first = Some(f + 1);
+                    (first_change, rest_change) = (rest_change, change);
+                }
+                Some(_) if !timed => {
+                    after = true;
+                    break;
+                }
                 _ => {}
             }
         }
         let repeat = |i: usize| i < 64 && (repeats >> i) & 1 == 1;
-        let Some(first) = first.filter(|_| in_a_row == N) else {
+        let timed = self
+            .unlocked
+            .back()
+            .is_some_and(|(_, f)| f.arrival.is_some());
+        // After two or more still frames (the robot waiting for its first frame) pixel noise
+        // may have passed the threshold once: lock-step then waits for the frame after the run.
+        let sure = |f: &usize| after || timed || *f < 2;
+        let Some(first) = first.filter(|f| in_a_row == N && sure(f)) else {
             return false;
         };
         // The moves as the odometry saw them: N ticks in a row from the first that moved (the
