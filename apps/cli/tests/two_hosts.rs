@@ -33,6 +33,19 @@ fn run_once(
     skew_ns: i64,
     set: &[&str],
 ) -> (serde_json::Value, serde_json::Value) {
+    run_once_ending(hosts, tag, out, args, skew_ns, set, &[0])
+}
+
+/// [`run_once`], the main host's part ending with one of the exit statuses `codes`.
+fn run_once_ending(
+    hosts: &Hosts,
+    tag: &str,
+    out: &Path,
+    args: &[&str],
+    skew_ns: i64,
+    set: &[&str],
+    codes: &[i32],
+) -> (serde_json::Value, serde_json::Value) {
     let (cam_prefix, main_prefix) = (format!("thc{tag}"), format!("thm{tag}"));
     let sets: Vec<&str> = set.iter().flat_map(|s| ["--set", s]).collect();
     let mut cam = uvs_in(&hosts.b)
@@ -66,8 +79,9 @@ fn run_once(
     let cam_out = cam.wait_with_output().expect("output");
     let text = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
     assert!(
-        main.status.success(),
-        "main host: {}\n{}",
+        main.status.code().is_some_and(|c| codes.contains(&c)),
+        "main host ({}): {}\n{}",
+        main.status,
         text(&main.stdout),
         text(&main.stderr)
     );
@@ -343,16 +357,22 @@ fn a_narrow_lossy_link_carries_jpeg_frames_and_not_raw_ones() {
         seen + lost
     );
     // Raw frames: a 20th of what the camera sends fits. (Run once: a run without frames has
-    // no commands either, which is no timing fault to retry.)
+    // no commands either, which is no timing fault to retry.) So few frames that the robot's
+    // start may not complete: then the run fails, saying so (exit status 1).
     let out = tmp("two-hosts-raw");
-    let (raw, raw_probe) = run_once(
+    let (raw, raw_probe) = run_once_ending(
         &hosts,
         "nr",
         &out,
         &["--seeds", "1", "--method", "paper"],
         0,
         &[],
+        &[0, 1],
     );
+    if raw["status"] == "failed" {
+        let why = raw["reason"].as_str().unwrap_or_default();
+        assert!(why.contains("start did not complete"), "{raw}");
+    }
     let _ = std::fs::remove_dir_all(&out);
     let ticks = raw["runs"][0]["ticks"].as_u64().unwrap_or(0);
     let (seen, lost) = gaps(&raw_probe);
