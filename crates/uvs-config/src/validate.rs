@@ -182,6 +182,64 @@ impl Scenario {
                 ));
             }
         }
+        if let PlantSpec::Differential {
+            max_speed_mm,
+            max_turn_deg,
+            accel_mm,
+            turn_accel_deg,
+            lag,
+            slip,
+            encoder_scale,
+            heading_deg,
+            ..
+        } = self.robot.plant
+        {
+            let positive = |key: &str, v: f64| {
+                if v > 0.0 && v.is_finite() {
+                    Ok(())
+                } else {
+                    Err(range(
+                        &format!("robot.plant.{key}"),
+                        v,
+                        "a finite number > 0",
+                    ))
+                }
+            };
+            positive("max_speed_mm", max_speed_mm)?;
+            positive("accel_mm", accel_mm)?;
+            positive("turn_accel_deg", turn_accel_deg)?;
+            if !(max_turn_deg > 0.0 && max_turn_deg <= 180.0) {
+                return Err(range(
+                    "robot.plant.max_turn_deg",
+                    max_turn_deg,
+                    "0 < max_turn_deg ≤ 180",
+                ));
+            }
+            if !(lag > 0.0 && lag <= 1.0) {
+                return Err(range(
+                    "robot.plant.lag",
+                    lag,
+                    "0 < lag ≤ 1 (time_constant_s > 0)",
+                ));
+            }
+            if !(0.0..0.5).contains(&slip) {
+                return Err(range("robot.plant.slip", slip, "0 ≤ slip < 0.5"));
+            }
+            if !(-0.5..0.5).contains(&encoder_scale) {
+                return Err(range(
+                    "robot.plant.encoder_scale",
+                    encoder_scale,
+                    "−0.5 < encoder_scale < 0.5",
+                ));
+            }
+            if !heading_deg.is_finite() {
+                return Err(range(
+                    "robot.plant.heading_deg",
+                    heading_deg,
+                    "finite degrees",
+                ));
+            }
+        }
         if let PlantSpec::Ros2(link) = &self.robot.plant {
             link.check().map_err(|(key, value, allowed)| {
                 range(&format!("robot.plant.{key}"), value, allowed)

@@ -1,8 +1,9 @@
 //! The odometry stage: hosts the robot plant, applies commands, and reports odometry (to the
 //! estimator) and the true pose (to the camera and the recorder only).
 //!
-//! Odometry integrates the plant's true displacement plus noise with σ = `noise_mm` +
-//! `noise_frac` × ‖displacement‖ per axis and tick, so it drifts like a real robot's.
+//! Odometry integrates the plant's true displacement (or, for a plant with encoders, what they
+//! counted) plus noise with σ = `noise_mm` + `noise_frac` × ‖displacement‖ per axis and tick, so
+//! it drifts like a real robot's.
 
 pub mod host;
 
@@ -76,7 +77,8 @@ impl<P: Plant> OdometryStage<P> {
     pub fn apply(&mut self, dp: &Vec2) {
         let before = self.plant.pose().position;
         let after = self.plant.apply(dp).position;
-        let moved = after - before;
+        // What the plant's own encoders counted, where it has them, else the true motion.
+        let moved = self.plant.measured_step().unwrap_or(after - before);
         let sigma = self.noise.noise_mm + self.noise.noise_frac * moved.norm();
         let noise = Vec2::new(self.rng.normal(), self.rng.normal()) * sigma;
         self.measured += moved + noise;
