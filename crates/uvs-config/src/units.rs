@@ -100,6 +100,12 @@ pub const TWINS: &[Twin] = &[
     twin("robot.plant", "lag", "time_constant_s", Conversion::Gain),
     twin(
         "robot.plant",
+        "steer_gain",
+        "steer_time_constant_s",
+        Conversion::Gain,
+    ),
+    twin(
+        "robot.plant",
         "delay_ticks",
         "delay_ms",
         Conversion::TicksFromMs,
@@ -112,6 +118,12 @@ pub const TWINS: &[Twin] = &[
         "max_step_mm",
         "max_speed_mm_s",
         Conversion::PerTick,
+    ),
+    twin(
+        "controller",
+        "max_accel_mm",
+        "max_accel_mm_s2",
+        Conversion::Power(2),
     ),
     twin(
         "compensation",

@@ -190,6 +190,7 @@ impl Scenario {
             lag,
             slip,
             encoder_scale,
+            steer_gain,
             heading_deg,
             ..
         } = self.robot.plant
@@ -220,6 +221,13 @@ impl Scenario {
                     "robot.plant.lag",
                     lag,
                     "0 < lag ≤ 1 (time_constant_s > 0)",
+                ));
+            }
+            if !(steer_gain > 0.0 && steer_gain <= 1.0) {
+                return Err(range(
+                    "robot.plant.steer_gain",
+                    steer_gain,
+                    "0 < steer_gain ≤ 1 (steer_time_constant_s > 0)",
                 ));
             }
             if !(0.0..0.5).contains(&slip) {
@@ -269,6 +277,9 @@ impl Scenario {
             ));
         }
         finite_pos("controller.sigma_floor", ctl.sigma_floor)?;
+        if let Some(a) = ctl.max_accel_mm {
+            finite_pos("controller.max_accel_mm", a)?;
+        }
         let m = &self.metrics;
         if m.steady_from > m.steady_to {
             return Err(range(

@@ -5,6 +5,10 @@
 //! while Ĵ's smallest singular value σ_min is above `sigma_floor`, and μ² = sigma_floor² − σ_min²
 //! below it, so no direction is amplified by more than 1/sigma_floor. `sat` clamps ‖Δp‖ to
 //! `max_step_mm`. Anything non-finite yields a zero command.
+//!
+//! For a base with inertia, `max_accel_mm` bounds the approach: the feedback part K·Ĵ⁺e is
+//! kept to √(2·a·‖Ĵ⁺e‖), the speed from which the robot still stops within the estimated gap
+//! ‖Ĵ⁺e‖ at the deceleration a, so a far goal is not overrun; the feed-forward is added after.
 
 use crate::delay::{Estimate, Phase};
 use crate::linalg::min_symmetric_eigenvalue;
@@ -23,6 +27,10 @@ pub struct ControllerConfig {
     pub sigma_floor: f64,
     /// Add the predicted target motion as feed-forward.
     pub feed_forward: bool,
+    /// The deceleration the approach is planned with, mm per tick per tick (twin
+    /// `max_accel_mm_s2`); none: the gain alone sets the approach speed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_accel_mm: Option<f64>,
 }
 
 impl Default for ControllerConfig {
@@ -32,6 +40,7 @@ impl Default for ControllerConfig {
             max_step_mm: 80.0,
             sigma_floor: 0.02,
             feed_forward: true,
+            max_accel_mm: None,
         }
     }
 }
@@ -84,13 +93,16 @@ impl ImageController {
         let dp = match est.phase {
             Phase::Explore(dp) => dp,
             Phase::Hold | Phase::StartFailed => SVector::zeros(),
-            Phase::Servo => {
-                let mut v = (est.target - est.robot) * c.gain;
-                if c.feed_forward {
-                    v += est.target_motion;
+            Phase::Servo => match c.max_accel_mm {
+                None => {
+                    let mut v = (est.target - est.robot) * c.gain;
+                    if c.feed_forward {
+                        v += est.target_motion;
+                    }
+                    damped_solve(&est.jacobian, &v, c.sigma_floor).unwrap_or_else(SVector::zeros)
                 }
-                damped_solve(&est.jacobian, &v, c.sigma_floor).unwrap_or_else(SVector::zeros)
-            }
+                Some(accel) => self.braked(est, accel).unwrap_or_else(SVector::zeros),
+            },
         };
         let dp = saturate(dp, c.max_step_mm);
         if crate::all_finite(&dp) {
@@ -98,6 +110,22 @@ impl ImageController {
         } else {
             SVector::zeros()
         }
+    }
+
+    /// The servo command with the approach kept to √(2·a·‖Ĵ⁺e‖) (see the module docs).
+    fn braked<const M: usize, const N: usize>(
+        &self,
+        est: &Estimate<M, N>,
+        accel: f64,
+    ) -> Option<SVector<f64, N>> {
+        let c = &self.config;
+        let gap = damped_solve(&est.jacobian, &(est.target - est.robot), c.sigma_floor)?;
+        let stoppable = (2.0 * accel * gap.norm()).sqrt();
+        let mut dp = saturate(gap * c.gain, stoppable);
+        if c.feed_forward {
+            dp += damped_solve(&est.jacobian, &est.target_motion, c.sigma_floor)?;
+        }
+        Some(dp)
     }
 }
 
@@ -180,6 +208,7 @@ mod tests {
             max_step_mm: 80.0,
             sigma_floor: 0.02,
             feed_forward: true,
+            max_accel_mm: None,
         };
         let with = ImageController::new(cfg).command(&e);
         assert!((with - Vector2::new(6.0, 0.0)).norm() < 1e-12, "{with}");
@@ -203,6 +232,7 @@ mod tests {
             max_step_mm: 10.0,
             sigma_floor: 0.02,
             feed_forward: false,
+            max_accel_mm: None,
         });
         let e = estimate(
             Matrix2::identity(),
@@ -220,6 +250,29 @@ mod tests {
         hold.phase = Phase::Hold;
         assert_eq!(ctl.command(&hold), Vector2::zeros());
         assert_eq!(ctl.config().max_step_mm, 10.0);
+    }
+
+    /// With a planned deceleration the approach is √(2·a·gap): Ĵ = I/2, e = (200, 0) px is a
+    /// gap of 400 mm; K = 0.5 would ask 200 mm a tick, a = 2 mm/tick² allows √1600 = 40; the
+    /// feed-forward (target motion (1, 0) px: 2 mm) is added after. Near the goal (e = 2 px,
+    /// 4 mm: K·gap = 2 mm ≤ √16 = 4) the gain alone acts.
+    #[test]
+    fn a_planned_deceleration_keeps_the_approach_to_what_can_still_stop() {
+        let ctl = ImageController::new(ControllerConfig {
+            gain: 0.5,
+            max_step_mm: 1000.0,
+            sigma_floor: 0.02,
+            feed_forward: true,
+            max_accel_mm: Some(2.0),
+        });
+        let j = Matrix2::identity() * 0.5;
+        let mut e = estimate(j, Vector2::zeros(), Vector2::new(200.0, 0.0));
+        e.target_motion = Vector2::new(1.0, 0.0);
+        let dp = ctl.command(&e);
+        assert!((dp - Vector2::new(42.0, 0.0)).norm() < 1e-9, "{dp}");
+        let near = estimate(j, Vector2::zeros(), Vector2::new(0.0, 2.0));
+        let dp = ctl.command(&near);
+        assert!((dp - Vector2::new(0.0, 2.0)).norm() < 1e-9, "{dp}");
     }
 
     proptest! {

@@ -18,7 +18,7 @@ pub mod frame;
 pub mod link;
 pub mod msg;
 
-pub use command::{Base, twist_for};
+pub use command::{Base, TwistLaw};
 pub use frame::PlaneFrame;
 pub use link::RobotLink;
 pub use msg::{Odometry, RosMessage, Twist};

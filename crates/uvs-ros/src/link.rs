@@ -6,7 +6,7 @@ use crate::command::Base;
 use crate::frame::PlaneFrame;
 use serde::{Deserialize, Serialize};
 use uvs_core::Vec2;
-use uvs_core::drive::UnicycleLimits;
+use uvs_core::drive::{DriveDynamics, UnicycleLimits};
 
 /// DDS reliability of the robot's topics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -63,6 +63,19 @@ pub struct RobotLink {
     /// Largest turn per tick, degrees (a differential base).
     #[serde(default = "default_max_turn_deg")]
     pub max_turn_deg: f64,
+    /// Largest change of a differential base's forward speed, mm per tick per tick (twin
+    /// `accel_mm_s2`): its driver's acceleration limit, which the Twists then keep to. None:
+    /// any speed at once.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accel_mm: Option<f64>,
+    /// Largest change of a differential base's turn rate, degrees per tick per tick (twin
+    /// `turn_accel_deg_s2`). None: any turn rate at once.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub turn_accel_deg: Option<f64>,
+    /// The part of the heading error a differential base is turned each tick (twin
+    /// `steer_time_constant_s`; see [`DriveDynamics::steer_gain`]).
+    #[serde(default = "default_steer_gain")]
+    pub steer_gain: f64,
     /// Where the odom frame's origin is on the plane, mm.
     #[serde(default)]
     pub origin_mm: [f64; 2],
@@ -83,6 +96,10 @@ fn default_depth() -> usize {
     10
 }
 
+fn default_steer_gain() -> f64 {
+    1.0
+}
+
 fn default_max_turn_deg() -> f64 {
     45.0
 }
@@ -91,10 +108,17 @@ impl RobotLink {
     /// The base and its limits.
     pub fn base(&self) -> Base {
         match self.base {
-            BaseKind::Differential => Base::Differential(UnicycleLimits {
-                max_speed_mm: self.max_speed_mm,
-                max_turn_rad: self.max_turn_deg.to_radians(),
-            }),
+            BaseKind::Differential => Base::Differential {
+                limits: UnicycleLimits {
+                    max_speed_mm: self.max_speed_mm,
+                    max_turn_rad: self.max_turn_deg.to_radians(),
+                },
+                dynamics: DriveDynamics {
+                    accel_mm: self.accel_mm.unwrap_or(f64::INFINITY),
+                    turn_accel_rad: self.turn_accel_deg.map_or(f64::INFINITY, f64::to_radians),
+                    steer_gain: self.steer_gain,
+                },
+            },
             BaseKind::Holonomic => Base::Holonomic {
                 max_speed_mm: self.max_speed_mm,
             },
@@ -144,6 +168,21 @@ impl RobotLink {
                 "max_turn_deg",
                 self.max_turn_deg.to_string(),
                 "0 < max_turn_deg ≤ 180",
+            ));
+        }
+        for (key, v) in [
+            ("accel_mm", self.accel_mm),
+            ("turn_accel_deg", self.turn_accel_deg),
+        ] {
+            if let Some(v) = v.filter(|v| !(*v > 0.0 && v.is_finite())) {
+                return Err((key, v.to_string(), "a finite number > 0"));
+            }
+        }
+        if !(self.steer_gain > 0.0 && self.steer_gain <= 1.0) {
+            return Err((
+                "steer_gain",
+                self.steer_gain.to_string(),
+                "0 < steer_gain ≤ 1 (steer_time_constant_s > 0)",
             ));
         }
         if !self.origin_mm.iter().all(|v| v.is_finite()) {

@@ -11,7 +11,9 @@
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use uvs_core::Vec2;
-use uvs_core::drive::{UnicycleLimits, unicycle_step, wrap_angle};
+use uvs_core::drive::{
+    DifferentialDrive, DriveDynamics, UnicycleLimits, unicycle_step, wrap_angle,
+};
 
 pub use uvs_core::drive::Pose2;
 
@@ -67,12 +69,20 @@ pub enum PlantSpec {
         /// The encoders' scale error: odometry counts this much more than the wheels turn.
         #[serde(default)]
         encoder_scale: f64,
+        /// The part of the heading error its driver's law turns each tick
+        /// ([`DriveDynamics::steer_gain`]; twin `steer_time_constant_s`; 1: all of it).
+        #[serde(default = "one")]
+        steer_gain: f64,
         /// Initial heading, degrees.
         heading_deg: f64,
     },
     /// A real robot over ROS 2 (`cmd_vel` out, `odom` in): not simulated; the ROS 2 robot
     /// bridge drives it.
     Ros2(uvs_ros::RobotLink),
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 impl PlantSpec {
@@ -98,6 +108,7 @@ impl PlantSpec {
                 delay_ticks,
                 slip,
                 encoder_scale,
+                steer_gain,
                 ..
             } => Some(AnyPlant::Differential(Box::new(DifferentialPlant::new(
                 pose,
@@ -112,6 +123,7 @@ impl PlantSpec {
                     delay_ticks: delay_ticks as usize,
                     slip,
                     encoder_scale,
+                    steer_gain,
                 },
             )))),
             PlantSpec::Ros2(_) => None,
@@ -242,11 +254,25 @@ pub struct BaseDynamics {
     pub slip: f64,
     /// The encoders count (1 + this) × what the wheels turn.
     pub encoder_scale: f64,
+    /// The part of the heading error its driver's law turns each tick (see
+    /// [`DriveDynamics::steer_gain`]).
+    pub steer_gain: f64,
+}
+
+impl BaseDynamics {
+    /// What its driver's law knows of it: its accelerations and the steering.
+    pub fn drive(&self) -> DriveDynamics {
+        DriveDynamics {
+            accel_mm: self.accel_mm,
+            turn_accel_rad: self.turn_accel_rad,
+            steer_gain: self.steer_gain,
+        }
+    }
 }
 
 /// A differential-drive base with dynamics, as a real one behind its driver: each command
-/// becomes the unicycle step toward it ([`unicycle_step`], from the heading its own odometry
-/// knows, as a real bridge's), waits out [`BaseDynamics::delay_ticks`], and is the driver's
+/// becomes the step toward it of the point-tracking law for a base with inertia
+/// ([`DifferentialDrive`], from the heading its own odometry knows, as a real bridge's), waits out [`BaseDynamics::delay_ticks`], and is the driver's
 /// setpoint for forward speed and turn rate, which moves toward it within the acceleration
 /// limits; the wheels close [`BaseDynamics::lag`] of the gap to the setpoint each tick; the
 /// floor takes (1 − slip) of their travel, the encoders count (1 + encoder_scale) of it.
@@ -255,9 +281,9 @@ pub struct DifferentialPlant {
     pose: Pose2,
     /// The pose its encoders integrated (its odometry).
     encoder: Pose2,
-    limits: UnicycleLimits,
     dynamics: BaseDynamics,
-    backward: bool,
+    /// The driver's law.
+    drive: DifferentialDrive,
     /// Commands (forward, turn per tick) waiting out the actuation delay, oldest first.
     waiting: VecDeque<(f64, f64)>,
     /// The driver's setpoint and the wheels' (forward mm, turn rad per tick).
@@ -272,9 +298,8 @@ impl DifferentialPlant {
         Self {
             pose,
             encoder: pose,
-            limits,
             dynamics,
-            backward: false,
+            drive: DifferentialDrive::new(limits, dynamics.drive()),
             waiting: VecDeque::with_capacity(dynamics.delay_ticks + 1),
             setpoint: (0.0, 0.0),
             wheels: (0.0, 0.0),
@@ -312,13 +337,8 @@ impl Plant for DifferentialPlant {
     }
 
     fn apply(&mut self, dp: &Vec2) -> Pose2 {
-        let wanted = match unicycle_step(self.encoder.heading, dp, &self.limits, self.backward) {
-            Some(step) => {
-                self.backward = step.forward_mm < 0.0;
-                (step.forward_mm, step.turn_rad)
-            }
-            None => (0.0, 0.0),
-        };
+        let step = self.drive.step(self.encoder.heading, dp);
+        let wanted = (step.forward_mm, step.turn_rad);
         let d = self.dynamics;
         self.waiting.push_back(wanted);
         let taken = if self.waiting.len() > d.delay_ticks {
@@ -425,6 +445,7 @@ mod tests {
             delay_ticks: 2,
             slip: 0.1,
             encoder_scale: 0.01,
+            steer_gain: 1.0,
         };
         let limits = UnicycleLimits {
             max_speed_mm: 32.0,

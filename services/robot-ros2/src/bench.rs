@@ -62,6 +62,9 @@ fn bench_link() -> RobotLink {
         base: Default::default(),
         max_speed_mm: 1.0,
         max_turn_deg: 45.0,
+        accel_mm: None,
+        turn_accel_deg: None,
+        steer_gain: 1.0,
         origin_mm: [0.0; 2],
         yaw_deg: 0.0,
     }

@@ -20,7 +20,7 @@ pub mod host;
 
 use uvs_core::Vec2;
 use uvs_core::drive::Pose2;
-use uvs_ros::command::{Base, twist_for};
+use uvs_ros::command::TwistLaw;
 use uvs_ros::frame::{PlaneFrame, drive_for};
 use uvs_ros::link::RobotLink;
 use uvs_ros::msg::{Odometry, Twist};
@@ -37,7 +37,8 @@ struct Reading {
 /// The stage (see the module docs).
 #[derive(Debug, Clone)]
 pub struct RobotDriver {
-    base: Base,
+    /// Δp to Twist.
+    law: TwistLaw,
     frame: PlaneFrame,
     period_s: f64,
     timeout_ns: u64,
@@ -45,9 +46,6 @@ pub struct RobotDriver {
     truth: Option<Reading>,
     /// When the newest Twist that was not a stop was sent.
     driving_since: Option<u64>,
-    /// A differential base drove backward last (its direction of travel is kept within a
-    /// margin).
-    backward: bool,
     /// The Twists sent lately, with when (oldest first): what the robot drives by after the
     /// report it made last.
     sent: std::collections::VecDeque<(u64, Twist)>,
@@ -61,14 +59,13 @@ impl RobotDriver {
     /// than `command_timeout_ms`.
     pub fn new(link: &RobotLink, period_ms: f64, command_timeout_ms: f64) -> Self {
         Self {
-            base: link.base(),
+            law: TwistLaw::new(&link.base(), period_ms / 1000.0),
             frame: link.frame(),
             period_s: period_ms / 1000.0,
             timeout_ns: (command_timeout_ms.max(0.0) * 1e6) as u64,
             odometry: None,
             truth: None,
             driving_since: None,
-            backward: false,
             sent: std::collections::VecDeque::with_capacity(SENT_KEPT),
         }
     }
@@ -152,10 +149,7 @@ impl RobotDriver {
             return None;
         }
         let heading = self.odometry_at(now_ns)?.heading;
-        let twist = twist_for(dp, heading, &self.base, self.period_s, self.backward);
-        if twist.linear.x != 0.0 {
-            self.backward = twist.linear.x < 0.0;
-        }
+        let twist = self.law.twist(dp, heading);
         self.driving_since = (twist != Twist::STOP).then_some(now_ns);
         self.sent(now_ns, twist);
         Some(twist)
@@ -176,6 +170,7 @@ impl RobotDriver {
     /// Stop now (the run's end, a signal): the zero Twist to send.
     pub fn stop(&mut self) -> Twist {
         self.driving_since = None;
+        self.law.halt();
         Twist::STOP
     }
 }
@@ -199,6 +194,9 @@ mod tests {
             base: Default::default(),
             max_speed_mm: 20.0,
             max_turn_deg: 45.0,
+            accel_mm: None,
+            turn_accel_deg: None,
+            steer_gain: 1.0,
             origin_mm: [100.0, 0.0],
             yaw_deg: 0.0,
         }
