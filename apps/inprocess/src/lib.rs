@@ -253,6 +253,7 @@ pub fn run_lockstep_traced(
         gaps: Default::default(),
         steal_ms: None,
         start,
+        sighted: Vec::new(),
     })
 }
 

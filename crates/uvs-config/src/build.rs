@@ -23,6 +23,18 @@ pub const STAGE_SERVICES: [&str; 6] = [
     "controller",
 ];
 
+/// What a run's errors can be measured against.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct Measures {
+    /// The robot's and the target's true positions reach the recorder (a simulated plant, or
+    /// a robot's ground-truth topic). Without: the robot's is its odometry and the target's
+    /// the config's path, and neither is the truth.
+    pub truth: bool,
+    /// The frames are the config's own camera's (rendered): its projection and Jacobian are
+    /// the camera's truth.
+    pub camera_known: bool,
+}
+
 impl Scenario {
     /// Real time: the most ticks a frame can be behind the robot when it is used (delay and
     /// jitter, one camera period of exposure phase, one tick of waiting for the next estimate).
@@ -88,6 +100,18 @@ impl Scenario {
     /// True in real-time mode.
     pub fn realtime(&self) -> bool {
         self.pipeline.mode == PipelineMode::Realtime
+    }
+
+    /// What a run's errors can be measured against.
+    pub fn measures(&self) -> Measures {
+        let truth = match &self.robot.plant {
+            uvs_sim::plant::PlantSpec::Ros2(link) => link.truth.is_some(),
+            _ => true,
+        };
+        Measures {
+            truth,
+            camera_known: matches!(self.camera.source, crate::CameraSource::Render),
+        }
     }
 
     /// The camera model.

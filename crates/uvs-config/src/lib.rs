@@ -22,7 +22,7 @@ mod sections;
 pub mod units;
 mod validate;
 
-pub use build::STAGE_SERVICES;
+pub use build::{Measures, STAGE_SERVICES};
 pub use error::ConfigError;
 pub use overlay::{EXTENDS, apply_override};
 pub use sections::*;

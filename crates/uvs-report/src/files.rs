@@ -3,7 +3,7 @@
 //! sweep.svg ([`write_sweep`]).
 
 use crate::plot::{PlotError, series_svg, trajectory_svg};
-use crate::record::RunRecord;
+use crate::record::{RunRecord, SightedError};
 use crate::steps::write_steps_csv;
 use crate::summary::{
     FrameDelaySummary, MethodSummary, median_ms, summarize_frame_delays, summarize_runs,
@@ -65,6 +65,78 @@ pub fn method_summaries(methods: &[Method], records: &[RunRecord]) -> Vec<(Strin
         .collect()
 }
 
+/// How each of `summary.json`'s errors was measured.
+#[derive(Serialize)]
+struct ErrorSources {
+    /// What the figures could be measured against.
+    measures: uvs_config::Measures,
+    /// `steady_rms_mm`, `reach_step`, `peak_after_reach_mm`, `diverged_runs`.
+    workspace_mm: &'static str,
+    /// `steady_rms_px` (and `settle_step`).
+    image_px: &'static str,
+    /// `jacobian_rel_err_median`.
+    jacobian: &'static str,
+}
+
+impl ErrorSources {
+    fn of(m: uvs_config::Measures) -> Self {
+        let from_features = "the camera's own view: in each frame the estimator took, the distance from the robot's marker to the target's, by the features, over the frames whose own tick is in the steady window (runs[].sighted)";
+        ErrorSources {
+            measures: m,
+            workspace_mm: if m.truth {
+                "the true robot position against the true target position"
+            } else {
+                "not measured: no ground truth (the robot's odometry and the config's target path are not the truth)"
+            },
+            image_px: if m.truth && m.camera_known {
+                "the true positions projected by the config's camera"
+            } else {
+                from_features
+            },
+            jacobian: if m.truth && m.camera_known {
+                "the config's camera's Jacobian at the true robot position"
+            } else {
+                "not measured: the camera is not the config's"
+            },
+        }
+    }
+}
+
+/// `summaries` with what `m` cannot measure taken out, and the image error from the camera's
+/// own view where the truth cannot be projected ([`ErrorSources`]).
+fn measured(
+    mut summaries: Vec<(String, MethodSummary)>,
+    records: &[RunRecord],
+    scenario: &Scenario,
+) -> Vec<(String, MethodSummary)> {
+    let m = scenario.measures();
+    let (from, to) = (
+        scenario.metrics.steady_from as u64,
+        scenario.metrics.steady_to as u64,
+    );
+    for (name, s) in &mut summaries {
+        if !m.truth {
+            s.steady_rms_mm = None;
+            s.reach_step = None;
+            s.peak_after_reach_mm = None;
+            s.diverged_runs = 0;
+        }
+        if !(m.truth && m.camera_known) {
+            let mut v: Vec<f64> = records
+                .iter()
+                .filter(|r| r.method.name() == name && r.complete)
+                .map(|r| {
+                    SightedError::over(&r.sighted, from, to).map_or(f64::INFINITY, |e| e.rms_px)
+                })
+                .collect();
+            s.steady_rms_px = Some(median(&mut v)).filter(|x| x.is_finite());
+            s.settle_step = None;
+            s.jacobian_rel_err_median = None;
+        }
+    }
+    summaries
+}
+
 /// One run of a batch in `summary.json`'s `runs`.
 #[derive(Serialize)]
 struct RunEntry {
@@ -80,6 +152,9 @@ struct RunEntry {
     steal_ms: Option<f64>,
     /// How its start went: the first tick that servoed, or when it failed.
     start: crate::record::StartRecord,
+    /// Real time: the camera's own view of its error over the steady window.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sighted: Option<SightedError>,
 }
 
 #[derive(Serialize)]
@@ -90,6 +165,8 @@ struct SummaryFile<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     reason: Option<&'a str>,
     config: &'a Scenario,
+    /// How each error was measured.
+    errors: ErrorSources,
     mode: uvs_config::PipelineMode,
     delay_ticks: usize,
     seeds: u64,
@@ -214,8 +291,12 @@ pub fn write_sim(
             .and_then(|()| out.flush())
             .map_err(io(&csv))?;
     }
-    let summaries = method_summaries(methods, records);
+    let summaries = measured(method_summaries(methods, records), records, scenario);
     let delays = measured_delays(methods, records);
+    let (from, to) = (
+        scenario.metrics.steady_from as u64,
+        scenario.metrics.steady_to as u64,
+    );
     let file = SummaryFile {
         status: outcome.status,
         reason: outcome.reason.as_deref(),
@@ -229,8 +310,10 @@ pub fn write_sim(
                 gaps: r.gaps,
                 steal_ms: r.steal_ms,
                 start: r.start,
+                sighted: SightedError::over(&r.sighted, from, to),
             })
             .collect(),
+        errors: ErrorSources::of(scenario.measures()),
         faults: &outcome.faults,
         warnings: &outcome.warnings,
         clocks: &outcome.clocks,
@@ -327,7 +410,16 @@ pub fn write_sim(
     } else {
         format!("delay h = {} ticks", scenario.delay())
     };
-    Ok(summary_table(&delay, scenario.run.seeds, &summaries))
+    let mut table = summary_table(&delay, scenario.run.seeds, &summaries);
+    let m = scenario.measures();
+    if !(m.truth && m.camera_known) {
+        table += if m.truth {
+            "the camera is not the config's: steady_px is each frame's robot-to-target marker distance (the features); settle and J_relerr are not measured\n"
+        } else {
+            "no ground truth: steady_px is each frame's robot-to-target marker distance (the features); mm, reach, settle, J_relerr and diverged are not measured\n"
+        };
+    }
+    Ok(table)
 }
 
 /// One row of `sweep.json` / `sweep.csv`.

@@ -38,6 +38,38 @@ pub struct RunRecord {
     pub end_to_end_ns: Vec<u64>,
     /// How its start went.
     pub start: StartRecord,
+    /// Real time: each frame the estimator took that showed both markers, as its own tick and
+    /// the distance in it from the robot's marker to the target's, px, from its features
+    /// (empty for `uvs sim`): the error the camera itself sees.
+    pub sighted: Vec<(u64, f64)>,
+}
+
+/// The camera's own view of a run's error over ticks `from..=to`: the RMS and the largest of
+/// the robot-to-target marker distances of the frames whose own tick lies there.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct SightedError {
+    /// Frames in the window.
+    pub frames: usize,
+    /// RMS distance, px.
+    pub rms_px: f64,
+    /// Largest distance, px.
+    pub max_px: f64,
+}
+
+impl SightedError {
+    /// Over the frames of `sighted` whose own tick is within `from..=to`; `None` without any.
+    pub fn over(sighted: &[(u64, f64)], from: u64, to: u64) -> Option<Self> {
+        let d: Vec<f64> = sighted
+            .iter()
+            .filter(|(k, _)| (from..=to).contains(k))
+            .map(|&(_, d)| d)
+            .collect();
+        (!d.is_empty()).then(|| SightedError {
+            frames: d.len(),
+            rms_px: (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt(),
+            max_px: d.iter().copied().fold(0.0, f64::max),
+        })
+    }
 }
 
 /// How a run's start went, from its estimates' phases: when it began to servo, or that it

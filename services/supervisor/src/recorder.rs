@@ -357,6 +357,7 @@ impl RunState {
         let mut gaps = Gaps::default();
         let mut start = uvs_report::StartRecord::default();
         let mut last_seq = None;
+        let mut sighted = Vec::new();
         // A tick without truth: the robot where it last was (its plant was down).
         let mut robot = Vec2::from(scenario.robot.start);
         for (k, p) in ticks.iter().enumerate() {
@@ -398,6 +399,13 @@ impl RunState {
                 (p.features, None)
             };
             let delivered = features.and_then(|f| f.to_frame());
+            // The camera's own view of the error: in each new frame, the robot's marker to
+            // the target's, at the frame's own tick.
+            if let Some(d) = delivered.as_ref().filter(|_| realtime)
+                && let (Some(r), Some(t)) = (d.robot, d.target)
+            {
+                sighted.push((frame_tick.unwrap_or(d.seq), (r - t).norm()));
+            }
             let arrival_ns = p.estimate.and_then(|e| {
                 e.header
                     .hops()
@@ -479,6 +487,7 @@ impl RunState {
             .collect();
         Ok(RunRecord {
             frames,
+            sighted,
             end_to_end_ns,
             method: self.method,
             seed: self.seed,
