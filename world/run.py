@@ -4,7 +4,7 @@ network namespace of its own, then the independent score.
 
     world/run.py [--speed 0.25] [--delay-ms 40] [--seconds 30] [--method paper] --out DIR
                  [--reference] [--config configs/pioneer.toml] [--world-arg=--flag ...]
-                 [--window-s 15] [-- extra uvs run arguments]
+                 [--window-s 15] [--uvs target/release/uvs] [-- extra uvs run arguments]
 
 1. makes a network namespace `uvsworld<pid>` whose only network is its loopback, up and with
    multicast on (a route for 224.0.0.0/4 on it), as crates/uvs-netns does: DDS discovery and
@@ -38,7 +38,7 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 PYTHON = os.path.join(ROOT, "target", "python", "bin", "python3")
-UVS = os.path.join(ROOT, "target", "release", "uvs")
+UVS = os.path.join(ROOT, "target", "release", "uvs")  # --uvs: another build of it
 
 
 class Interrupted(Exception):
@@ -127,10 +127,11 @@ def main(argv):
     ap.add_argument("--window-s", type=float, default=15.0, help="the score's window: the last this many s of driving")
     ap.add_argument("--listen", default="127.0.0.1:8081", help="the world's MJPEG address (the config's camera.source url)")
     ap.add_argument("--ready-timeout-s", type=float, default=60.0)
+    ap.add_argument("--uvs", default=UVS, help="the uvs binary (its services beside it): target/release/uvs")
     args = ap.parse_args(argv)
     if args.seconds <= 0 or args.speed < 0 or args.delay_ms < 0:
         ap.error("--seconds must be positive, --speed and --delay-ms not negative")
-    for exe in (PYTHON, UVS) if not args.reference else (PYTHON,):
+    for exe in (PYTHON, args.uvs) if not args.reference else (PYTHON,):
         if not os.access(exe, os.X_OK):
             print(f"world/run.py: {exe} missing (scripts/test makes the venv; cargo build --release -p uvs-cli -p uvs-robot-ros2)",
                   file=sys.stderr)
@@ -172,7 +173,7 @@ def main(argv):
                         "--seconds", str(args.seconds), "--log", os.path.join(out, "reference.jsonl"), *args.reference_arg]
             log = os.path.join(out, "reference.log")
         else:
-            ctl_argv = [UVS, "run", os.path.abspath(args.config), "--method", args.method, "--out", os.path.join(out, "uvs"),
+            ctl_argv = [os.path.abspath(args.uvs), "run", os.path.abspath(args.config), "--method", args.method, "--out", os.path.join(out, "uvs"),
                         "--set", f"pipeline.latency.delay_ms={args.delay_ms}",
                         "--set", f"target.path.speed_mm_s={args.speed * 1000.0}",
                         "--set", f"run.duration_s={args.seconds}", *extra]

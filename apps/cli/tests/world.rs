@@ -1,0 +1,177 @@
+//! The project's physical world end to end: `world/run.py` starts `world/pioneer_world.py`
+//! (PyBullet: a Pioneer 2DX-class base with inertia and slip, encoder odometry, a rendered
+//! camera served as MJPEG, ROS 2 over Cyclone DDS) and `uvs run configs/pioneer.toml` (this
+//! build's binaries) in a network namespace of their own, then scores the run from the world's
+//! truth, which uvs never sees (`world/score.py`).
+//!
+//! * Unloaded, `tracking` converges on the ring at 0.25 m/s with a 40 ms camera: the floor RMS
+//!   over the last 10 s under 25 mm and its max under 75 mm (README's bar; 30 s runs measured
+//!   5.7–5.8 mm RMS and 8 mm max over their last 15 s, so the margin holds beside a busy loop).
+//! * Beside two busy loops (started by the test), a `paper` run ends within its bound, `complete`
+//!   or `failed` with its reason, and the world is scored: it never hangs.
+//!
+//! Skipped, with the reason printed, without the world's Python (`UVS_PYTHON` with pybullet,
+//! numpy, pillow and cyclonedds: scripts/test installs them), without the robot bridge, or where
+//! no network namespace can be made (run.py needs root for `ip netns`).
+
+mod common;
+
+use common::tmp;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const RUN_PY: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../world/run.py");
+/// How long uvs drives, and the window the score is taken over (its last seconds).
+const SECONDS: f64 = 24.0;
+const WINDOW_S: f64 = 10.0;
+/// run.py's own bounds: the world's start (60 s), the controller (its seconds + 120 s), the
+/// world's stop (20 s) and the score; beyond this the run hangs.
+const BOUND: Duration = Duration::from_secs(60 + 24 + 120 + 40);
+
+/// The Python with the world's packages, or the reason there is none.
+fn world_python() -> Result<String, String> {
+    let python = std::env::var("UVS_PYTHON")
+        .map_err(|_| "UVS_PYTHON is not set (scripts/test installs the world and sets it)")?;
+    let ok = Command::new(&python)
+        .args(["-c", "import pybullet, numpy, PIL, cyclonedds"])
+        .stderr(Stdio::null())
+        .stdout(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        return Err(format!(
+            "{python} cannot import pybullet, numpy, PIL and cyclonedds"
+        ));
+    }
+    let bridge = PathBuf::from(env!("CARGO_BIN_EXE_uvs")).with_file_name("uvs-robot-ros2");
+    if !bridge.exists() {
+        return Err(format!("{} is not built", bridge.display()));
+    }
+    // run.py makes its own namespace; whether one can be made here is asked first.
+    uvs_netns::Netns::create("uvsworldprobe")
+        .map(drop)
+        .map_err(|e| format!("cannot create a network namespace here: {e}"))?;
+    Ok(python)
+}
+
+/// One run of the world with `method`, into `out`; its exit status and how long it took.
+fn run_world(python: &str, method: &str, out: &Path) -> (Option<i32>, Duration) {
+    let began = Instant::now();
+    let mut child = Command::new(python)
+        .args([
+            RUN_PY,
+            "--uvs",
+            env!("CARGO_BIN_EXE_uvs"),
+            "--method",
+            method,
+        ])
+        .args(["--speed", "0.25", "--delay-ms", "40"])
+        .args(["--seconds", &SECONDS.to_string()])
+        .args(["--window-s", &WINDOW_S.to_string()])
+        .arg("--out")
+        .arg(out)
+        .stdin(Stdio::null())
+        .spawn()
+        .expect("world/run.py starts");
+    loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            return (status.code(), began.elapsed());
+        }
+        if began.elapsed() > BOUND {
+            // SIGTERM: run.py ends everything it started and deletes its namespace.
+            let _ = Command::new("kill")
+                .args(["-TERM", &child.id().to_string()])
+                .status();
+            let _ = child.wait();
+            panic!("world/run.py hung: still running after {BOUND:?} ({out:?})");
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{path:?}: {e}"))
+}
+
+/// The floor RMS and max (mm) of a scored run.
+fn floor_mm(out: &Path) -> (f64, f64) {
+    let score = json(&out.join("score.json"));
+    let f = &score["floor_mm"];
+    (
+        f["rms"].as_f64().expect("rms"),
+        f["max"].as_f64().expect("max"),
+    )
+}
+
+/// A busy loop in a process of its own, ended when dropped.
+struct Busy(std::process::Child);
+
+impl Busy {
+    fn start() -> Self {
+        Busy(
+            Command::new("sh")
+                .args(["-c", "while :; do :; done"])
+                .spawn()
+                .expect("sh"),
+        )
+    }
+}
+
+impl Drop for Busy {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+#[test]
+fn the_robot_converges_in_the_physical_world_and_never_hangs_beside_busy_loops() {
+    let python = match world_python() {
+        Ok(p) => p,
+        Err(why) => {
+            eprintln!("SKIPPED: {why}");
+            return;
+        }
+    };
+    let dir = tmp("world");
+
+    let calm = dir.join("calm");
+    let (status, took) = run_world(&python, "tracking", &calm);
+    let (rms, max) = floor_mm(&calm);
+    eprintln!(
+        "the world, unloaded: status {status:?} in {took:?}: floor RMS {rms:.1} mm, max {max:.1} mm"
+    );
+    assert_eq!(status, Some(0), "uvs run's status (see {calm:?})");
+    let summary = json(&calm.join("uvs/summary.json"));
+    assert_eq!(summary["status"], "complete", "{calm:?}");
+    assert!(
+        rms < 25.0 && max < 75.0,
+        "not converged: floor RMS {rms:.1} mm, max {max:.1} mm over the last {WINDOW_S} s ({calm:?})"
+    );
+
+    let busy = dir.join("busy");
+    let (status, took) = {
+        let _loops = (Busy::start(), Busy::start());
+        run_world(&python, "paper", &busy)
+    };
+    eprintln!("the world beside two busy loops: status {status:?} in {took:?}");
+    let summary = json(&busy.join("uvs/summary.json"));
+    match summary["status"].as_str() {
+        Some("complete") => assert_eq!(status, Some(0), "{busy:?}"),
+        Some("failed") => {
+            assert_eq!(status, Some(1), "{busy:?}");
+            let reason = summary["reason"].as_str().unwrap_or_default();
+            assert!(
+                !reason.is_empty(),
+                "a failed run without its reason: {summary}"
+            );
+        }
+        other => panic!("status {other:?} ({busy:?})"),
+    }
+    // The world was stopped and scored whatever uvs made of it.
+    let (rms, max) = floor_mm(&busy);
+    eprintln!("  floor RMS {rms:.1} mm, max {max:.1} mm");
+    assert!(rms.is_finite() && max >= rms, "{busy:?}");
+}
