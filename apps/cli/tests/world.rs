@@ -71,6 +71,11 @@ fn run_world(python: &str, method: &str, out: &Path) -> (Option<i32>, Duration) 
         .args(["--window-s", &WINDOW_S.to_string()])
         .arg("--out")
         .arg(out)
+        // uvs's own steady window: its last WINDOW_S seconds, as the scorer's.
+        .args(["--", "--set"])
+        .arg(format!("metrics.steady_from_s={}", SECONDS - WINDOW_S))
+        .args(["--set"])
+        .arg(format!("metrics.steady_to_s={SECONDS}"))
         .stdin(Stdio::null())
         .spawn()
         .expect("world/run.py starts");
@@ -150,6 +155,24 @@ fn the_robot_converges_in_the_physical_world_and_never_hangs_beside_busy_loops()
         rms < 25.0 && max < 75.0,
         "not converged: floor RMS {rms:.1} mm, max {max:.1} mm over the last {WINDOW_S} s ({calm:?})"
     );
+    // Without truth uvs's own image error is what its camera sees (the features); it is the
+    // scorer's, from the true markers projected, within max(2 px, 10 %) over a like window.
+    assert_eq!(
+        summary["errors"]["measures"]["truth"], false,
+        "{}",
+        summary["errors"]
+    );
+    let own = summary["methods"]["tracking"]["steady_rms_px"]
+        .as_f64()
+        .expect("uvs's own steady_rms_px");
+    let scored = json(&calm.join("score.json"))["image_px"]["rms"]
+        .as_f64()
+        .expect("the scorer's image RMS");
+    assert!(
+        (own - scored).abs() <= f64::max(2.0, 0.1 * scored),
+        "uvs's own {own:.2} px against the scorer's {scored:.2} px"
+    );
+    assert!(summary["methods"]["tracking"]["steady_rms_mm"].is_null());
 
     let busy = dir.join("busy");
     let (status, took) = {
