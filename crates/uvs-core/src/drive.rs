@@ -178,7 +178,7 @@ pub struct DifferentialDrive {
 }
 
 /// `x` moved toward `target` by at most `step` (exactly `target` for an infinite `step`).
-fn ramp(x: f64, target: f64, step: f64) -> f64 {
+pub fn ramp(x: f64, target: f64, step: f64) -> f64 {
     if step.is_finite() {
         x + (target - x).clamp(-step, step)
     } else {
@@ -330,13 +330,9 @@ mod tests {
         assert!((d - Vec2::new(h, h)).norm() < 1e-12, "{d}");
     }
 
-    /// A Pioneer-like base at 20 ms ticks (1.6 m/s, 300°/s, 1 m/s², 6 rad/s², the heading
-    /// error's time constant 0.1 s), following the law's steps exactly, told each tick to close
-    /// 4 % of the gap to a goal 500 mm to its left within an approach it can stop from (at
-    /// 0.2 mm/tick²): it turns, drives and stops there without reversing more than once, and
-    /// no step changes speed or turn rate by more than its accelerations.
-    #[test]
-    fn a_base_with_inertia_reaches_a_goal_abeam_without_bang_bang() {
+    /// A Pioneer 2DX at 20 ms ticks: 1.6 m/s, 300°/s, 1 m/s², 6 rad/s², its heading error
+    /// steered with a time constant of `steer_s`.
+    fn pioneer(steer_s: f64) -> (UnicycleLimits, DriveDynamics) {
         let limits = UnicycleLimits {
             max_speed_mm: 32.0,
             max_turn_rad: 6f64.to_radians(),
@@ -344,8 +340,19 @@ mod tests {
         let dynamics = DriveDynamics {
             accel_mm: 0.4,
             turn_accel_rad: 6.0 * 0.02 * 0.02,
-            steer_gain: 1.0 - (-0.2f64).exp(),
+            steer_gain: 1.0 - (-0.02 / steer_s).exp(),
         };
+        (limits, dynamics)
+    }
+
+    /// A Pioneer-like base at 20 ms ticks (1.6 m/s, 300°/s, 1 m/s², 6 rad/s², the heading
+    /// error's time constant 0.1 s), following the law's steps exactly, told each tick to close
+    /// 4 % of the gap to a goal 500 mm to its left within an approach it can stop from (at
+    /// 0.2 mm/tick²): it turns, drives and stops there without reversing more than once, and
+    /// no step changes speed or turn rate by more than its accelerations.
+    #[test]
+    fn a_base_with_inertia_reaches_a_goal_abeam_without_bang_bang() {
+        let (limits, dynamics) = pioneer(0.1);
         let mut law = DifferentialDrive::new(limits, dynamics);
         let (mut pose, goal) = (Pose2::default(), Vec2::new(0.0, 500.0));
         let (mut last, mut reversals) = (
@@ -388,15 +395,7 @@ mod tests {
     /// 0.01 / 0.064 = 0.16 rad of it to keep turning.
     #[test]
     fn a_turning_heading_is_followed_with_no_standing_error() {
-        let limits = UnicycleLimits {
-            max_speed_mm: 32.0,
-            max_turn_rad: 6f64.to_radians(),
-        };
-        let dynamics = DriveDynamics {
-            accel_mm: 0.4,
-            turn_accel_rad: 6.0 * 0.02 * 0.02,
-            steer_gain: 1.0 - (-0.02f64 / 0.3).exp(),
-        };
+        let (limits, dynamics) = pioneer(0.3);
         let mut law = DifferentialDrive::new(limits, dynamics);
         let mut heading = 0.0;
         let mut worst = 0.0f64;

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use uvs_core::Vec2;
 use uvs_core::drive::{
-    DifferentialDrive, DriveDynamics, UnicycleLimits, unicycle_step, wrap_angle,
+    DifferentialDrive, DriveDynamics, UnicycleLimits, ramp, unicycle_step, wrap_angle,
 };
 
 pub use uvs_core::drive::Pose2;
@@ -311,11 +311,6 @@ impl DifferentialPlant {
     pub fn wheels(&self) -> (f64, f64) {
         self.wheels
     }
-}
-
-/// `x` moved toward `target` by at most `step`.
-fn ramp(x: f64, target: f64, step: f64) -> f64 {
-    x + (target - x).clamp(-step, step)
 }
 
 /// `pose` after travelling `forward` mm while turning `turn` rad (along the mid-turn heading);
