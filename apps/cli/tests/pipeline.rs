@@ -471,10 +471,11 @@ fn runs_whose_prefixes_extend_each_other_do_not_collide() {
     let _ = std::fs::remove_dir_all(&sim);
 }
 
-/// SIGKILL of the supervisor: every service goes with it (PR_SET_PDEATHSIG) within 2 s, and the
-/// next run with that prefix cleans what the dead run left and leaves nothing itself.
+/// SIGKILL of the supervisor: every service goes with it (PR_SET_PDEATHSIG) within 2 s, the
+/// last of them leaves nothing in /dev/shm, and the next run with that prefix runs and leaves
+/// nothing itself.
 #[test]
-fn a_killed_supervisor_takes_its_services_along_and_the_next_run_cleans_up() {
+fn a_killed_supervisor_takes_its_services_along_and_leaves_nothing() {
     let prefix = format!("e2es{}", std::process::id());
     let (mut child, pids) = long_run(&prefix, &tmp("supkill"));
     child.kill().expect("SIGKILL the supervisor");
@@ -502,10 +503,17 @@ fn a_killed_supervisor_takes_its_services_along_and_the_next_run_cleans_up() {
         gone < std::time::Duration::from_secs(2),
         "services gone after {gone:?}"
     );
-    // The dead run's files are still there; the next run with its prefix removes them.
+    // The last service to end removed what iceoryx2 leaves (its management segment too).
+    while !uvs_bus::run_files(&prefix).is_empty()
+        && killed.elapsed() < std::time::Duration::from_secs(5)
+    {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
     assert!(
-        !uvs_bus::run_files(&prefix).is_empty(),
-        "the dead run left nothing?"
+        uvs_bus::run_files(&prefix).is_empty(),
+        "left behind {:?} after the supervisor's SIGKILL: {:?}",
+        killed.elapsed(),
+        uvs_bus::run_files(&prefix)
     );
     let out = tmp("supkill-next");
     let o = uvs(&[

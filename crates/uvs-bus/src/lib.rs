@@ -120,10 +120,59 @@ pub enum WaitMode {
     Spin,
 }
 
-/// One process's iceoryx2 node under a run prefix.
+/// One process's iceoryx2 node under a run prefix. When it closes and no node of the run is
+/// left, it removes the run's management segment ([`close_if_last`]).
 pub struct Bus {
     node: Node<Ipc>,
     config: Config,
+    // Dropped after `node` (fields drop in order): it looks for live nodes once this one is gone.
+    _last_out: LastOut,
+}
+
+/// Calls [`close_if_last`] when dropped, after the node it goes with ([`Bus`]).
+struct LastOut {
+    prefix: String,
+}
+
+impl Drop for LastOut {
+    fn drop(&mut self) {
+        close_if_last(&self.prefix);
+    }
+}
+
+/// The end of the name of the per-prefix management segment that iceoryx2 makes with a run's
+/// first node and leaves in /dev/shm after its last.
+const MANAGEMENT_SUFFIX: &str = ".global_mgmt";
+
+/// If no node of run `prefix` is alive or being made, removes the run's management segment,
+/// which iceoryx2 leaves after the last node: so the last process of a run to close its bus
+/// (the supervisor, or the services it left behind when it was killed) leaves nothing in
+/// /dev/shm. A node is gone only once every port of it is dropped, so a process calls this
+/// when it has dropped them all (a service's `exit`); [`Bus`] calls it when it drops. Of
+/// processes closing at once, the last to look finds no node: each looks after its own is
+/// gone. Returns whether it found the run empty.
+pub fn close_if_last(prefix: &str) -> bool {
+    let Ok(config) = run_config(prefix) else {
+        return false;
+    };
+    let mut present = false;
+    let listed = Node::<Ipc>::list(&config, |state| {
+        if matches!(state, NodeState::Dead(_)) {
+            return CallbackProgression::Continue;
+        }
+        present = true;
+        CallbackProgression::Stop
+    });
+    if listed.is_err() || present {
+        return false;
+    }
+    let needle = run_file_prefix(prefix);
+    walk_run_files(&needle, |path, is_dir| {
+        !is_dir
+            && path.to_string_lossy().ends_with(MANAGEMENT_SUFFIX)
+            && std::fs::remove_file(path).is_ok()
+    });
+    true
 }
 
 /// Checks a run prefix: 1–32 characters of `[A-Za-z0-9_-]`.
@@ -226,7 +275,13 @@ impl Bus {
                 .create::<Ipc>(),
             "create node {name}"
         )?;
-        Ok(Self { node, config })
+        Ok(Self {
+            node,
+            config,
+            _last_out: LastOut {
+                prefix: prefix.to_owned(),
+            },
+        })
     }
 
     /// Removes the resources of dead nodes of this run (a crashed earlier process).

@@ -61,8 +61,10 @@ fn a_crowded_machine_costs_no_allocation_and_node_directories_go() {
         .expect("a node file");
     }
     std::fs::write(&other, b"x").expect("another run's file");
+    // The two nodes closed, the last of them the run's management segment: only the dead
+    // node's files are left.
     let mine = run_files(&p);
-    assert_eq!(mine.len(), 3, "{mine:?}");
+    assert_eq!(mine.len(), 2, "{mine:?}");
     let before = dhat::HeapStats::get().total_blocks;
     let removed = remove_run_files(&p).expect("cleanup");
     let blocks = dhat::HeapStats::get().total_blocks - before;

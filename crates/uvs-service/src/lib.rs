@@ -75,14 +75,14 @@ pub const INTERRUPTED_STATUS: u8 = 143;
 pub struct Service {
     /// The scenario.
     pub scenario: Scenario,
-    /// The node.
-    pub bus: Bus,
     /// The run protocol.
     pub protocol: Protocol,
     /// How to wait.
     pub wait: WaitMode,
     /// The run this (restarted) service rejoins, and its state.
     pub resume: Option<Resume>,
+    /// The node (the last field: it drops after the protocol's ports).
+    pub bus: Bus,
 }
 
 /// The odometry stage's ports: what the odometry service and a replay's stand-in for it
@@ -455,12 +455,7 @@ pub fn start_instance(
     name: &str,
 ) -> Result<Service> {
     init_logging();
-    // Die with the supervisor: SIGTERM when the parent goes (the wait loop then exits cleanly).
-    let parent = nix::unistd::getppid();
-    let _ = nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM);
-    if nix::unistd::getppid() != parent {
-        anyhow::bail!("{name}: the parent exited during start-up");
-    }
+    die_with_parent(&args.prefix).with_context(|| name.to_owned())?;
     let scenario =
         Scenario::load(&args.config, &args.set).map_err(|e| UsageError(e.to_string()))?;
     pin_to(&scenario.pipeline.cpus).map_err(|e| UsageError(format!("{name}: {e}")))?;
@@ -518,9 +513,31 @@ pub fn start_instance(
     })
 }
 
+/// The run prefix this process serves ([`die_with_parent`]), for [`exit`].
+static SERVED: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+
+/// Makes this process die with its parent (SIGTERM when the supervisor goes, so the wait loop
+/// exits cleanly) and remembers the run prefix it serves: at [`exit`], with every port
+/// dropped, the last process of the run removes what iceoryx2 leaves
+/// ([`uvs_bus::close_if_last`]), also when the supervisor was killed first. Fails if the parent
+/// is already gone.
+pub fn die_with_parent(prefix: &str) -> Result<()> {
+    let parent = nix::unistd::getppid();
+    let _ = nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM);
+    if nix::unistd::getppid() != parent {
+        anyhow::bail!("the parent exited during start-up");
+    }
+    let _ = SERVED.set(prefix.to_owned());
+    Ok(())
+}
+
 /// Runs a service's `main` body and maps its outcome to an exit status: 0, 2 for bad input
-/// (one line on stderr), 1 otherwise.
+/// (one line on stderr), 1 otherwise. The last process of the run to end closes it
+/// ([`die_with_parent`]).
 pub fn exit(name: &str, result: Result<()>) -> ExitCode {
+    if let Some(prefix) = SERVED.get() {
+        uvs_bus::close_if_last(prefix);
+    }
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

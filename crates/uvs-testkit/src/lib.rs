@@ -75,14 +75,15 @@ impl RunControl {
 
 /// One service under test.
 pub struct Harness {
-    /// The test's own node under the service's prefix.
-    pub bus: Bus,
     /// The scenario the service was started with.
     pub scenario: Scenario,
     /// The prefix.
     pub prefix: String,
     child: Option<Child>,
     run: RunControl,
+    /// The test's own node under the service's prefix (the last field: it drops after the
+    /// ports, and, the run's last node, closes the run).
+    pub bus: Bus,
 }
 
 /// A prefix unique to this process and `tag`.
@@ -181,18 +182,15 @@ impl Drop for Harness {
 }
 
 /// Stops the service (it must exit cleanly), closes the test's node (drop the test's own ports
-/// first), and asserts that the prefix
-/// left nothing in /dev/shm or /tmp/iceoryx2 but iceoryx2's per-prefix management segment, which
-/// the supervisor removes at the end of a run (as done here).
+/// first), and asserts that the prefix left nothing at all in /dev/shm or /tmp/iceoryx2: the
+/// service removed its own, and the test's node, the run's last, its management segment.
 pub fn finish(h: Harness) {
     let prefix = h.prefix.clone();
     let status = h.stop();
     assert!(status.success(), "service exited with {status}");
-    let left: Vec<_> = uvs_bus::run_files(&prefix)
-        .into_iter()
-        .filter(|p| !p.to_string_lossy().ends_with(".global_mgmt"))
-        .collect();
+    let left = uvs_bus::run_files(&prefix);
+    if !left.is_empty() {
+        let _ = uvs_bus::remove_run_files(&prefix);
+    }
     assert!(left.is_empty(), "left behind: {left:?}");
-    uvs_bus::remove_run_files(&prefix).expect("cleanup");
-    assert!(uvs_bus::run_files(&prefix).is_empty());
 }

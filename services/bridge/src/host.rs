@@ -489,7 +489,7 @@ struct Message {
 /// Runs the bridge of host `args.host` until `EXIT` or a signal.
 pub fn run(args: &BridgeArgs) -> Result<()> {
     uvs_service::init_logging();
-    let _ = nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM);
+    uvs_service::die_with_parent(&args.prefix)?;
     let scenario = Scenario::load(&args.config, &args.set)
         .map_err(|e| uvs_service::UsageError(e.to_string()))?;
     let me = args.host.as_str();
