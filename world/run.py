@@ -4,7 +4,9 @@ network namespace of its own, then the independent score.
 
     world/run.py [--speed 0.25] [--delay-ms 40] [--seconds 30] [--method paper] --out DIR
                  [--reference] [--config configs/pioneer.toml] [--world-arg=--flag ...]
-                 [--window-s 15] [--uvs target/release/uvs] [-- extra uvs run arguments]
+                 [--window-s 15] [--uvs target/release/uvs]
+                 [--signal SIGINT|SIGTERM|SIGKILL [--signal-to uvs|bridge] [--signal-after-s 4]]
+                 [-- extra uvs run arguments]
 
 1. makes a network namespace `uvsworld<pid>` whose only network is its loopback, up and with
    multicast on (a route for 224.0.0.0/4 on it), as crates/uvs-netns does: DDS discovery and
@@ -20,6 +22,11 @@ network namespace of its own, then the independent score.
 4. stops the world (SIGTERM: it stops the base, then the camera, and writes its logs), and runs
    world/score.py on the truth log over the last --window-s seconds of driving: DIR/score.json
    (and DIR/run.json: how it was run and how it ended).
+
+With --signal, the signal goes to uvs run (or its robot bridge) --signal-after-s after the
+robot's first Twist, and run.json's "signal" says how soon the robot was stopped, from the
+world's own logs: its first zero Twist after the signal, or its driver's watchdog stop (no Twist
+within --watchdog-ms), whichever came first.
 
 Whatever ends it (an error, Ctrl-C, SIGTERM), every process it started is ended by its id and
 the namespace is deleted. Needs root (ip netns) and the venv scripts/test makes
@@ -105,6 +112,85 @@ def stop(proc, sig=signal.SIGTERM, wait=15.0):
         pass
 
 
+def children(pid):
+    """The ids of a process's children (every thread's)."""
+    kids = []
+    try:
+        for task in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{task}/children") as f:
+                kids += [int(x) for x in f.read().split()]
+    except OSError:
+        pass
+    return kids
+
+
+def send_signal(args, ctl, twists_path):
+    """Waits for the robot's first Twist, then --signal-after-s, and sends --signal to uvs run
+    (ctl: `ip netns exec` execs it, so ctl's id is its) or to its robot bridge. Returns when it
+    was sent (CLOCK_MONOTONIC, the world's log clock) and to which process, or None if the run
+    ended first."""
+    deadline = time.monotonic() + 90.0
+    while time.monotonic() < deadline and ctl.poll() is None:
+        if os.path.exists(twists_path) and os.path.getsize(twists_path) > 0:
+            break
+        time.sleep(0.02)
+    else:
+        return None
+    time.sleep(args.signal_after_s)
+    pid = ctl.pid
+    if args.signal_to == "bridge":
+        bridges = [k for k in children(ctl.pid) if "uvs-robot-ros2" in open(f"/proc/{k}/cmdline").read()]
+        if not bridges:
+            print("world/run.py: uvs run has no robot bridge to signal", file=sys.stderr)
+            return None
+        pid = bridges[0]
+    t_ns = time.monotonic_ns()
+    try:
+        os.kill(pid, getattr(signal, args.signal))
+    except ProcessLookupError:
+        return None
+    return {"signal": args.signal, "to": args.signal_to, "pid": pid, "t_ns": t_ns}
+
+
+def stop_figures(out, signalled):
+    """How soon the robot was stopped after the signal, from the world's own logs: its Twists
+    (the first zero Twist it received after the signal) and its driver's watchdog (no Twist
+    within its command timeout), whichever came first; and whether a non-zero Twist came
+    after that stop (the run going on: a restarted bridge)."""
+    t0 = signalled["t_ns"] / 1e9
+    twists = []
+    with open(os.path.join(out, "twists.jsonl")) as f:
+        for line in f:
+            try:
+                twists.append(json.loads(line))
+            except ValueError:
+                pass  # a line cut by the world's end
+    zero = next((t["t"] for t in twists if t["t"] >= t0 and t["vx"] == 0.0 and t["wz"] == 0.0), None)
+    last_moving = max((t["t"] for t in twists if t["t"] < t0 and (t["vx"] != 0.0 or t["wz"] != 0.0)), default=None)
+    watchdog = None
+    timeout_ms = None
+    with open(os.path.join(out, "truth.jsonl")) as f:
+        for line in f:
+            if '"meta"' in line or '"watchdog_stop"' in line:
+                try:
+                    row = json.loads(line)
+                except ValueError:
+                    continue
+                if row.get("kind") == "meta":
+                    timeout_ms = row["driver"]["watchdog_ms"]
+                elif row.get("what") == "watchdog_stop" and row["t_ns"] / 1e9 >= t0 and watchdog is None:
+                    watchdog = row["t_ns"] / 1e9
+    stops = [(t, by) for t, by in ((zero, "zero Twist"), (watchdog, "watchdog")) if t is not None]
+    first = min(stops) if stops else None
+    again = None
+    if first is not None:
+        again = next((t["t"] for t in twists if t["t"] > first[0] and (t["vx"] != 0.0 or t["wz"] != 0.0)), None)
+    ms = lambda t: None if t is None else round((t - t0) * 1e3, 2)  # noqa: E731
+    return {**signalled, "stopped_ms": ms(first[0]) if first else None, "stopped_by": first[1] if first else None,
+            "zero_twist_ms": ms(zero), "watchdog_stop_ms": ms(watchdog), "last_moving_twist_ms": ms(last_moving),
+            "moving_again_ms": ms(again), "watchdog_ms": timeout_ms}
+
+
 def main(argv):
     if "--" in argv:
         i = argv.index("--")
@@ -128,6 +214,11 @@ def main(argv):
     ap.add_argument("--listen", default="127.0.0.1:8081", help="the world's MJPEG address (the config's camera.source url)")
     ap.add_argument("--ready-timeout-s", type=float, default=60.0)
     ap.add_argument("--uvs", default=UVS, help="the uvs binary (its services beside it): target/release/uvs")
+    ap.add_argument("--signal", choices=["SIGINT", "SIGTERM", "SIGKILL"],
+                    help="send this signal while the robot drives, and measure how soon the robot is stopped")
+    ap.add_argument("--signal-to", choices=["uvs", "bridge"], default="uvs",
+                    help="whom --signal goes to: uvs run, or its robot bridge (uvs-robot-ros2)")
+    ap.add_argument("--signal-after-s", type=float, default=4.0, help="--signal this long after the first Twist")
     args = ap.parse_args(argv)
     if args.seconds <= 0 or args.speed < 0 or args.delay_ms < 0:
         ap.error("--seconds must be positive, --speed and --delay-ms not negative")
@@ -148,7 +239,7 @@ def main(argv):
     signal.signal(signal.SIGTERM, interrupt)
     signal.signal(signal.SIGINT, interrupt)
 
-    ns = world = ctl = None
+    ns = world = ctl = stopped = None
     status = 1
     try:
         ns = Netns()
@@ -181,6 +272,9 @@ def main(argv):
         print(f"world/run.py: {' '.join(ctl_argv)}", flush=True)
         began = time.monotonic()
         ctl = ns.popen(ctl_argv, log)
+        signalled = None
+        if args.signal:
+            signalled = send_signal(args, ctl, os.path.join(out, "twists.jsonl"))
         try:
             status = ctl.wait(args.seconds + 120.0)
             status = 128 - status if status < 0 else status  # killed by a signal: 128 + its number
@@ -189,12 +283,21 @@ def main(argv):
             stop(ctl, signal.SIGINT, 10.0)
             status = 1
         print(f"world/run.py: the controller ended ({status}) after {time.monotonic() - began:.1f} s", flush=True)
+        if signalled is not None:
+            # The world goes on for a second after the signal, so that the stop (or its driver's
+            # watchdog, 200 ms) reaches its logs.
+            time.sleep(max(0.0, signalled["t_ns"] / 1e9 + 1.0 - time.monotonic()))
         stop(world, signal.SIGTERM, 20.0)
         world_status = world.returncode
         score_argv = [PYTHON, os.path.join(HERE, "score.py"), os.path.join(out, "truth.jsonl"),
                       "--twists", os.path.join(out, "twists.jsonl"), "--window-s", str(args.window_s),
                       "--out", os.path.join(out, "score.json")]
         scored = subprocess.run(score_argv, cwd=ROOT)
+        if signalled is not None:
+            stopped = stop_figures(out, signalled)
+            print("world/run.py: {} to {} at {:.3f} s: the robot's first stop {} ms later ({}), watchdog {} ms"
+                  .format(args.signal, args.signal_to, signalled["t_ns"] / 1e9, stopped["stopped_ms"],
+                          stopped["stopped_by"], stopped["watchdog_ms"]), flush=True)
         if world_status != 0 or scored.returncode != 0:
             print(f"world/run.py: the world ended {world_status}, the score {scored.returncode}", file=sys.stderr)
             status = status or 1
@@ -212,7 +315,7 @@ def main(argv):
         if ns is not None:
             ns.close()
         with open(os.path.join(out, "run.json.tmp"), "w") as f:
-            json.dump({"argv": sys.argv, "status": status, "namespace": None if ns is None else ns.name,
+            json.dump({"argv": sys.argv, "signal": stopped, "status": status, "namespace": None if ns is None else ns.name,
                        "speed_m_s": args.speed, "delay_ms": args.delay_ms, "seconds": args.seconds,
                        "controller": "reference" if args.reference else f"uvs run --method {args.method}"}, f, indent=1)
         os.replace(os.path.join(out, "run.json.tmp"), os.path.join(out, "run.json"))

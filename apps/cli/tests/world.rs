@@ -10,6 +10,11 @@
 //! * Beside two busy loops (started by the test), a `paper` run ends within its bound, `complete`
 //!   or `failed` with its reason, and the world is scored: it never hangs.
 //!
+//! * SIGINT, SIGTERM and SIGKILL of `uvs run`, and SIGKILL of its robot bridge, while the robot
+//!   drives: the robot is stopped (its own log of Twists: a zero Twist, or its driver's
+//!   watchdog) within the driver's command timeout and two robot ticks of the signal, never
+//!   driven again by a run that was ended, and a killed `uvs run` leaves nothing in /dev/shm.
+//!
 //! Skipped, with the reason printed, without the world's Python (`UVS_PYTHON` with pybullet,
 //! numpy, pillow and cyclonedds: scripts/test installs them), without the robot bridge, or where
 //! no network namespace can be made (run.py needs root for `ip netns`).
@@ -197,4 +202,74 @@ fn the_robot_converges_in_the_physical_world_and_never_hangs_beside_busy_loops()
     let (rms, max) = floor_mm(&busy);
     eprintln!("  floor RMS {rms:.1} mm, max {max:.1} mm");
     assert!(rms.is_finite() && max >= rms, "{busy:?}");
+}
+
+/// The robot's tick (configs/pioneer.toml, from paper-ring-realtime.toml), ms.
+const TICK_MS: f64 = 20.0;
+
+#[test]
+fn the_robot_stops_within_its_drivers_timeout_after_any_signal() {
+    let python = match world_python() {
+        Ok(p) => p,
+        Err(why) => {
+            eprintln!("SKIPPED: {why}");
+            return;
+        }
+    };
+    let dir = tmp("world-signals");
+    for (i, (sig, to, want_status)) in [
+        ("SIGINT", "uvs", 130),
+        ("SIGTERM", "uvs", 130),
+        ("SIGKILL", "uvs", 137),
+        ("SIGKILL", "bridge", 0), // the supervisor restarts the bridge; the run completes
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let out = dir.join(format!("{sig}-{to}"));
+        let prefix = format!("worldsig{}x{i}", std::process::id());
+        let began = Instant::now();
+        let status = Command::new(&python)
+            .args([
+                RUN_PY,
+                "--uvs",
+                env!("CARGO_BIN_EXE_uvs"),
+                "--method",
+                "tracking",
+            ])
+            .args(["--seconds", "8", "--signal", sig, "--signal-to", to])
+            .args(["--signal-after-s", "3"])
+            .arg("--out")
+            .arg(&out)
+            .args(["--", "--prefix", &prefix])
+            .stdin(Stdio::null())
+            .status()
+            .expect("world/run.py runs");
+        let took = began.elapsed();
+        assert!(took < BOUND, "{sig} to {to}: run.py took {took:?}");
+        let signal = json(&out.join("run.json"))["signal"].clone();
+        eprintln!("{sig} to {to}: {signal}");
+        assert_eq!(status.code(), Some(want_status), "{sig} to {to}: {out:?}");
+        let timeout = signal["watchdog_ms"]
+            .as_f64()
+            .expect("the driver's timeout");
+        let stopped = signal["stopped_ms"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{sig} to {to}: the robot was never stopped: {signal}"));
+        assert!(
+            (0.0..=timeout + 2.0 * TICK_MS).contains(&stopped),
+            "{sig} to {to}: stopped {stopped} ms after the signal (timeout {timeout} ms)"
+        );
+        if to == "uvs" {
+            // A run that ends tells the robot to stop, before its watchdog would.
+            assert_eq!(signal["stopped_by"], "zero Twist", "{sig}: {signal}");
+            assert!(
+                signal["moving_again_ms"].is_null(),
+                "{sig}: the robot was driven after the stop: {signal}"
+            );
+            let left = uvs_bus::run_files(&prefix);
+            let _ = uvs_bus::remove_run_files(&prefix);
+            assert!(left.is_empty(), "{sig}: left behind: {left:?}");
+        }
+    }
 }
