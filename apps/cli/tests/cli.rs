@@ -60,6 +60,20 @@ fn sim_writes_summary_and_figures_and_prints_the_table() {
         serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary"))
             .expect("json");
     assert_eq!(summary["delay_ticks"], 3);
+    // In physical terms: h ticks of the 20 ms period, exactly.
+    let delay = &summary["delay"];
+    assert_eq!(delay["period_ms"], 20.0, "{delay}");
+    assert_eq!(delay["camera_ms"], 60.0, "{delay}");
+    assert_eq!(delay["ticks"], 3.0, "{delay}");
+    assert!(
+        delay["why"]
+            .as_str()
+            .is_some_and(|w| w.starts_with("lock-step"))
+    );
+    assert!(
+        stdout.contains("delay h = 3 ticks (60 ms at 20 ms a tick)"),
+        "{stdout}"
+    );
     assert_eq!(summary["seeds"], 3);
     let paper = &summary["methods"]["paper"];
     assert!(paper["steady_rms_mm"].as_f64().expect("number") > 0.0);

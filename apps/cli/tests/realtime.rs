@@ -211,6 +211,20 @@ fn estimating_on_the_frame_takes_each_frame_on_arrival() {
         (2.0..2.2).contains(&lag_mean) && age_p50 < 50.0,
         "paper: lag {lag_mean} ticks, age p50 {age_p50} ms: {d}"
     );
+    // summary.json's `delay`: the 40 ms of the config and the ticks they became, from the
+    // delayed frames only (paper's, not the oracle's).
+    let delay = &s["delay"];
+    assert_eq!(num(delay, &["camera_ms"]), 40.0, "{delay}");
+    assert_eq!(num(delay, &["period_ms"]), 20.0, "{delay}");
+    assert!(
+        (num(delay, &["ticks"]) - lag_mean).abs() < 1e-9,
+        "the ticks are paper's frames' {lag_mean}: {delay}"
+    );
+    assert!(
+        delay["why"]
+            .as_str()
+            .is_some_and(|w| w.starts_with("real time"))
+    );
     // The undelayed camera: taken the same tick it was captured in, within a few ms.
     let o = &s["measured_delay"]["oracle"];
     let (lag, age) = (num(o, &["lag_ticks_mean"]), num(o, &["age_ms_p50"]));

@@ -65,6 +65,96 @@ pub fn method_summaries(methods: &[Method], records: &[RunRecord]) -> Vec<(Strin
         .collect()
 }
 
+/// The camera's delay in physical terms and in the ticks it becomes (`summary.json`'s `delay`).
+#[derive(Serialize)]
+struct DelayEntry {
+    /// The robot's tick period, ms.
+    period_ms: f64,
+    /// The camera's delay, ms: lock-step h ticks of the period; real time the latency stage's
+    /// `pipeline.latency.delay_ms`.
+    camera_ms: f64,
+    /// Real time: the half-width of its jitter, ms.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    jitter_ms: Option<f64>,
+    /// The ticks from a frame's capture to the tick that took it: lock-step h; real time the
+    /// mean over every delayed frame the estimator took (not `oracle`'s and `undelayed`'s), as
+    /// measured (null without frames).
+    ticks: Option<f64>,
+    /// Real time: the fewest and most ticks a frame took.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ticks_range: Option<[i64; 2]>,
+    /// Why the delay becomes these ticks.
+    why: &'static str,
+}
+
+impl DelayEntry {
+    fn of(scenario: &Scenario, delays: &[(String, FrameDelaySummary)]) -> Self {
+        let p = &scenario.pipeline;
+        if !scenario.realtime() {
+            return DelayEntry {
+                period_ms: p.period_ms,
+                camera_ms: scenario.delay() as f64 * p.period_ms,
+                jitter_ms: None,
+                ticks: Some(scenario.delay() as f64),
+                ticks_range: None,
+                why: "lock-step: each frame reaches the estimator exactly h ticks after the tick it was captured at",
+            };
+        }
+        // Of the methods whose frames the camera delays (not `oracle` and `undelayed`).
+        let delays: Vec<&FrameDelaySummary> = delays
+            .iter()
+            .filter(|(m, _)| {
+                m.parse::<Method>()
+                    .is_ok_and(|m| !m.sees_undelayed_frames())
+            })
+            .map(|(_, d)| d)
+            .collect();
+        let frames: usize = delays.iter().map(|d| d.frames).sum();
+        let ticks = (frames > 0).then(|| {
+            delays
+                .iter()
+                .map(|d| d.lag_ticks_mean * d.frames as f64)
+                .sum::<f64>()
+                / frames as f64
+        });
+        let range = delays
+            .iter()
+            .filter(|d| d.frames > 0)
+            .map(|d| [d.lag_ticks_min, d.lag_ticks_max])
+            .reduce(|a, b| [a[0].min(b[0]), a[1].max(b[1])]);
+        DelayEntry {
+            period_ms: p.period_ms,
+            camera_ms: p.latency.delay_ms,
+            jitter_ms: Some(p.latency.jitter_ms),
+            ticks,
+            ticks_range: range,
+            why: "real time: a frame is counted from the tick its capture falls in and is taken at the first tick after it arrives, so it becomes camera_ms / period_ms ticks plus the part of a tick its capture came after that tick's start, its transport and feature extraction, and its wait for the next tick: about one more (frames.csv has each frame's)",
+        }
+    }
+
+    /// One line for the printed table's head.
+    fn line(&self, realtime: bool) -> String {
+        if !realtime {
+            return format!(
+                "delay h = {} ticks ({} ms at {} ms a tick)",
+                self.ticks.unwrap_or(0.0),
+                self.camera_ms,
+                self.period_ms
+            );
+        }
+        let became = match self.ticks {
+            Some(t) => format!(", taken {t:.2} ticks after capture (mean)"),
+            None => String::new(),
+        };
+        format!(
+            "real time, camera delay {} ms = {:.2} robot periods of {} ms{became}",
+            self.camera_ms,
+            self.camera_ms / self.period_ms,
+            self.period_ms
+        )
+    }
+}
+
 /// How each of `summary.json`'s errors was measured.
 #[derive(Serialize)]
 struct ErrorSources {
@@ -168,7 +258,10 @@ struct SummaryFile<'a> {
     /// How each error was measured.
     errors: ErrorSources,
     mode: uvs_config::PipelineMode,
+    /// h, the configured delay in ticks (what lock-step delays frames by).
     delay_ticks: usize,
+    /// The camera's delay in ms and the ticks it becomes.
+    delay: DelayEntry,
     seeds: u64,
     methods: serde_json::Map<String, serde_json::Value>,
     /// Per method: how old the frames the estimator took were, measured on the bus from their
@@ -324,6 +417,7 @@ pub fn write_sim(
             .map(|(m, d)| Ok((m.clone(), serde_json::to_value(d)?)))
             .collect::<std::result::Result<_, serde_json::Error>>()?,
         delay_ticks: scenario.delay(),
+        delay: DelayEntry::of(scenario, &delays),
         seeds: scenario.run.seeds,
         methods: summaries
             .iter()
@@ -400,16 +494,7 @@ pub fn write_sim(
         &steps,
         &errors,
     )?;
-    let delay = if scenario.realtime() {
-        let p = &scenario.pipeline;
-        format!(
-            "real time, camera delay {} ms = {:.2} robot periods",
-            p.latency.delay_ms,
-            p.latency.delay_ms / p.period_ms
-        )
-    } else {
-        format!("delay h = {} ticks", scenario.delay())
-    };
+    let delay = DelayEntry::of(scenario, &delays).line(scenario.realtime());
     let mut table = summary_table(&delay, scenario.run.seeds, &summaries);
     let m = scenario.measures();
     if !(m.truth && m.camera_known) {
