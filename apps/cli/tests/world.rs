@@ -15,6 +15,11 @@
 //!   watchdog) within the driver's command timeout and two robot ticks of the signal, never
 //!   driven again by a run that was ended, and a killed `uvs run` leaves nothing in /dev/shm.
 //!
+//! * README's "Driving a real robot" steps, followed as written: a config file that extends
+//!   `configs/ros2-robot.toml`, replaces its plant without `truth` (`merge = false`), names the
+//!   MJPEG camera and the markers' colours, drives the world's base: the run starts without a
+//!   ground-truth topic, completes, reports the camera's own error, and follows the target.
+//!
 //! Skipped, with the reason printed, without the world's Python (`UVS_PYTHON` with pybullet,
 //! numpy, pillow and cyclonedds: scripts/test installs them), without the robot bridge, or where
 //! no network namespace can be made (run.py needs root for `ip netns`).
@@ -34,8 +39,13 @@ const WINDOW_S: f64 = 10.0;
 /// world's stop (20 s) and the score; beyond this the run hangs.
 const BOUND: Duration = Duration::from_secs(60 + 24 + 120 + 40);
 
-/// The Python with the world's packages, or the reason there is none.
-fn world_python() -> Result<String, String> {
+/// One world at a time: on 2 cores two worlds and two real-time pipelines beside each other
+/// would each be late.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// The Python with the world's packages and the turn to use it, or the reason there is none.
+fn world_python() -> Result<(String, std::sync::MutexGuard<'static, ()>), String> {
+    let turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let python = std::env::var("UVS_PYTHON")
         .map_err(|_| "UVS_PYTHON is not set (scripts/test installs the world and sets it)")?;
     let ok = Command::new(&python)
@@ -57,7 +67,7 @@ fn world_python() -> Result<String, String> {
     uvs_netns::Netns::create("uvsworldprobe")
         .map(drop)
         .map_err(|e| format!("cannot create a network namespace here: {e}"))?;
-    Ok(python)
+    Ok((python, turn))
 }
 
 /// One run of the world with `method`, into `out`; its exit status and how long it took.
@@ -138,7 +148,7 @@ impl Drop for Busy {
 
 #[test]
 fn the_robot_converges_in_the_physical_world_and_never_hangs_beside_busy_loops() {
-    let python = match world_python() {
+    let (python, _turn) = match world_python() {
         Ok(p) => p,
         Err(why) => {
             eprintln!("SKIPPED: {why}");
@@ -209,7 +219,7 @@ const TICK_MS: f64 = 20.0;
 
 #[test]
 fn the_robot_stops_within_its_drivers_timeout_after_any_signal() {
-    let python = match world_python() {
+    let (python, _turn) = match world_python() {
         Ok(p) => p,
         Err(why) => {
             eprintln!("SKIPPED: {why}");
@@ -272,4 +282,93 @@ fn the_robot_stops_within_its_drivers_timeout_after_any_signal() {
             assert!(left.is_empty(), "{sig}: left behind: {left:?}");
         }
     }
+}
+
+/// README "Driving a real robot", step 3, for the world's base and camera: written as a user
+/// would, from `configs/ros2-robot.toml`.
+const MY_ROBOT: &str = r#"
+extends = "EXTENDS"
+
+[run]
+features = "image"
+
+[robot]
+# The world's Pioneer: its topics and its limits in physical units; the plant replaces
+# ros2-robot.toml's whole (merge = false), so it has no `truth`.
+plant = { merge = false, kind = "ros2", cmd_vel = "/cmd_vel", odom = "/odom", domain_id = 0, reliability = "reliable", depth = 10, base = "differential", max_speed_mm_s = 1600.0, max_turn_deg_s = 300.0, accel_mm_s2 = 1000.0, turn_accel_deg_s2 = 344.0, steer_time_constant_s = 0.3, origin_mm = [0.0, 0.0], yaw_deg = 90.0 }
+
+[controller]
+# A base with inertia: the image loop closed slower than the base turns, the approach planned
+# within its acceleration.
+time_constant_s = 0.8
+max_speed_mm_s = 1600.0
+max_accel_mm_s2 = 400.0
+
+[camera]
+source = { kind = "mjpeg", url = "http://127.0.0.1:8081/stream" }
+width = 640
+height = 480
+
+[features]
+robot = { color = { kind = "hsv", hue_deg = [340, 25], saturation = [0.45, 1.0], value = [0.3, 1.0] } }
+target = { color = { kind = "hsv", hue_deg = [95, 155], saturation = [0.4, 1.0], value = [0.3, 1.0] } }
+"#;
+
+#[test]
+fn readmes_robot_steps_drive_the_worlds_base_from_a_config_file() {
+    let (python, _turn) = match world_python() {
+        Ok(p) => p,
+        Err(why) => {
+            eprintln!("SKIPPED: {why}");
+            return;
+        }
+    };
+    let dir = tmp("world-steps");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let config = dir.join("my-robot.toml");
+    let base = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/ros2-robot.toml");
+    std::fs::write(&config, MY_ROBOT.replace("EXTENDS", base)).expect("my-robot.toml");
+    let out = dir.join("run");
+    let (seconds, window) = (16.0, 8.0);
+    let status = Command::new(&python)
+        .args([
+            RUN_PY,
+            "--uvs",
+            env!("CARGO_BIN_EXE_uvs"),
+            "--method",
+            "paper",
+        ])
+        .arg("--config")
+        .arg(&config)
+        .args([
+            "--seconds",
+            &format!("{seconds}"),
+            "--window-s",
+            &format!("{window}"),
+        ])
+        .arg("--out")
+        .arg(&out)
+        .args(["--", "--set"])
+        .arg(format!("metrics.steady_from_s={}", seconds - window))
+        .args(["--set"])
+        .arg(format!("metrics.steady_to_s={seconds}"))
+        .stdin(Stdio::null())
+        .status()
+        .expect("world/run.py runs");
+    assert_eq!(status.code(), Some(0), "{out:?}");
+    let summary = json(&out.join("uvs/summary.json"));
+    assert_eq!(summary["status"], "complete", "{out:?}");
+    assert_eq!(summary["errors"]["measures"]["truth"], false);
+    let own = summary["methods"]["paper"]["steady_rms_px"]
+        .as_f64()
+        .expect("the camera's own error");
+    // The robot starts 0.5 m from the ring and the target moves on: one that stood still or
+    // wandered is 0.5-1.4 m from it; with ros2-robot.toml's kinematic gains it followed at
+    // 89-161 mm. Seen with these: 18.6 and 37.8 mm.
+    let (rms, max) = floor_mm(&out);
+    eprintln!("README's steps: floor RMS {rms:.1} mm, max {max:.1} mm; uvs's own {own:.2} px");
+    assert!(
+        rms < 75.0,
+        "the robot did not follow: floor RMS {rms:.1} mm ({out:?})"
+    );
 }
