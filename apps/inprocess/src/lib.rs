@@ -160,13 +160,16 @@ pub fn run_lockstep_traced(
     let controller = ControllerStage::new(scenario.controller);
     let geometry = scenario.frame_geometry();
     let mut eye = match scenario.run.features {
-        FeatureSource::Direct => Eye::Direct(Box::new(DirectCamera::new(
-            camera.clone(),
-            scenario.camera.width,
-            scenario.camera.height,
-            scenario.noise.pixel_sigma_px,
-            seed,
-        ))),
+        FeatureSource::Direct => Eye::Direct(Box::new(
+            DirectCamera::new(
+                camera.clone(),
+                scenario.camera.width,
+                scenario.camera.height,
+                scenario.noise.pixel_sigma_px,
+                seed,
+            )
+            .with_target_offset(scenario.noise.target_offset_px),
+        )),
         FeatureSource::Image => Eye::Image {
             camera: FrameSource::of(scenario, camera.clone(), geometry, seed)
                 .ok_or_else(|| {

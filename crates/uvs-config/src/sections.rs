@@ -283,6 +283,11 @@ pub struct TargetSection {
 pub struct NoiseConfig {
     /// σ of the pixel noise per coordinate, px (`features = "direct"`).
     pub pixel_sigma_px: f64,
+    /// A constant offset of the target marker's centroid from the projection of its centre,
+    /// (u, v) px (`features = "direct"`; default none): what a rendered or printed marker's
+    /// shading, a lens or a JPEG's chroma subsampling makes of it, which no estimator can see.
+    #[serde(default)]
+    pub target_offset_px: [f64; 2],
 }
 
 /// Parameters of the three base estimators; `kind` chooses one.

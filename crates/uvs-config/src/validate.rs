@@ -144,6 +144,14 @@ impl Scenario {
                 &format!("≤ the image's smaller side, {side} px"),
             ));
         }
+        let offset = self.noise.target_offset_px;
+        if !offset.iter().all(|o| o.is_finite() && o.abs() <= side) {
+            return Err(range(
+                "noise.target_offset_px",
+                format!("[{}, {}]", offset[0], offset[1]),
+                &format!("finite, each within ± the image's smaller side, {side} px"),
+            ));
+        }
         if self.render.noise_sigma > 255.0 {
             return Err(range(
                 "render.noise_sigma",

@@ -209,7 +209,9 @@ pub fn run(args: &ServiceArgs) -> Result<()> {
                         s.camera.height,
                         s.noise.pixel_sigma_px,
                         seed,
-                    ))),
+                    )
+                        .with_target_offset(s.noise.target_offset_px),
+                    )),
                     FeatureSource::Image => match &folder {
                         Some(f) => Eye::Folder(Box::new(f.clone()), 0),
                         None => Eye::Image(Box::new(ImageCamera::new(

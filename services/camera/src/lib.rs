@@ -30,6 +30,7 @@ pub struct DirectCamera {
     width: f64,
     height: f64,
     sigma: f64,
+    target_offset: Vec2,
     rng: SimRng,
 }
 
@@ -41,13 +42,21 @@ impl DirectCamera {
             width: width as f64,
             height: height as f64,
             sigma: sigma_px,
+            target_offset: Vec2::zeros(),
             rng: SimRng::new(seed, Stream::PixelNoise),
         }
     }
 
-    fn see(&mut self, p: &Vec2) -> Option<Vec2> {
+    /// The camera with the target marker's centroid `offset_px` off its centre's projection
+    /// (`noise.target_offset_px`).
+    pub fn with_target_offset(mut self, offset_px: [f64; 2]) -> Self {
+        self.target_offset = Vec2::new(offset_px[0], offset_px[1]);
+        self
+    }
+
+    fn see(&mut self, p: &Vec2, offset: Vec2) -> Option<Vec2> {
         let noise = Vec2::new(self.rng.normal(), self.rng.normal()) * self.sigma;
-        let px = self.camera.project_plane(p)?;
+        let px = self.camera.project_plane(p)? + offset;
         let inside =
             px.x >= 0.0 && px.y >= 0.0 && px.x <= self.width - 1.0 && px.y <= self.height - 1.0;
         inside.then_some(px + noise)
@@ -55,8 +64,8 @@ impl DirectCamera {
 
     /// The features of frame `seq` for the true robot and target positions (mm).
     pub fn observe(&mut self, seq: u64, robot: &Vec2, target: &Vec2) -> FrameFeatures<2> {
-        let robot = self.see(robot);
-        let target = self.see(target);
+        let robot = self.see(robot, Vec2::zeros());
+        let target = self.see(target, self.target_offset);
         FrameFeatures {
             seq,
             robot,
