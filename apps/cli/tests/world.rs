@@ -70,8 +70,29 @@ fn world_python() -> Result<(String, std::sync::MutexGuard<'static, ()>), String
     Ok((python, turn))
 }
 
-/// One run of the world with `method`, into `out`; its exit status and how long it took.
-fn run_world(python: &str, method: &str, out: &Path) -> (Option<i32>, Duration) {
+/// The world's Python and the turn to use it, or the test returns with the reason printed.
+macro_rules! world_or_skip {
+    () => {
+        match world_python() {
+            Ok(p) => p,
+            Err(why) => {
+                eprintln!("SKIPPED: {why}");
+                return;
+            }
+        }
+    };
+}
+
+/// `world/run.py` with this build's uvs and `method`, its further `args`, into `out`, and
+/// `uvs_args` for `uvs run` (after `--`); its exit status and how long it took. Past [`BOUND`]
+/// it is ended and the test fails: it hung.
+fn run_py(
+    python: &str,
+    method: &str,
+    args: &[&str],
+    out: &Path,
+    uvs_args: &[String],
+) -> (Option<i32>, Duration) {
     let began = Instant::now();
     let mut child = Command::new(python)
         .args([
@@ -81,16 +102,11 @@ fn run_world(python: &str, method: &str, out: &Path) -> (Option<i32>, Duration) 
             "--method",
             method,
         ])
-        .args(["--speed", "0.25", "--delay-ms", "40"])
-        .args(["--seconds", &SECONDS.to_string()])
-        .args(["--window-s", &WINDOW_S.to_string()])
+        .args(args)
         .arg("--out")
         .arg(out)
-        // uvs's own steady window: its last WINDOW_S seconds, as the scorer's.
-        .args(["--", "--set"])
-        .arg(format!("metrics.steady_from_s={}", SECONDS - WINDOW_S))
-        .args(["--set"])
-        .arg(format!("metrics.steady_to_s={SECONDS}"))
+        .arg("--")
+        .args(uvs_args)
         .stdin(Stdio::null())
         .spawn()
         .expect("world/run.py starts");
@@ -108,6 +124,38 @@ fn run_world(python: &str, method: &str, out: &Path) -> (Option<i32>, Duration) 
         }
         std::thread::sleep(Duration::from_millis(200));
     }
+}
+
+/// uvs's own steady window as the scorer's: the last `window` of `seconds` seconds.
+fn steady_window(seconds: f64, window: f64) -> Vec<String> {
+    vec![
+        "--set".into(),
+        format!("metrics.steady_from_s={}", seconds - window),
+        "--set".into(),
+        format!("metrics.steady_to_s={seconds}"),
+    ]
+}
+
+/// One run of the world with `method` on the ring at 0.25 m/s, a 40 ms camera, into `out`.
+fn run_world(python: &str, method: &str, out: &Path) -> (Option<i32>, Duration) {
+    let (seconds, window) = (SECONDS.to_string(), WINDOW_S.to_string());
+    let args = [
+        "--speed",
+        "0.25",
+        "--delay-ms",
+        "40",
+        "--seconds",
+        &seconds,
+        "--window-s",
+        &window,
+    ];
+    run_py(
+        python,
+        method,
+        &args,
+        out,
+        &steady_window(SECONDS, WINDOW_S),
+    )
 }
 
 fn json(path: &Path) -> serde_json::Value {
@@ -148,13 +196,7 @@ impl Drop for Busy {
 
 #[test]
 fn the_robot_converges_in_the_physical_world_and_never_hangs_beside_busy_loops() {
-    let (python, _turn) = match world_python() {
-        Ok(p) => p,
-        Err(why) => {
-            eprintln!("SKIPPED: {why}");
-            return;
-        }
-    };
+    let (python, _turn) = world_or_skip!();
     let dir = tmp("world");
 
     let calm = dir.join("calm");
@@ -219,13 +261,7 @@ const TICK_MS: f64 = 20.0;
 
 #[test]
 fn the_robot_stops_within_its_drivers_timeout_after_any_signal() {
-    let (python, _turn) = match world_python() {
-        Ok(p) => p,
-        Err(why) => {
-            eprintln!("SKIPPED: {why}");
-            return;
-        }
-    };
+    let (python, _turn) = world_or_skip!();
     let dir = tmp("world-signals");
     for (i, (sig, to, want_status)) in [
         ("SIGINT", "uvs", 130),
@@ -238,28 +274,26 @@ fn the_robot_stops_within_its_drivers_timeout_after_any_signal() {
     {
         let out = dir.join(format!("{sig}-{to}"));
         let prefix = format!("worldsig{}x{i}", std::process::id());
-        let began = Instant::now();
-        let status = Command::new(&python)
-            .args([
-                RUN_PY,
-                "--uvs",
-                env!("CARGO_BIN_EXE_uvs"),
-                "--method",
-                "tracking",
-            ])
-            .args(["--seconds", "8", "--signal", sig, "--signal-to", to])
-            .args(["--signal-after-s", "3"])
-            .arg("--out")
-            .arg(&out)
-            .args(["--", "--prefix", &prefix])
-            .stdin(Stdio::null())
-            .status()
-            .expect("world/run.py runs");
-        let took = began.elapsed();
+        let (status, took) = run_py(
+            &python,
+            "tracking",
+            &[
+                "--seconds",
+                "8",
+                "--signal",
+                sig,
+                "--signal-to",
+                to,
+                "--signal-after-s",
+                "3",
+            ],
+            &out,
+            &["--prefix".into(), prefix.clone()],
+        );
         assert!(took < BOUND, "{sig} to {to}: run.py took {took:?}");
         let signal = json(&out.join("run.json"))["signal"].clone();
         eprintln!("{sig} to {to}: {signal}");
-        assert_eq!(status.code(), Some(want_status), "{sig} to {to}: {out:?}");
+        assert_eq!(status, Some(want_status), "{sig} to {to}: {out:?}");
         let timeout = signal["watchdog_ms"]
             .as_f64()
             .expect("the driver's timeout");
@@ -316,13 +350,7 @@ target = { color = { kind = "hsv", hue_deg = [95, 155], saturation = [0.4, 1.0],
 
 #[test]
 fn readmes_robot_steps_drive_the_worlds_base_from_a_config_file() {
-    let (python, _turn) = match world_python() {
-        Ok(p) => p,
-        Err(why) => {
-            eprintln!("SKIPPED: {why}");
-            return;
-        }
-    };
+    let (python, _turn) = world_or_skip!();
     let dir = tmp("world-steps");
     std::fs::create_dir_all(&dir).expect("dir");
     let config = dir.join("my-robot.toml");
@@ -330,32 +358,23 @@ fn readmes_robot_steps_drive_the_worlds_base_from_a_config_file() {
     std::fs::write(&config, MY_ROBOT.replace("EXTENDS", base)).expect("my-robot.toml");
     let out = dir.join("run");
     let (seconds, window) = (16.0, 8.0);
-    let status = Command::new(&python)
-        .args([
-            RUN_PY,
-            "--uvs",
-            env!("CARGO_BIN_EXE_uvs"),
-            "--method",
-            "paper",
-        ])
-        .arg("--config")
-        .arg(&config)
-        .args([
+    let (seconds_arg, window_arg) = (seconds.to_string(), window.to_string());
+    let config_arg = config.to_str().expect("utf-8");
+    let (status, _) = run_py(
+        &python,
+        "paper",
+        &[
+            "--config",
+            config_arg,
             "--seconds",
-            &format!("{seconds}"),
+            &seconds_arg,
             "--window-s",
-            &format!("{window}"),
-        ])
-        .arg("--out")
-        .arg(&out)
-        .args(["--", "--set"])
-        .arg(format!("metrics.steady_from_s={}", seconds - window))
-        .args(["--set"])
-        .arg(format!("metrics.steady_to_s={seconds}"))
-        .stdin(Stdio::null())
-        .status()
-        .expect("world/run.py runs");
-    assert_eq!(status.code(), Some(0), "{out:?}");
+            &window_arg,
+        ],
+        &out,
+        &steady_window(seconds, window),
+    );
+    assert_eq!(status, Some(0), "{out:?}");
     let summary = json(&out.join("uvs/summary.json"));
     assert_eq!(summary["status"], "complete", "{out:?}");
     assert_eq!(summary["errors"]["measures"]["truth"], false);

@@ -34,6 +34,12 @@ pub struct UnicycleStep {
 }
 
 impl UnicycleStep {
+    /// Standing still.
+    pub const REST: UnicycleStep = UnicycleStep {
+        forward_mm: 0.0,
+        turn_rad: 0.0,
+    };
+
     /// The displacement the step makes from `heading` (rad), along the heading halfway
     /// through the turn (the arc's chord direction).
     pub fn displacement(&self, heading: f64) -> Vec2 {
@@ -193,10 +199,7 @@ impl DifferentialDrive {
             limits,
             dynamics,
             backward: false,
-            last: UnicycleStep {
-                forward_mm: 0.0,
-                turn_rad: 0.0,
-            },
+            last: UnicycleStep::REST,
             last_want: None,
             follow: 0.0,
         }
@@ -224,10 +227,7 @@ impl DifferentialDrive {
             }
             None => {
                 (self.last_want, self.follow) = (None, 0.0);
-                UnicycleStep {
-                    forward_mm: 0.0,
-                    turn_rad: 0.0,
-                }
+                UnicycleStep::REST
             }
         };
         self.last = UnicycleStep {
@@ -239,10 +239,7 @@ impl DifferentialDrive {
 
     /// The base was stopped from outside (a watchdog, a new run): the next step ramps from rest.
     pub fn halt(&mut self) {
-        self.last = UnicycleStep {
-            forward_mm: 0.0,
-            turn_rad: 0.0,
-        };
+        self.last = UnicycleStep::REST;
         (self.last_want, self.follow) = (None, 0.0);
     }
 
@@ -355,13 +352,7 @@ mod tests {
         let (limits, dynamics) = pioneer(0.1);
         let mut law = DifferentialDrive::new(limits, dynamics);
         let (mut pose, goal) = (Pose2::default(), Vec2::new(0.0, 500.0));
-        let (mut last, mut reversals) = (
-            UnicycleStep {
-                forward_mm: 0.0,
-                turn_rad: 0.0,
-            },
-            0,
-        );
+        let (mut last, mut reversals) = (UnicycleStep::REST, 0);
         for _ in 0..1500 {
             let gap = goal - pose.position;
             let approach = (2.0 * 0.2 * gap.norm()).sqrt();

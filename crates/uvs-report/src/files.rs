@@ -386,6 +386,8 @@ pub fn write_sim(
     }
     let summaries = measured(method_summaries(methods, records), records, scenario);
     let delays = measured_delays(methods, records);
+    let delay = DelayEntry::of(scenario, &delays);
+    let head = delay.line(scenario.realtime());
     let (from, to) = (
         scenario.metrics.steady_from as u64,
         scenario.metrics.steady_to as u64,
@@ -417,7 +419,7 @@ pub fn write_sim(
             .map(|(m, d)| Ok((m.clone(), serde_json::to_value(d)?)))
             .collect::<std::result::Result<_, serde_json::Error>>()?,
         delay_ticks: scenario.delay(),
-        delay: DelayEntry::of(scenario, &delays),
+        delay,
         seeds: scenario.run.seeds,
         methods: summaries
             .iter()
@@ -494,8 +496,7 @@ pub fn write_sim(
         &steps,
         &errors,
     )?;
-    let delay = DelayEntry::of(scenario, &delays).line(scenario.realtime());
-    let mut table = summary_table(&delay, scenario.run.seeds, &summaries);
+    let mut table = summary_table(&head, scenario.run.seeds, &summaries);
     let m = scenario.measures();
     if !(m.truth && m.camera_known) {
         table += if m.truth {
